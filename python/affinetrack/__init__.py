@@ -1,0 +1,41 @@
+"""affinetrack: real-time object tracking with Kalman corner filters and affine structure.
+
+Submodules are imported lazily so that pure-Python pieces (frames, harris, synthetic,
+reference) work even before the Rust extension is built.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "frames": ("affinetrack.frames", "frames"),
+    "detect_corners": ("affinetrack.harris", "detect_corners"),
+    "Tracker": ("affinetrack.tracker", "Tracker"),
+    "FrameResult": ("affinetrack.tracker", "FrameResult"),
+    "track": ("affinetrack.tracker", "track"),
+    "TrackerConfig": ("affinetrack.config", "TrackerConfig"),
+    "AffineTrackError": ("affinetrack.errors", "AffineTrackError"),
+    "FrameError": ("affinetrack.errors", "FrameError"),
+    "ConfigError": ("affinetrack.errors", "ConfigError"),
+    "DegenerateError": ("affinetrack.errors", "DegenerateError"),
+}
+
+__all__ = sorted(_LAZY) + ["__version__"]
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module, attr = _LAZY[name]
+    except KeyError:
+        raise AttributeError(f"module 'affinetrack' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,154 @@
+"""Tracker configuration: every parameter with its default, unit and valid range.
+
+`TrackerConfig` is validated on construction; a bad value raises `ConfigError` (a
+`ValueError`) naming the parameter. Parameters are split into those a user tunes and the
+internal ones (kept public for experiments, but the defaults are what is tested).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from affinetrack.errors import ConfigError
+
+METHODS = ("affine", "kalman")
+
+
+def _check_int(name: str, value: Any, lo: int, hi: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name} must be an int in [{lo}, {hi}]; got {value!r}")
+    if not lo <= value <= hi:
+        raise ConfigError(f"{name} must be in [{lo}, {hi}]; got {value}")
+
+
+def _check_float(name: str, value: Any, lo: float, hi: float, *, open_lo: bool = False) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{name} must be a number; got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} must be finite; got {value!r}")
+    below = v <= lo if open_lo else v < lo
+    if below or v > hi:
+        bracket = "(" if open_lo else "["
+        raise ConfigError(f"{name} must be in {bracket}{lo}, {hi}]; got {value}")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """All tracker parameters. Pixels are px, times are frames.
+
+    For the user:
+        method: "affine" (Kalman matching + affine structure, the default) or "kalman"
+            (Reid–Murray Kalman matching only; the structure is still fitted, never applied).
+        max_corners: Harris budget N, the strongest corners kept per frame.
+        patch_size: side of the square correlation template (odd, px).
+        min_correlation: least normalised cross-correlation that counts as a match.
+        measurement_sigma: corner localisation std (px); R = sigma^2 I.
+        process_noise: white-acceleration std of the constant-velocity filter (px/frame^2).
+        fovea_margin: detection extends this far beyond the fovea (px).
+
+    Internal (defaults are the tested ones):
+        gate_chi2: Kalman gate on d^T S^-1 d (chi^2_2 at 99 % = 9.21).
+        init_search_radius: search radius of a corner without a filter yet (px).
+        max_search_radius: cap on any Kalman search radius (px).
+        max_missed: frames a track without structure may go unobserved before it is dropped.
+        max_missed_structured: the same for a track whose affine structure is known.
+        history_frames: F, frames of match history for Tomasi–Kanade initialisation.
+        min_affine_corners: M, corners with F frames of history needed to initialise.
+        basis_corners: K, the fixed number of longest-tracked corners used by SVD and basis.
+        min_basis_corners: fewest corners with structure for a basis fit.
+        degenerate_ratio: rank 2 (planar) unless sigma3 > ratio * sigma4 (the noise floor).
+        max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
+        structure_gate_chi2: gate of outlier rejection and forced-match windows.
+        max_force_radius: cap on a forced-match search radius (px).
+        harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
+        harris_min_distance: Harris detector (SPEC step 1).
+    """
+
+    method: str = "affine"
+    max_corners: int = 300
+    patch_size: int = 9
+    min_correlation: float = 0.8
+    measurement_sigma: float = 1.5
+    process_noise: float = 1.0
+    fovea_margin: int = 16
+    gate_chi2: float = 9.21
+    init_search_radius: float = 10.0
+    max_search_radius: float = 25.0
+    max_missed: int = 5
+    max_missed_structured: int = 25
+    history_frames: int = 5
+    min_affine_corners: int = 8
+    basis_corners: int = 50
+    min_basis_corners: int = 6
+    degenerate_ratio: float = 3.0
+    max_affine_residual: float = 1.5
+    structure_gate_chi2: float = 9.21
+    max_force_radius: float = 20.0
+    harris_sigma_d: float = 1.0
+    harris_sigma_i: float = 1.5
+    harris_kappa: float = 0.04
+    harris_rel_threshold: float = 0.01
+    harris_min_distance: int = 3
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {METHODS}; got {self.method!r}")
+        _check_int("max_corners", self.max_corners, 1, 100_000)
+        _check_int("patch_size", self.patch_size, 3, 31)
+        if self.patch_size % 2 == 0:
+            raise ConfigError(f"patch_size must be odd; got {self.patch_size}")
+        _check_float("min_correlation", self.min_correlation, 0.0, 1.0, open_lo=True)
+        _check_float("measurement_sigma", self.measurement_sigma, 0.0, 50.0, open_lo=True)
+        _check_float("process_noise", self.process_noise, 0.0, 100.0, open_lo=True)
+        _check_int("fovea_margin", self.fovea_margin, 0, 10_000)
+        _check_float("gate_chi2", self.gate_chi2, 0.0, 1e6, open_lo=True)
+        _check_float("init_search_radius", self.init_search_radius, 0.0, 1e4, open_lo=True)
+        _check_float("max_search_radius", self.max_search_radius, 0.0, 1e4, open_lo=True)
+        _check_int("max_missed", self.max_missed, 0, 10_000)
+        _check_int("max_missed_structured", self.max_missed_structured, 0, 10_000)
+        _check_int("history_frames", self.history_frames, 2, 100)
+        _check_int("min_affine_corners", self.min_affine_corners, 4, 100_000)
+        _check_int("basis_corners", self.basis_corners, 4, 100_000)
+        _check_int("min_basis_corners", self.min_basis_corners, 4, 100_000)
+        if self.basis_corners < self.min_affine_corners:
+            raise ConfigError(
+                f"basis_corners ({self.basis_corners}) must be >= min_affine_corners "
+                f"({self.min_affine_corners})"
+            )
+        _check_float("degenerate_ratio", self.degenerate_ratio, 1.0, 1e6)
+        _check_float("max_affine_residual", self.max_affine_residual, 0.0, 1e4, open_lo=True)
+        _check_float("structure_gate_chi2", self.structure_gate_chi2, 0.0, 1e6, open_lo=True)
+        _check_float("max_force_radius", self.max_force_radius, 0.0, 1e4, open_lo=True)
+        _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
+        _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
+        _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True)
+        _check_float("harris_rel_threshold", self.harris_rel_threshold, 0.0, 1.0)
+        _check_int("harris_min_distance", self.harris_min_distance, 1, 100)
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> TrackerConfig:
+        """Build from keyword arguments; an unknown keyword raises ConfigError naming it."""
+        names = {f.name for f in dataclasses.fields(cls) if not f.name.startswith("_")}
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise ConfigError(
+                f"unknown tracker parameter(s) {unknown}; valid ones: {sorted(names)}"
+            )
+        return cls(**kwargs)
+
+    def core_dict(self) -> dict[str, Any]:
+        """The parameters the per-frame core (Rust or the NumPy reference) reads."""
+        keys = (
+            "patch_size", "min_correlation", "measurement_sigma", "process_noise",
+            "gate_chi2", "init_search_radius", "max_search_radius", "max_missed",
+            "max_missed_structured", "history_frames", "min_affine_corners",
+            "basis_corners", "min_basis_corners", "degenerate_ratio",
+            "max_affine_residual", "structure_gate_chi2", "max_force_radius",
+        )  # fmt: skip
+        d = {k: getattr(self, k) for k in keys}
+        d["apply_structure"] = self.method == "affine"
+        return d

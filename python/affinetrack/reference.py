@@ -1,0 +1,542 @@
+"""Pure-NumPy reference of the per-frame tracking step (SPEC steps 2-10).
+
+This is the slow, obviously-correct twin of the Rust core (`affinetrack._core.CoreTracker`):
+same inputs (a grey frame and its detected corners), same outputs, same decisions. Tests
+run both on the same sequences and require equal ids, states and modes and positions equal
+to 1e-9. Every rule here is documented once, in docs/algorithm.md; keep the two in step.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+# Per-corner states, as stored in FrameResult.state and written to tracks.csv.
+NEW, MATCHED, FORCED, REJECTED, PREDICTED = 0, 1, 2, 3, 4
+STATE_NAMES = ("new", "matched", "forced", "rejected", "predicted")
+KALMAN, AFFINE = 0, 1
+MODE_NAMES = ("kalman", "affine")
+
+F_MAT = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+
+# --------------------------------------------------------------------------- Kalman filter
+def process_noise(q: float) -> np.ndarray:
+    """White-acceleration Q for state (x, y, vx, vy), dt = 1 frame: q^2 [[1/4, 1/2], [1/2, 1]]."""
+    qq = np.zeros((4, 4))
+    for a in (0, 1):
+        qq[a, a] = 0.25 * q * q
+        qq[a, a + 2] = qq[a + 2, a] = 0.5 * q * q
+        qq[a + 2, a + 2] = q * q
+    return qq
+
+
+def kalman_predict(x, p, q, u):
+    """x' = F x - (u, 0); P' = F P F^T + Q."""
+    x = F_MAT @ x - np.array([u[0], u[1], 0.0, 0.0])
+    p = F_MAT @ p @ F_MAT.T + q
+    return x, p
+
+
+def kalman_update(x, p, z, r):
+    """Standard update with the Joseph form (as filterpy's KalmanFilter.update)."""
+    s = p[:2, :2] + r * np.eye(2)  # S = H P H^T + R
+    pht = p[:, :2]  # P H^T
+    k = np.linalg.solve(s, pht.T).T  # K = P H^T S^-1
+    x = x + k @ (np.asarray(z) - x[:2])
+    ikh = np.eye(4)
+    ikh[:, :2] -= k
+    p = ikh @ p @ ikh.T + r * (k @ k.T)
+    return x, 0.5 * (p + p.T)
+
+
+def init_from_two(z_prev, z, u, r):
+    """Filter from two observations: velocity = displacement (+ ego-motion)."""
+    x = np.array([z[0], z[1], z[0] - z_prev[0] + u[0], z[1] - z_prev[1] + u[1]])
+    p = np.zeros((4, 4))
+    for a in (0, 1):
+        p[a, a] = r
+        p[a + 2, a + 2] = 2 * r
+        p[a, a + 2] = p[a + 2, a] = r
+    return x, p
+
+
+# --------------------------------------------------------------------------- patches
+def extract_patch(img: np.ndarray, x: float, y: float, half: int) -> np.ndarray | None:
+    """Zero-mean, unit-norm patch around (floor(x+.5), floor(y+.5)), border replicated.
+
+    Returns None when the patch is flat (sum of squares <= 1e-12 * side^2).
+    """
+    h, w = img.shape
+    cx, cy = math.floor(x + 0.5), math.floor(y + 0.5)
+    rows = np.clip(np.arange(cy - half, cy + half + 1), 0, h - 1)
+    cols = np.clip(np.arange(cx - half, cx + half + 1), 0, w - 1)
+    p = img[np.ix_(rows, cols)].astype(np.float64).ravel()
+    p = p - p.mean()
+    ss = float(p @ p)
+    if ss <= 1e-12 * p.size:
+        return None
+    return p / math.sqrt(ss)
+
+
+# --------------------------------------------------------------------------- structure
+def factorize(w: np.ndarray, degenerate_ratio: float) -> dict[str, Any]:
+    """Tomasi–Kanade: centred W (2F x P) = U S V^T, rank r in {2, 3}.
+
+    motion M = U_r S_r / sqrt(P) (px), structure = sqrt(P) V_r^T (unit RMS per coordinate);
+    sign: the largest-|.| entry of each u_i is positive. The rank is 2 (degenerate: planar
+    object or motion) unless sigma3 > degenerate_ratio * max(sigma4, 1e-9 sigma1); rank 2
+    leaves the third column of M and the third structure coordinate 0.
+    """
+    rows, cols = w.shape
+    centroid = w.mean(axis=1)
+    u, sv, vt = np.linalg.svd(w - centroid[:, None], full_matrices=False)
+    for i in range(3):
+        if u[np.argmax(np.abs(u[:, i])), i] < 0:
+            u[:, i] = -u[:, i]
+            vt[i] = -vt[i]
+    if sv[1] <= 0:
+        raise ValueError("measurement matrix has rank < 2")
+    # rank 3 when sigma3 stands clear of the noise floor sigma4 (exact data: sigma4 = 0)
+    floor = max(sv[3] if sv.size > 3 else 0.0, 1e-9 * sv[0])
+    rank = 3 if sv[2] > degenerate_ratio * floor else 2
+    motion = np.zeros((rows, 3))
+    structure = np.zeros((cols, 3))
+    motion[:, :rank] = u[:, :rank] * sv[:rank] / math.sqrt(cols)
+    structure[:, :rank] = math.sqrt(cols) * vt[:rank].T
+    resid = math.sqrt(float(np.sum(sv[rank:] ** 2)) / (rows * cols))
+    return dict(
+        singular_values=sv,
+        rank=rank,
+        motion=motion,
+        structure=structure,
+        centroid=centroid,
+        residual_rms=resid,
+    )
+
+
+def fit_basis(structure: np.ndarray, xy: np.ndarray, rank: int) -> dict[str, Any] | None:
+    """Least squares (x, y)^T = h (a, b, [g], 1)^T over N corners; None if degenerate."""
+    n = structure.shape[0]
+    if n < rank + 2:
+        return None
+    a = np.ones((n, rank + 1))
+    a[:, :rank] = structure[:, :rank]
+    ata = a.T @ a
+    if 1.0 / np.linalg.cond(ata) < 1e-12:
+        return None
+    sol, _, _, _ = np.linalg.lstsq(a, xy, rcond=None)  # (r+1, 2)
+    resid = xy - a @ sol
+    rss = float(np.sum(resid**2))
+    h = np.zeros((2, 4))
+    h[:, :rank] = sol[:rank].T
+    h[:, 3] = sol[rank]
+    idx = list(range(rank)) + [3]
+    cov = np.zeros((4, 4))
+    cov[np.ix_(idx, idx)] = np.linalg.inv(ata)
+    return dict(h=h, cov=cov, sigma2=rss / (2 * (n - (rank + 1))), rms=math.sqrt(rss / n))
+
+
+def predict_xy(h: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Image position of affine coordinates s through basis h: h (a, b, g, 1)^T."""
+    return h[:, :3] @ s + h[:, 3]
+
+
+def prediction_cov(fit, s, s_cov, r, rank) -> np.ndarray:
+    """C = sigma2 (a^T cov a) I + B Sigma_s B^T + r I, a = (s, 1) in the active unknowns."""
+    a = np.array([s[0], s[1], s[2], 1.0])
+    if rank == 2:
+        a[2] = 0.0
+    b = fit["h"][:, :3]
+    return fit["sigma2"] * float(a @ fit["cov"] @ a) * np.eye(2) + b @ s_cov @ b.T + r * np.eye(2)
+
+
+def solve_structure(info: np.ndarray, vec: np.ndarray, rank: int):
+    """s = info^-1 vec on the active r x r block (Cholesky); None if not positive definite."""
+    try:
+        c = np.linalg.cholesky(info[:rank, :rank])
+    except np.linalg.LinAlgError:
+        return None
+    inv_c = np.linalg.inv(c)
+    cov_r = inv_c.T @ inv_c
+    s = np.zeros(3)
+    cov = np.zeros((3, 3))
+    s[:rank] = cov_r @ vec[:rank]
+    cov[:rank, :rank] = cov_r
+    return s, cov
+
+
+def mahalanobis2(d: np.ndarray, c: np.ndarray) -> float:
+    """d^T C^-1 d for a 2-vector and a 2 x 2 covariance."""
+    return float(d @ np.linalg.solve(c, d))
+
+
+def greedy_assign(pairs: list[tuple[float, int, int]]) -> dict[int, int]:
+    """One-to-one assignment by score: best pairs first (ties: lower track, lower corner)."""
+    pairs.sort(key=lambda t: (-t[0], t[1], t[2]))
+    used_t, used_d, out = set(), set(), {}
+    for _, i, j in pairs:
+        if i in used_t or j in used_d:
+            continue
+        used_t.add(i)
+        used_d.add(j)
+        out[i] = j
+    return out
+
+
+# --------------------------------------------------------------------------- the tracker
+class _Track:
+    __slots__ = (
+        "id", "x", "p", "has_filter", "pos", "tmpl", "hits", "seen", "missed", "hist",
+        "s_known", "s", "s_cov", "info", "ivec", "s_count", "state", "out",
+    )  # fmt: skip
+
+
+class ReferenceCore:
+    """Per-frame core in NumPy with the interface of the Rust `CoreTracker`.
+
+    `step(frame, corners, ego_motion)` takes a 2-D uint8/float32 frame, corners (n, 2)
+    float64 (x, y) and the camera displacement (dx, dy) in px since the last frame, and
+    returns a dict of per-corner and per-frame outputs (see `Tracker.step`).
+    """
+
+    def __init__(self, cfg: dict[str, Any]):
+        self.cfg = dict(cfg)
+        self.reset()
+
+    def reset(self) -> None:
+        self.tracks: list[_Track] = []
+        self.next_id = 0
+        self.mode = KALMAN
+        self.rank = 3
+        self.frame_index = -1
+        self.gaze: np.ndarray | None = None
+        self.com: np.ndarray | None = None
+        self.h = np.zeros((2, 4))
+        self.h_valid = False
+
+    # -- helpers
+    def _clear_structure(self) -> None:
+        for t in self.tracks:
+            t.s_known = False
+            t.s = np.zeros(3)
+            t.s_cov = np.zeros((3, 3))
+            t.info = np.zeros((3, 3))
+            t.ivec = np.zeros(3)
+            t.s_count = 0
+
+    def _observe(self, t: _Track, z: np.ndarray, tmpl: np.ndarray, u) -> None:
+        r = self.cfg["measurement_sigma"] ** 2
+        if t.has_filter:
+            t.x, t.p = kalman_update(t.x, t.p, z, r)
+        else:
+            t.x, t.p = init_from_two(t.pos, z, u, r)
+            t.has_filter = True
+        t.pos = z.copy()
+        t.tmpl = tmpl
+        t.hits += 1
+        t.seen += 1
+        t.missed = 0
+        t.hist = np.vstack([t.hist[1:], z[None]])
+        t.out = z.copy()
+
+    def _accumulate(self, t: _Track, z: np.ndarray, h: np.ndarray) -> None:
+        """Structure normal equations: info += B^T B / r, ivec += B^T (z - t) / r."""
+        r = self.cfg["measurement_sigma"] ** 2
+        b = h[:, :3].copy()
+        if self.rank == 2:
+            b[:, 2] = 0.0
+        t.info = t.info + b.T @ b / r
+        t.ivec = t.ivec + b.T @ (z - h[:, 3]) / r
+        t.s_count += 1
+        if t.s_count >= 2:
+            sol = solve_structure(t.info, t.ivec, self.rank)
+            if sol is None:
+                t.s_known = False
+            else:
+                t.s, t.s_cov = sol
+                t.s_known = True
+
+    # -- the step
+    def step(self, frame: np.ndarray, corners: np.ndarray, ego_motion=(0.0, 0.0)) -> dict:
+        cfg = self.cfg
+        r = cfg["measurement_sigma"] ** 2
+        half = cfg["patch_size"] // 2
+        side2 = (2 * half + 1) ** 2
+        u = (float(ego_motion[0]), float(ego_motion[1]))
+        q = process_noise(cfg["process_noise"])
+        self.frame_index += 1
+        h_img, w_img = frame.shape
+        z_all = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+        m = z_all.shape[0]
+        if self.gaze is None:
+            # before any match: the mean of the first corners (or the image centre)
+            if m:
+                self.gaze = z_all.mean(axis=0)
+            else:
+                self.gaze = np.array([(w_img - 1) / 2.0, (h_img - 1) / 2.0])
+            self.com = self.gaze.copy()
+        prev_gaze = self.gaze.copy()
+        self.h_valid = False
+        dpatch = np.zeros((m, side2))
+        dvalid = np.zeros(m, dtype=bool)
+        for j in range(m):
+            pj = extract_patch(frame, z_all[j, 0], z_all[j, 1], half)
+            if pj is not None:
+                dpatch[j] = pj
+                dvalid[j] = True
+
+        # 1. predict
+        preds = np.zeros((len(self.tracks), 2))
+        for i, t in enumerate(self.tracks):
+            if t.has_filter:
+                t.x, t.p = kalman_predict(t.x, t.p, q, u)
+                preds[i] = t.x[:2]
+            else:
+                preds[i] = t.pos - np.array(u)
+            t.state = PREDICTED
+            t.out = preds[i].copy()
+
+        # 2. gate + correlate, 3. one-to-one assignment
+        pairs = []
+        for i, t in enumerate(self.tracks):
+            if m == 0:
+                break
+            d = z_all - preds[i]
+            dist2 = np.einsum("ij,ij->i", d, d)
+            if t.has_filter:
+                s = t.p[:2, :2] + r * np.eye(2)
+                ok = dist2 <= cfg["max_search_radius"] ** 2
+                cand = np.nonzero(ok)[0]
+                cand = [j for j in cand if mahalanobis2(d[j], s) <= cfg["gate_chi2"]]
+            else:
+                cand = np.nonzero(dist2 <= cfg["init_search_radius"] ** 2)[0]
+            for j in cand:
+                if dvalid[j]:
+                    sc = float(t.tmpl @ dpatch[j])
+                    if sc >= cfg["min_correlation"]:
+                        pairs.append((sc, i, int(j)))
+        match = greedy_assign(pairs)
+        kalman_matched = sorted(match)
+        if kalman_matched:
+            self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
+
+        # 5-8. affine structure
+        n_rejected = n_forced = 0
+        rms_error = math.nan
+        forced: dict[int, int] = {}
+        rejected: dict[int, int] = {}
+        structure_ok = False
+        h_frame = None
+        if self.mode == AFFINE:
+            cand = [i for i in kalman_matched if self.tracks[i].s_known]
+            basis_set = sorted(cand, key=lambda i: (-self.tracks[i].seen, self.tracks[i].id))
+            basis_set = basis_set[: cfg["basis_corners"]]
+            fit1 = self._fit(basis_set, match, z_all)
+            fit2 = None
+            if fit1 is not None:
+                out1 = self._outliers(fit1, basis_set, match, z_all)
+                fit2 = self._fit([i for i in basis_set if i not in out1], match, z_all)
+            if fit2 is None:
+                self.mode = KALMAN
+                self._clear_structure()
+            else:
+                structure_ok = True
+                h_frame = fit2["h"]
+                bad = self._outliers(fit2, cand, match, z_all)
+                good = [i for i in cand if i not in bad]
+                if good:
+                    res = [z_all[match[i]] - predict_xy(h_frame, self.tracks[i].s) for i in good]
+                    rms_error = math.sqrt(float(np.mean(np.sum(np.square(res), axis=1))))
+                if cfg["apply_structure"]:
+                    for i in sorted(bad):
+                        rejected[i] = match.pop(i)
+                    n_rejected = len(rejected)
+                    forced = self._force(fit2, match, z_all, dpatch, dvalid)
+                    n_forced = len(forced)
+
+        # 6/10. update observed tracks
+        for i, j in match.items():
+            t = self.tracks[i]
+            self._observe(t, z_all[j], dpatch[j], u)
+            t.state = MATCHED
+        for i, j in forced.items():
+            t = self.tracks[i]
+            self._observe(t, z_all[j], dpatch[j], u)
+            t.state = FORCED
+        for i, j in rejected.items():
+            self.tracks[i].state = REJECTED
+            self.tracks[i].out = z_all[j].copy()
+        for t in self.tracks:
+            if t.state in (PREDICTED, REJECTED):
+                t.missed += 1
+                t.hits = 0
+
+        # new tracks from every corner no track took
+        taken = set(match.values()) | set(forced.values())
+        n_new = 0
+        for j in range(m):
+            if j in taken:
+                continue
+            t = _Track()
+            t.id = self.next_id
+            self.next_id += 1
+            t.x = np.zeros(4)
+            t.p = np.zeros((4, 4))
+            t.has_filter = False
+            t.pos = z_all[j].copy()
+            t.tmpl = dpatch[j]
+            t.hits = 1
+            t.seen = 1
+            t.missed = 0
+            t.hist = np.zeros((cfg["history_frames"], 2))
+            t.hist[-1] = z_all[j]
+            t.s_known = False
+            t.s = np.zeros(3)
+            t.s_cov = np.zeros((3, 3))
+            t.info = np.zeros((3, 3))
+            t.ivec = np.zeros(3)
+            t.s_count = 0
+            t.state = NEW
+            t.out = z_all[j].copy()
+            self.tracks.append(t)
+            n_new += 1
+
+        # 7. structure of every corner seen this frame
+        if structure_ok:
+            for t in self.tracks:
+                if t.state in (MATCHED, FORCED, NEW):
+                    self._accumulate(t, t.out, h_frame)
+            self.h = h_frame.copy()
+            self.h_valid = True
+
+        # 9. gaze
+        if self.mode == AFFINE and structure_ok and cfg["apply_structure"]:
+            self.gaze = h_frame[:, 3].copy()
+        else:
+            self.gaze = self.com.copy()
+
+        # 3/4. KALMAN mode: try Tomasi–Kanade initialisation
+        mode_out = self.mode if cfg["apply_structure"] else KALMAN
+        if self.mode == KALMAN:
+            self._try_initialise()
+
+        # drop stale tracks
+        keep = []
+        for t in self.tracks:
+            if not t.has_filter and t.missed >= 1:
+                continue
+            limit = cfg["max_missed_structured"] if t.s_known else cfg["max_missed"]
+            if t.missed > limit:
+                continue
+            keep.append(t)
+        self.tracks = keep
+
+        n = len(self.tracks)
+        states = np.array([t.state for t in self.tracks], dtype=np.uint8)
+        var = [np.trace(t.s_cov) / self.rank for t in self.tracks if t.s_known]
+        return dict(
+            ids=np.array([t.id for t in self.tracks], dtype=np.int64),
+            xy=np.array([t.out for t in self.tracks], dtype=np.float64).reshape(n, 2),
+            state=states,
+            mode=int(mode_out),
+            gaze=self.gaze.copy(),
+            com=self.com.copy(),
+            h=self.h.copy(),
+            h_valid=bool(self.h_valid),
+            rank=int(self.rank),
+            n_detected=int(m),
+            n_matched=int(np.sum(states == MATCHED)),
+            n_rejected=int(n_rejected),
+            n_forced=int(n_forced),
+            n_new=int(n_new),
+            n_predicted=int(np.sum(states == PREDICTED)),
+            n_tracks=int(n),
+            rms_error=float(rms_error),
+            structure_variance=float(np.mean(var)) if var else math.nan,
+            gaze_speed=float(np.hypot(*(self.gaze - prev_gaze))),
+        )
+
+    def _fit(self, idx, match, z_all):
+        if len(idx) < self.cfg["min_basis_corners"]:
+            return None
+        s = np.array([self.tracks[i].s for i in idx])
+        xy = np.array([z_all[match[i]] for i in idx])
+        return fit_basis(s, xy, self.rank)
+
+    def _outliers(self, fit, idx, match, z_all) -> set[int]:
+        r = self.cfg["measurement_sigma"] ** 2
+        out = set()
+        for i in idx:
+            t = self.tracks[i]
+            c = prediction_cov(fit, t.s, t.s_cov, r, self.rank)
+            d = z_all[match[i]] - predict_xy(fit["h"], t.s)
+            if mahalanobis2(d, c) > self.cfg["structure_gate_chi2"]:
+                out.add(i)
+        return out
+
+    def _force(self, fit, match, z_all, dpatch, dvalid) -> dict[int, int]:
+        """SPEC step 8: correlate near the structure-predicted position of unmatched corners."""
+        cfg = self.cfg
+        r = cfg["measurement_sigma"] ** 2
+        free = np.ones(z_all.shape[0], dtype=bool)
+        free[list(match.values())] = False
+        pairs = []
+        for i, t in enumerate(self.tracks):
+            if i in match or not t.s_known or not free.any():
+                continue
+            p = predict_xy(fit["h"], t.s)
+            c = prediction_cov(fit, t.s, t.s_cov, r, self.rank)
+            d = z_all - p
+            dist2 = np.einsum("ij,ij->i", d, d)
+            for j in np.nonzero(free & dvalid & (dist2 <= cfg["max_force_radius"] ** 2))[0]:
+                if mahalanobis2(d[j], c) <= cfg["structure_gate_chi2"]:
+                    sc = float(t.tmpl @ dpatch[j])
+                    if sc >= cfg["min_correlation"]:
+                        pairs.append((sc, i, int(j)))
+        return greedy_assign(pairs)
+
+    def _try_initialise(self) -> None:
+        cfg = self.cfg
+        f = cfg["history_frames"]
+        elig = [t for t in self.tracks if t.state == MATCHED and t.hits >= f]
+        if len(elig) < cfg["min_affine_corners"]:
+            return
+        elig.sort(key=lambda t: (-t.hits, t.id))
+        elig = elig[: cfg["basis_corners"]]
+        w = np.zeros((2 * f, len(elig)))
+        for col, t in enumerate(elig):
+            w[0::2, col] = t.hist[:, 0]
+            w[1::2, col] = t.hist[:, 1]
+        try:
+            fac = factorize(w, cfg["degenerate_ratio"])
+        except (ValueError, np.linalg.LinAlgError):
+            return
+        if fac["residual_rms"] > cfg["max_affine_residual"]:
+            return
+        self._clear_structure()
+        rank = fac["rank"]
+        r = cfg["measurement_sigma"] ** 2
+        mot = fac["motion"]
+        info = np.zeros((3, 3))
+        for k in range(f):
+            b = mot[2 * k : 2 * k + 2]
+            info += b.T @ b / r
+        for col, t in enumerate(elig):
+            s = fac["structure"][col]
+            t.info = info.copy()
+            t.ivec = info @ s
+            t.s_count = f
+            sol = solve_structure(t.info, t.ivec, rank)
+            if sol is not None:
+                t.s, t.s_cov = sol
+                t.s_known = True
+        self.rank = rank
+        h = np.zeros((2, 4))
+        h[:, :3] = mot[2 * f - 2 : 2 * f]
+        h[:, 3] = fac["centroid"][2 * f - 2 : 2 * f]
+        self.h = h
+        self.h_valid = True
+        self.mode = AFFINE

@@ -1,0 +1,243 @@
+//! Template patches and normalised cross-correlation over a grey frame.
+//!
+//! A patch is the square of side `2·half + 1` pixels around a corner, stored
+//! row-major (dy outer, dx inner), with its mean removed and scaled to unit
+//! Euclidean norm. The NCC of two such patches is then a plain dot product, equal
+//! to OpenCV's `matchTemplate(..., TM_CCOEFF_NORMED)` at the aligned position.
+
+use numpy::ndarray::ArrayView2;
+
+/// A borrowed grey frame: rows are y, columns are x, any strides (C order,
+/// Fortran order, non-contiguous views and negative strides all work, without a
+/// copy).
+#[derive(Debug, Clone, Copy)]
+pub enum GreyView<'a> {
+    /// 8-bit grey levels.
+    U8(ArrayView2<'a, u8>),
+    /// Floating-point grey levels (any scale).
+    F32(ArrayView2<'a, f32>),
+}
+
+impl GreyView<'_> {
+    /// (rows, cols) = (height, width) in pixels.
+    pub fn dim(&self) -> (usize, usize) {
+        match self {
+            GreyView::U8(a) => a.dim(),
+            GreyView::F32(a) => a.dim(),
+        }
+    }
+
+    /// Pixel at row `y`, column `x` as f64; 0 outside the frame (callers clamp
+    /// first, so this never happens in practice).
+    #[inline]
+    fn at(&self, y: usize, x: usize) -> f64 {
+        match self {
+            GreyView::U8(a) => a.get((y, x)).map_or(0.0, |&v| f64::from(v)),
+            GreyView::F32(a) => a.get((y, x)).map_or(0.0, |&v| f64::from(v)),
+        }
+    }
+}
+
+/// Side length `2·half + 1` of a patch, `None` on overflow.
+pub fn patch_side(half: usize) -> Option<usize> {
+    half.checked_mul(2)?.checked_add(1)
+}
+
+/// Clamp `c + d` to `[0, len − 1]` (border replicate); `len ≥ 1`.
+#[inline]
+fn clamp_index(c: i64, d: i64, len: usize) -> usize {
+    let last = i64::try_from(len - 1).unwrap_or(i64::MAX);
+    // The clamped value lies in [0, len − 1], so the conversion cannot fail.
+    usize::try_from(c.saturating_add(d).clamp(0, last)).unwrap_or(0)
+}
+
+/// Extract the normalised template patch centred on the pixel nearest (x, y).
+///
+/// ```text
+/// cx = ⌊x + 0.5⌋, cy = ⌊y + 0.5⌋                      (as i64)
+/// pᵢ = I[clamp(cy + dy), clamp(cx + dx)]              dy, dx ∈ [−half, half], dy outer
+/// μ  = Σ pᵢ / n,  n = side²,  side = 2·half + 1
+/// ss = Σ (pᵢ − μ)²
+/// outᵢ = (pᵢ − μ) / √ss
+/// ```
+/// Pixel indices are clamped to the frame (border replicate). Returns `true` on
+/// success; returns `false` and fills `out` with 0 when the patch is flat
+/// (`ss ≤ 1e-12·n`), the frame is empty, x or y is not finite, or
+/// `out.len() ≠ side²`. Sums run in
+/// index order. Allocates nothing.
+pub fn extract_normalised(img: &GreyView, x: f64, y: f64, half: usize, out: &mut [f64]) -> bool {
+    let (rows, cols) = img.dim();
+    let side = match patch_side(half) {
+        Some(s) => s,
+        None => {
+            out.fill(0.0);
+            return false;
+        }
+    };
+    if rows == 0
+        || cols == 0
+        || !(x.is_finite() && y.is_finite())
+        || side.checked_mul(side) != Some(out.len())
+    {
+        out.fill(0.0);
+        return false;
+    }
+    // cx = ⌊x + 0.5⌋, cy = ⌊y + 0.5⌋ (saturating for far-away points)
+    let cx = (x + 0.5).floor() as i64;
+    let cy = (y + 0.5).floor() as i64;
+    let h = i64::try_from(half).unwrap_or(i64::MAX);
+    // pᵢ = I[clamp(cy + dy), clamp(cx + dx)], Σ pᵢ
+    let mut sum = 0.0;
+    let mut slots = out.iter_mut();
+    for dy in -h..=h {
+        let row = clamp_index(cy, dy, rows);
+        for dx in -h..=h {
+            let col = clamp_index(cx, dx, cols);
+            let v = img.at(row, col);
+            if let Some(slot) = slots.next() {
+                *slot = v;
+            }
+            sum += v;
+        }
+    }
+    // μ = Σ pᵢ / n
+    let n = out.len() as f64;
+    let mean = sum / n;
+    // ss = Σ (pᵢ − μ)²
+    let mut ss = 0.0;
+    for v in out.iter_mut() {
+        *v -= mean;
+        ss += *v * *v;
+    }
+    if !(ss > 1e-12 * n) {
+        out.fill(0.0);
+        return false;
+    }
+    // outᵢ = (pᵢ − μ) / √ss
+    let norm = ss.sqrt();
+    for v in out.iter_mut() {
+        *v /= norm;
+    }
+    true
+}
+
+/// Normalised cross-correlation of two normalised patches: `Σ aᵢ bᵢ`, summed in
+/// index order (as a plain loop, or `np.dot` for short vectors, computes it).
+/// In [−1, 1] for patches from [`extract_normalised`]; pairs of unequal length
+/// are compared over the shorter one (callers never pass such pairs).
+pub fn ncc(a: &[f64], b: &[f64]) -> f64 {
+    // NCC = Σ aᵢ bᵢ
+    a.iter().zip(b).fold(0.0, |acc, (x, y)| acc + x * y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use numpy::ndarray::{Array2, ShapeBuilder};
+
+    /// The obvious formula: crop (with clamping), then the zero-mean NCC.
+    fn direct_ncc(img: &Array2<f64>, ax: i64, ay: i64, bx: i64, by: i64, half: i64) -> f64 {
+        let (rows, cols) = img.dim();
+        let px = |cx: i64, cy: i64| -> Vec<f64> {
+            let mut v = Vec::new();
+            for dy in -half..=half {
+                for dx in -half..=half {
+                    let r = (cy + dy).clamp(0, rows as i64 - 1) as usize;
+                    let c = (cx + dx).clamp(0, cols as i64 - 1) as usize;
+                    v.push(img[(r, c)]);
+                }
+            }
+            v
+        };
+        let (a, b) = (px(ax, ay), px(bx, by));
+        let n = a.len() as f64;
+        let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+        let num: f64 = a.iter().zip(&b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+        let da: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+        let db: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+        num / (da * db).sqrt()
+    }
+
+    fn pseudo_image(rows: usize, cols: usize, seed: u64) -> Array2<u8> {
+        let mut s = seed;
+        Array2::from_shape_fn((rows, cols), |_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 56) as u8
+        })
+    }
+
+    #[test]
+    fn ncc_matches_direct_formula() {
+        let img = pseudo_image(40, 50, 7);
+        let imgf = img.mapv(f64::from);
+        let view = GreyView::U8(img.view());
+        let half = 4;
+        let mut a = vec![0.0; 81];
+        let mut b = vec![0.0; 81];
+        for &(ax, ay, bx, by) in &[(10, 10, 12, 11), (0, 0, 49, 39), (25, 3, 26, 3), (47, 38, 2, 2)] {
+            assert!(extract_normalised(&view, ax as f64, ay as f64, half, &mut a));
+            assert!(extract_normalised(&view, bx as f64, by as f64, half, &mut b));
+            let got = ncc(&a, &b);
+            let want = direct_ncc(&imgf, ax, ay, bx, by, half as i64);
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+        // Self-correlation is 1.
+        assert!((ncc(&a, &a) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rounding_and_clamping() {
+        let img = Array2::from_shape_fn((5, 6), |(r, c)| (10 * r + c) as f32);
+        let view = GreyView::F32(img.view());
+        let mut out = vec![0.0; 9];
+        // (1.49, 0.5) → centre (1, 1): x rounds down, y rounds half up.
+        assert!(extract_normalised(&view, 1.49, 0.5, 1, &mut out));
+        let raw: Vec<f64> = [0, 1, 2, 10, 11, 12, 20, 21, 22].iter().map(|&v| v as f64).collect();
+        let mean = raw.iter().sum::<f64>() / 9.0;
+        let norm = raw.iter().map(|v| (v - mean).powi(2)).sum::<f64>().sqrt();
+        for (o, r) in out.iter().zip(&raw) {
+            assert!((o - (r - mean) / norm).abs() < 1e-15);
+        }
+        // Far outside the frame: every pixel is the corner pixel → flat.
+        assert!(!extract_normalised(&view, -1e300, 1e300, 1, &mut out));
+        assert!(out.iter().all(|&v| v == 0.0));
+        assert!(!extract_normalised(&view, f64::NAN, f64::INFINITY, 1, &mut out));
+        // Top-left corner clamps to row/col 0 replicate.
+        assert!(extract_normalised(&view, 0.0, 0.0, 1, &mut out));
+    }
+
+    #[test]
+    fn strides_do_not_matter() {
+        let img = pseudo_image(30, 20, 3);
+        let fortran = {
+            let mut f = Array2::<u8>::zeros((30, 20).f());
+            f.assign(&img);
+            f
+        };
+        let mut a = vec![0.0; 49];
+        let mut b = vec![0.0; 49];
+        assert!(extract_normalised(&GreyView::U8(img.view()), 7.2, 11.8, 3, &mut a));
+        assert!(extract_normalised(&GreyView::U8(fortran.view()), 7.2, 11.8, 3, &mut b));
+        assert_eq!(a, b);
+        // A strided, reversed view: element (r, c) of the view is img[(2r, 19 − c)].
+        let big = pseudo_image(60, 20, 5);
+        let view = big.slice(numpy::ndarray::s![..;2, ..;-1]);
+        let owned = view.to_owned();
+        assert!(extract_normalised(&GreyView::U8(view), 4.0, 4.0, 3, &mut a));
+        assert!(extract_normalised(&GreyView::U8(owned.view()), 4.0, 4.0, 3, &mut b));
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn flat_and_bad_sizes() {
+        let img = Array2::<u8>::from_elem((10, 10), 7);
+        let mut out = vec![1.0; 25];
+        assert!(!extract_normalised(&GreyView::U8(img.view()), 5.0, 5.0, 2, &mut out));
+        assert!(out.iter().all(|&v| v == 0.0));
+        let mut wrong = vec![1.0; 24];
+        assert!(!extract_normalised(&GreyView::U8(img.view()), 5.0, 5.0, 2, &mut wrong));
+        let empty = Array2::<u8>::zeros((0, 4));
+        assert!(!extract_normalised(&GreyView::U8(empty.view()), 0.0, 0.0, 2, &mut out));
+        assert!(!extract_normalised(&GreyView::U8(img.view()), 0.0, 0.0, usize::MAX, &mut out));
+    }
+}
