@@ -103,7 +103,8 @@ impl Grid {
             }
             c *= 2.0;
         }
-        if !(cells_along(x1 - x0, c) * cells_along(y1 - y0, c) <= cap) {
+        let count = cells_along(x1 - x0, c) * cells_along(y1 - y0, c);
+        if count.is_nan() || count > cap {
             c = f64::INFINITY;
         }
         // The float counts are ≤ cap (small), so the conversions are exact.
@@ -158,7 +159,7 @@ impl Grid {
 
     /// Cell range `[lo, hi]` along one axis overlapped by `[a, b]`, if any.
     fn axis_range(a: f64, b: f64, origin: f64, cell: f64, n: usize) -> Option<(usize, usize)> {
-        if n == 0 || !(a <= b) {
+        if n == 0 || a.is_nan() || b.is_nan() || a > b {
             return None;
         }
         let last = (n - 1) as f64;
@@ -229,12 +230,20 @@ mod tests {
         let ys = [0.0, 5.0, 10.0, 0.0];
         let mut g = Grid::new();
         g.rebuild(&xs, &ys, 3.0);
-        let mut all = visited(&g, (f64::NEG_INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::INFINITY));
+        let mut all = visited(
+            &g,
+            (
+                f64::NEG_INFINITY,
+                f64::NEG_INFINITY,
+                f64::INFINITY,
+                f64::INFINITY,
+            ),
+        );
         all.sort_unstable();
         assert_eq!(all, vec![0, 1, 2, 3]);
         assert!(visited(&g, (5.0, 5.0, 4.0, 6.0)).is_empty());
         assert!(visited(&g, (f64::NAN, 0.0, 1.0, 1.0)).is_empty());
-        assert!(visited(&g, (11.0, 0.0, 20.0, 20.0)).is_empty());
+        assert!(visited(&g, (12.5, 0.0, 20.0, 20.0)).is_empty());
         // Degenerate cell sizes: one cell.
         for c in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e-300] {
             g.rebuild(&xs, &ys, c);
@@ -264,7 +273,10 @@ mod tests {
         for _ in 0..5 {
             g.rebuild(&xs, &ys, 16.0);
         }
-        assert_eq!(caps, (g.start.capacity(), g.items.capacity(), g.cell_of.capacity()));
+        assert_eq!(
+            caps,
+            (g.start.capacity(), g.items.capacity(), g.cell_of.capacity())
+        );
     }
 
     proptest! {

@@ -25,10 +25,22 @@ pub fn process_noise(q: f64) -> Matrix4<f64> {
     let q2 = q * q;
     // Q = q² G Gᵀ per axis, G = (1/2, 1)
     Matrix4::new(
-        0.25 * q2, 0.0, 0.5 * q2, 0.0, //
-        0.0, 0.25 * q2, 0.0, 0.5 * q2, //
-        0.5 * q2, 0.0, q2, 0.0, //
-        0.0, 0.5 * q2, 0.0, q2,
+        0.25 * q2,
+        0.0,
+        0.5 * q2,
+        0.0, //
+        0.0,
+        0.25 * q2,
+        0.0,
+        0.5 * q2, //
+        0.5 * q2,
+        0.0,
+        q2,
+        0.0, //
+        0.0,
+        0.5 * q2,
+        0.0,
+        q2,
     )
 }
 
@@ -165,10 +177,22 @@ pub fn init_from_two(
     // v = z − z_prev + u
     let x = Vector4::new(z[0], z[1], z[0] - z_prev[0] + u[0], z[1] - z_prev[1] + u[1]);
     let p = Matrix4::new(
-        r, 0.0, r, 0.0, //
-        0.0, r, 0.0, r, //
-        r, 0.0, 2.0 * r, 0.0, //
-        0.0, r, 0.0, 2.0 * r,
+        r,
+        0.0,
+        r,
+        0.0, //
+        0.0,
+        r,
+        0.0,
+        r, //
+        r,
+        0.0,
+        2.0 * r,
+        0.0, //
+        0.0,
+        r,
+        0.0,
+        2.0 * r,
     );
     (x, p)
 }
@@ -207,10 +231,22 @@ mod tests {
         assert_eq!(x, Vector4::new(10.5, 18.5, 1.0, -2.0));
         // F P Fᵀ for diagonal P: [[p0+p2, 0, p2, 0], [0, p1+p3, 0, p3], [p2, 0, p2, 0], [0, p3, 0, p3]]
         let expect = Matrix4::new(
-            4.0 + 0.25, 0.0, 3.0 + 0.5, 0.0, //
-            0.0, 6.0 + 0.25, 0.0, 4.0 + 0.5, //
-            3.0 + 0.5, 0.0, 3.0 + 1.0, 0.0, //
-            0.0, 4.0 + 0.5, 0.0, 4.0 + 1.0,
+            4.0 + 0.25,
+            0.0,
+            3.0 + 0.5,
+            0.0, //
+            0.0,
+            6.0 + 0.25,
+            0.0,
+            4.0 + 0.5, //
+            3.0 + 0.5,
+            0.0,
+            3.0 + 1.0,
+            0.0, //
+            0.0,
+            4.0 + 0.5,
+            0.0,
+            4.0 + 1.0,
         );
         assert_eq!(p, expect);
     }
@@ -314,15 +350,14 @@ mod tests {
             let mut z = z0;
             for (dz, u, observed) in steps {
                 predict(&mut x, &mut p, &qm, u);
-                prop_assert!(is_spd(&p) || {
-                    // F P Fᵀ + Q is symmetric only up to rounding; symmetrise to test PD.
-                    let s = (p + p.transpose()) * 0.5;
-                    Cholesky::new(s).is_some()
-                });
+                // F P Fᵀ + Q is symmetric only up to rounding; symmetrise to test PD.
+                let sym = (p + p.transpose()) * 0.5;
+                prop_assert!((p - p.transpose()).abs().max() <= 1e-12 * p.abs().max());
+                prop_assert!(Cholesky::new(sym).is_some(), "P not PD after predict: {}", p);
                 if observed {
                     z = [z[0] + dz[0], z[1] + dz[1]];
                     update(&mut x, &mut p, z, r).unwrap();
-                    prop_assert!(is_spd(&p), "P not SPD after update: {p}");
+                    prop_assert!(is_spd(&p), "P not SPD after update: {}", p);
                     prop_assert!(mahalanobis2(&p, r, &x, z).is_some());
                 }
             }

@@ -26,16 +26,6 @@ impl GreyView<'_> {
             GreyView::F32(a) => a.dim(),
         }
     }
-
-    /// Pixel at row `y`, column `x` as f64; 0 outside the frame (callers clamp
-    /// first, so this never happens in practice).
-    #[inline]
-    fn at(&self, y: usize, x: usize) -> f64 {
-        match self {
-            GreyView::U8(a) => a.get((y, x)).map_or(0.0, |&v| f64::from(v)),
-            GreyView::F32(a) => a.get((y, x)).map_or(0.0, |&v| f64::from(v)),
-        }
-    }
 }
 
 /// Side length `2·half + 1` of a patch, `None` on overflow.
@@ -49,6 +39,35 @@ fn clamp_index(c: i64, d: i64, len: usize) -> usize {
     let last = i64::try_from(len - 1).unwrap_or(i64::MAX);
     // The clamped value lies in [0, len − 1], so the conversion cannot fail.
     usize::try_from(c.saturating_add(d).clamp(0, last)).unwrap_or(0)
+}
+
+/// Copy the clamped (2h+1)² window around (cx, cy) into `out` (row-major) and
+/// return the sum of its values, accumulated in index order. Monomorphised per
+/// pixel type so the inner loop has no dispatch; indices are clamped into the
+/// frame, so `get` always succeeds.
+#[inline]
+fn gather<T: Copy + Into<f64>>(
+    a: &ArrayView2<T>,
+    cx: i64,
+    cy: i64,
+    h: i64,
+    out: &mut [f64],
+) -> f64 {
+    let (rows, cols) = a.dim();
+    let mut sum = 0.0;
+    let mut slots = out.iter_mut();
+    for dy in -h..=h {
+        let row = clamp_index(cy, dy, rows);
+        for dx in -h..=h {
+            let col = clamp_index(cx, dx, cols);
+            let v: f64 = a.get((row, col)).map_or(0.0, |&p| p.into());
+            if let Some(slot) = slots.next() {
+                *slot = v;
+            }
+            sum += v;
+        }
+    }
+    sum
 }
 
 /// Extract the normalised template patch centred on the pixel nearest (x, y).
@@ -87,19 +106,10 @@ pub fn extract_normalised(img: &GreyView, x: f64, y: f64, half: usize, out: &mut
     let cy = (y + 0.5).floor() as i64;
     let h = i64::try_from(half).unwrap_or(i64::MAX);
     // pᵢ = I[clamp(cy + dy), clamp(cx + dx)], Σ pᵢ
-    let mut sum = 0.0;
-    let mut slots = out.iter_mut();
-    for dy in -h..=h {
-        let row = clamp_index(cy, dy, rows);
-        for dx in -h..=h {
-            let col = clamp_index(cx, dx, cols);
-            let v = img.at(row, col);
-            if let Some(slot) = slots.next() {
-                *slot = v;
-            }
-            sum += v;
-        }
-    }
+    let sum = match img {
+        GreyView::U8(a) => gather(a, cx, cy, h, out),
+        GreyView::F32(a) => gather(a, cx, cy, h, out),
+    };
     // μ = Σ pᵢ / n
     let n = out.len() as f64;
     let mean = sum / n;
@@ -109,7 +119,7 @@ pub fn extract_normalised(img: &GreyView, x: f64, y: f64, half: usize, out: &mut
         *v -= mean;
         ss += *v * *v;
     }
-    if !(ss > 1e-12 * n) {
+    if ss.is_nan() || ss <= 1e-12 * n {
         out.fill(0.0);
         return false;
     }
@@ -161,7 +171,9 @@ mod tests {
     fn pseudo_image(rows: usize, cols: usize, seed: u64) -> Array2<u8> {
         let mut s = seed;
         Array2::from_shape_fn((rows, cols), |_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 56) as u8
         })
     }
@@ -174,9 +186,18 @@ mod tests {
         let half = 4;
         let mut a = vec![0.0; 81];
         let mut b = vec![0.0; 81];
-        for &(ax, ay, bx, by) in &[(10, 10, 12, 11), (0, 0, 49, 39), (25, 3, 26, 3), (47, 38, 2, 2)] {
-            assert!(extract_normalised(&view, ax as f64, ay as f64, half, &mut a));
-            assert!(extract_normalised(&view, bx as f64, by as f64, half, &mut b));
+        for &(ax, ay, bx, by) in &[
+            (10, 10, 12, 11),
+            (0, 0, 49, 39),
+            (25, 3, 26, 3),
+            (47, 38, 2, 2),
+        ] {
+            assert!(extract_normalised(
+                &view, ax as f64, ay as f64, half, &mut a
+            ));
+            assert!(extract_normalised(
+                &view, bx as f64, by as f64, half, &mut b
+            ));
             let got = ncc(&a, &b);
             let want = direct_ncc(&imgf, ax, ay, bx, by, half as i64);
             assert!((got - want).abs() < 1e-12, "{got} vs {want}");
@@ -192,7 +213,10 @@ mod tests {
         let mut out = vec![0.0; 9];
         // (1.49, 0.5) → centre (1, 1): x rounds down, y rounds half up.
         assert!(extract_normalised(&view, 1.49, 0.5, 1, &mut out));
-        let raw: Vec<f64> = [0, 1, 2, 10, 11, 12, 20, 21, 22].iter().map(|&v| v as f64).collect();
+        let raw: Vec<f64> = [0, 1, 2, 10, 11, 12, 20, 21, 22]
+            .iter()
+            .map(|&v| v as f64)
+            .collect();
         let mean = raw.iter().sum::<f64>() / 9.0;
         let norm = raw.iter().map(|v| (v - mean).powi(2)).sum::<f64>().sqrt();
         for (o, r) in out.iter().zip(&raw) {
@@ -201,7 +225,13 @@ mod tests {
         // Far outside the frame: every pixel is the corner pixel → flat.
         assert!(!extract_normalised(&view, -1e300, 1e300, 1, &mut out));
         assert!(out.iter().all(|&v| v == 0.0));
-        assert!(!extract_normalised(&view, f64::NAN, f64::INFINITY, 1, &mut out));
+        assert!(!extract_normalised(
+            &view,
+            f64::NAN,
+            f64::INFINITY,
+            1,
+            &mut out
+        ));
         // Top-left corner clamps to row/col 0 replicate.
         assert!(extract_normalised(&view, 0.0, 0.0, 1, &mut out));
     }
@@ -216,15 +246,33 @@ mod tests {
         };
         let mut a = vec![0.0; 49];
         let mut b = vec![0.0; 49];
-        assert!(extract_normalised(&GreyView::U8(img.view()), 7.2, 11.8, 3, &mut a));
-        assert!(extract_normalised(&GreyView::U8(fortran.view()), 7.2, 11.8, 3, &mut b));
+        assert!(extract_normalised(
+            &GreyView::U8(img.view()),
+            7.2,
+            11.8,
+            3,
+            &mut a
+        ));
+        assert!(extract_normalised(
+            &GreyView::U8(fortran.view()),
+            7.2,
+            11.8,
+            3,
+            &mut b
+        ));
         assert_eq!(a, b);
         // A strided, reversed view: element (r, c) of the view is img[(2r, 19 − c)].
         let big = pseudo_image(60, 20, 5);
         let view = big.slice(numpy::ndarray::s![..;2, ..;-1]);
         let owned = view.to_owned();
         assert!(extract_normalised(&GreyView::U8(view), 4.0, 4.0, 3, &mut a));
-        assert!(extract_normalised(&GreyView::U8(owned.view()), 4.0, 4.0, 3, &mut b));
+        assert!(extract_normalised(
+            &GreyView::U8(owned.view()),
+            4.0,
+            4.0,
+            3,
+            &mut b
+        ));
         assert_eq!(a, b);
     }
 
@@ -232,12 +280,36 @@ mod tests {
     fn flat_and_bad_sizes() {
         let img = Array2::<u8>::from_elem((10, 10), 7);
         let mut out = vec![1.0; 25];
-        assert!(!extract_normalised(&GreyView::U8(img.view()), 5.0, 5.0, 2, &mut out));
+        assert!(!extract_normalised(
+            &GreyView::U8(img.view()),
+            5.0,
+            5.0,
+            2,
+            &mut out
+        ));
         assert!(out.iter().all(|&v| v == 0.0));
         let mut wrong = vec![1.0; 24];
-        assert!(!extract_normalised(&GreyView::U8(img.view()), 5.0, 5.0, 2, &mut wrong));
+        assert!(!extract_normalised(
+            &GreyView::U8(img.view()),
+            5.0,
+            5.0,
+            2,
+            &mut wrong
+        ));
         let empty = Array2::<u8>::zeros((0, 4));
-        assert!(!extract_normalised(&GreyView::U8(empty.view()), 0.0, 0.0, 2, &mut out));
-        assert!(!extract_normalised(&GreyView::U8(img.view()), 0.0, 0.0, usize::MAX, &mut out));
+        assert!(!extract_normalised(
+            &GreyView::U8(empty.view()),
+            0.0,
+            0.0,
+            2,
+            &mut out
+        ));
+        assert!(!extract_normalised(
+            &GreyView::U8(img.view()),
+            0.0,
+            0.0,
+            usize::MAX,
+            &mut out
+        ));
     }
 }

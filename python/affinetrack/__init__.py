@@ -11,8 +11,11 @@ from typing import Any
 
 __version__ = "0.1.0"
 
+# `frames` is both a submodule and its main function: bind the function eagerly so that a
+# later `import affinetrack.frames` (already in sys.modules) cannot shadow it.
+from affinetrack.frames import frames  # noqa: E402
+
 _LAZY = {
-    "frames": ("affinetrack.frames", "frames"),
     "detect_corners": ("affinetrack.harris", "detect_corners"),
     "Tracker": ("affinetrack.tracker", "Tracker"),
     "FrameResult": ("affinetrack.tracker", "FrameResult"),
@@ -24,7 +27,7 @@ _LAZY = {
     "DegenerateError": ("affinetrack.errors", "DegenerateError"),
 }
 
-__all__ = sorted(_LAZY) + ["__version__"]
+__all__ = sorted([*_LAZY, "frames"]) + ["__version__"]
 
 
 def __getattr__(name: str) -> Any:

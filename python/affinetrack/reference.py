@@ -332,7 +332,7 @@ class ReferenceCore:
         h_frame = None
         if self.mode == AFFINE:
             cand = [i for i in kalman_matched if self.tracks[i].s_known]
-            basis_set = sorted(cand, key=lambda i: (-self.tracks[i].seen, self.tracks[i].id))
+            basis_set = sorted(cand, key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
             basis_set = basis_set[: cfg["basis_corners"]]
             fit1 = self._fit(basis_set, match, z_all)
             fit2 = None
@@ -357,7 +357,10 @@ class ReferenceCore:
                     forced = self._force(fit2, match, z_all, dpatch, dvalid)
                     n_forced = len(forced)
 
-        # 6/10. update observed tracks
+        # 6/10. update observed tracks (a rejected track may still be forced elsewhere)
+        for i, j in rejected.items():
+            self.tracks[i].state = REJECTED
+            self.tracks[i].out = z_all[j].copy()
         for i, j in match.items():
             t = self.tracks[i]
             self._observe(t, z_all[j], dpatch[j], u)
@@ -366,9 +369,6 @@ class ReferenceCore:
             t = self.tracks[i]
             self._observe(t, z_all[j], dpatch[j], u)
             t.state = FORCED
-        for i, j in rejected.items():
-            self.tracks[i].state = REJECTED
-            self.tracks[i].out = z_all[j].copy()
         for t in self.tracks:
             if t.state in (PREDICTED, REJECTED):
                 t.missed += 1
@@ -512,6 +512,17 @@ class ReferenceCore:
             w[1::2, col] = t.hist[:, 1]
         try:
             fac = factorize(w, cfg["degenerate_ratio"])
+            # robust start: drop corners whose trajectory the rank-r model misses by more
+            # than max_affine_residual (RMS px), e.g. background corners in the fovea
+            fit = fac["motion"] @ fac["structure"].T + fac["centroid"][:, None]
+            resid = np.sqrt(np.mean((w - fit) ** 2, axis=0))
+            inl = [c for c in range(len(elig)) if resid[c] <= cfg["max_affine_residual"]]
+            if len(inl) < cfg["min_affine_corners"]:
+                return
+            if len(inl) < len(elig):
+                elig = [elig[c] for c in inl]
+                w = w[:, inl]
+                fac = factorize(w, cfg["degenerate_ratio"])
         except (ValueError, np.linalg.LinAlgError):
             return
         if fac["residual_rms"] > cfg["max_affine_residual"]:

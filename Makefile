@@ -1,0 +1,35 @@
+# affinetrack developer commands. `make help` lists them.
+PY ?= python3
+PYLIB := $(shell $(PY) -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')
+export LD_LIBRARY_PATH := $(PYLIB):$(LD_LIBRARY_PATH)
+
+.PHONY: help build-dev test test-rust test-python lint bench compare demo soak
+
+help: ## show this help
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
+
+build-dev: ## build the extension in place (release) for PYTHONPATH=python work
+	maturin develop --release --skip-install 2>/dev/null || maturin develop --release
+
+test: test-rust test-python ## the whole suite: cargo test, then pytest on the installed package
+
+test-rust: ## Rust unit and property tests
+	cargo test --release --lib --tests
+
+test-python: ## Python tests (needs `pip install '.[test]'` first)
+	$(PY) -m pytest -q tests
+
+lint: ## rustfmt, clippy, ruff
+	cargo fmt --check
+	cargo clippy --release --all-targets -- -D warnings
+	ruff check python tests benches
+	ruff format --check python tests benches
+
+bench: ## criterion benches of the core against the 25 Hz budget
+	cargo bench --bench core
+
+compare: ## affinetrack vs OpenCV KLT on the built-in scene and ../shared/data
+	$(PY) benches/compare.py
+
+demo: ## the built-in demo
+	affinetrack demo

@@ -1,0 +1,700 @@
+"""The ``affinetrack`` command line (also ``python -m affinetrack``).
+
+    affinetrack track SOURCE [--tracks tracks.csv] [--gaze gaze.csv] [--roi x0,y0,x1,y1]
+                     [--method affine|kalman] [--max-frames N] [--report report.png]
+                     [--overlay out.mp4] [--config key=value ...] [--quiet]
+    affinetrack demo [--out DIR] [--frames N] [--method affine|kalman|both] [--seed S]
+                     [--quiet]
+
+Exit codes: 0 done; 1 a frame could not be read or processed mid-run (everything before it
+is kept); 2 bad arguments, missing source, bad roi or config value, unwritable output;
+130 interrupted (Ctrl-C; everything finished so far is kept). Errors are one line on
+stderr, without a traceback. See docs/cli.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import importlib
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affinetrack.errors import AffineTrackError, ConfigError
+
+# The module, not the lazily exported function `affinetrack.frames` of the same name.
+frames_mod = importlib.import_module("affinetrack.frames")
+
+PROG = "affinetrack"
+BACKENDS = ("rust", "reference")
+EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
+
+
+class UsageError(Exception):
+    """A problem with the command line or its inputs: exit code 2, one-line message."""
+
+
+def _err(msg: str) -> None:
+    print(f"{PROG}: error: {' '.join(str(msg).split())}", file=sys.stderr)
+
+
+def _note(msg: str) -> None:
+    print(f"{PROG}: {msg}", file=sys.stderr)
+
+
+# ------------------------------------------------------------------------ argument parsing
+def parse_roi(text: str) -> tuple[float, float, float, float]:
+    """``"x0,y0,x1,y1"`` (px, x1/y1 exclusive) -> a 4-tuple; UsageError if malformed."""
+    parts = [p.strip() for p in str(text).replace(" ", ",").split(",") if p.strip()]
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
+        raise UsageError(f"bad --roi {text!r}: expected four numbers x0,y0,x1,y1 (px)")
+    x0, y0, x1, y1 = vals
+    if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
+        raise UsageError(f"bad --roi {text!r}: need 0 <= x0 < x1 and 0 <= y0 < y1")
+    return vals  # type: ignore[return-value]
+
+
+_BOOL_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False}
+
+
+def _parse_value(text: str) -> Any:
+    t = text.strip()
+    if t.lower() in _BOOL_WORDS:
+        return _BOOL_WORDS[t.lower()]
+    try:
+        return int(t)
+    except ValueError:
+        pass
+    try:
+        return float(t)
+    except ValueError:
+        pass
+    try:
+        return ast.literal_eval(t)
+    except (ValueError, SyntaxError):
+        return t
+
+
+def parse_config(items: Sequence[str] | None) -> dict[str, Any]:
+    """``["key=value", ...]`` -> {key: value}; values become int, float or bool when they
+    read as one. Keys may use '-' for '_'. UsageError if an item has no '='."""
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, sep, value = str(item).partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not key:
+            raise UsageError(f"bad --config {item!r}: expected key=value")
+        if key in ("method", "roi", "backend"):
+            raise UsageError(f"--config {key}=... is not allowed: use --{key}")
+        out[key] = _parse_value(value)
+    return out
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def _frames_arg(text: str) -> int:
+    v = _positive_int(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"the demo needs at least 2 frames, got {v}")
+    return v
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit code 2
+        self.print_usage(sys.stderr)
+        _err(message)
+        raise SystemExit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog=PROG,
+        description="Real-time object tracking with Kalman corner filters and affine "
+        "structure (Manku et al. 1997).",
+        epilog="See docs/cli.md for the file formats. Exit codes: 0 done, 1 stopped by a "
+        "bad frame, 2 bad arguments or inputs, 130 interrupted.",
+    )
+    from affinetrack import __version__
+
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    t = sub.add_parser(
+        "track",
+        help="track an object through a video, image folder/glob or camera",
+        description="Track the corners of an object through SOURCE and write one row per "
+        "corner per frame (--tracks) and one row per frame (--gaze). Rows are written as "
+        "each frame finishes: an interrupted run keeps every finished frame.",
+    )
+    t.add_argument(
+        "source",
+        metavar="SOURCE",
+        help="video file, folder of images, glob pattern (quote it), or camera index (0)",
+    )
+    t.add_argument(
+        "--tracks",
+        default="tracks.csv",
+        metavar="CSV",
+        help="per-corner output: frame,id,x,y,state (default: %(default)s)",
+    )
+    t.add_argument(
+        "--gaze",
+        default="gaze.csv",
+        metavar="CSV",
+        help="per-frame output: gaze, mode, counts, errors, basis h (default: %(default)s)",
+    )
+    t.add_argument(
+        "--roi",
+        metavar="x0,y0,x1,y1",
+        type=str,
+        default=None,
+        help="initial fovea in px (x1, y1 exclusive); default: the whole frame",
+    )
+    t.add_argument(
+        "--method",
+        choices=("affine", "kalman"),
+        default="affine",
+        help="affine: Kalman matching + affine structure (default); kalman: Kalman matching only",
+    )
+    t.add_argument(
+        "--max-frames", type=_positive_int, default=None, metavar="N", help="stop after N frames"
+    )
+    t.add_argument(
+        "--report",
+        metavar="PNG",
+        default=None,
+        help="also draw the run's figures (matches, gaze, errors, basis) to PNG",
+    )
+    t.add_argument(
+        "--overlay",
+        metavar="VIDEO",
+        default=None,
+        help="also write the frames with corners, fovea and gaze drawn on them "
+        "(.mp4/.avi video, or .png for a strip of 6 frames)",
+    )
+    t.add_argument(
+        "--config",
+        nargs="+",
+        action="extend",
+        metavar="KEY=VALUE",
+        default=[],
+        help="tracker parameters, e.g. max_corners=400 min_correlation=0.85 (see docs/cli.md)",
+    )
+    t.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="no progress bar and no summary (errors are still printed)",
+    )
+    t.add_argument("--backend", choices=BACKENDS, default="rust", help=argparse.SUPPRESS)
+    t.set_defaults(func=cmd_track)
+
+    d = sub.add_parser(
+        "demo",
+        help="run on the built-in synthetic scene and compare affine with Kalman-only",
+        description="Render the built-in synthetic scene (a textured box-on-box object, an "
+        "occluder, a textured background, an abrupt change of motion), track it with the "
+        "affine method and the Kalman-only method, print their speed and accuracy against "
+        "the exact truth side by side, and write tracks.csv, gaze.csv, report.png and an "
+        "overlay video into --out.",
+    )
+    d.add_argument(
+        "--out",
+        default="affinetrack-demo",
+        metavar="DIR",
+        help="output folder (default: ./%(default)s/)",
+    )
+    d.add_argument(
+        "--frames",
+        type=_frames_arg,
+        default=120,
+        metavar="N",
+        help="frames of the synthetic scene (default: %(default)s)",
+    )
+    d.add_argument(
+        "--method",
+        choices=("both", "affine", "kalman"),
+        default="both",
+        help="run both methods (default) or just one; the files are those of "
+        "the affine run when it is run",
+    )
+    d.add_argument("--seed", type=int, default=0, help="scene seed (default: %(default)s)")
+    d.add_argument("--quiet", "-q", action="store_true", help="no progress bars")
+    d.add_argument("--backend", choices=BACKENDS, default="rust", help=argparse.SUPPRESS)
+    d.set_defaults(func=cmd_demo)
+    return parser
+
+
+# ------------------------------------------------------------------------------ helpers
+def _make_tracker(method: str, roi: Any, backend: str, config: dict[str, Any]):
+    from affinetrack.tracker import Tracker
+
+    try:
+        return Tracker(method=method, roi=roi, backend=backend, **config)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    except ImportError as exc:
+        raise UsageError(
+            f"the Rust core (affinetrack._core) is not available ({exc}); rebuild the "
+            "package with maturin, or pass --backend reference (slow pure-NumPy backend)"
+        ) from None
+
+
+def _progress(total: int | None, quiet: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total,
+        disable=quiet,
+        file=sys.stderr,
+        unit="frame",
+        desc=desc,
+        dynamic_ncols=True,
+        leave=False,
+    )
+
+
+class _Interrupt:
+    """First Ctrl-C: finish the current frame, then stop (the flag is checked between
+    frames). A second Ctrl-C raises KeyboardInterrupt at once. Only in the main thread."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: Any = None
+        self._installed = False
+
+    def _handler(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            try:
+                self._old = signal.signal(signal.SIGINT, self._handler)
+                self._installed = True
+            except (ValueError, OSError):  # pragma: no cover
+                pass
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._installed:
+            signal.signal(
+                signal.SIGINT, self._old if self._old is not None else signal.default_int_handler
+            )
+            self._installed = False
+
+
+class _Stats:
+    """Running totals for the summary line."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.matched = self.forced = self.rejected = self.affine = 0
+        self.track_seconds = 0.0
+
+    def add(self, r: Any, seconds: float) -> None:
+        self.frames += 1
+        self.matched += int(r.n_matched)
+        self.forced += int(r.n_forced)
+        self.rejected += int(r.n_rejected)
+        self.affine += r.mode == "affine"
+        self.track_seconds += seconds
+
+    def summary(self, wall: float) -> str:
+        n = self.frames
+        if n == 0:
+            return "0 frames"
+        fps = n / wall if wall > 0 else math.nan
+        tfps = n / self.track_seconds if self.track_seconds > 0 else math.nan
+        return (
+            f"{n} frames in {wall:.1f} s ({fps:.1f} fps; tracker alone {tfps:.1f} fps); "
+            f"{(self.matched + self.forced) / n:.1f} matches/frame "
+            f"({self.matched / n:.1f} Kalman-matched + {self.forced / n:.1f} forced), "
+            f"{self.rejected / n:.1f} rejected/frame; "
+            f"AFFINE mode in {100.0 * self.affine / n:.0f}% of frames"
+        )
+
+
+def _source_fps(source: str) -> float:
+    """The frame rate of a video file (for the overlay video); 25 if unknown."""
+    p = Path(source)
+    if p.is_file() and p.suffix.lower() not in frames_mod.IMAGE_EXTENSIONS:
+        import cv2
+
+        cap = cv2.VideoCapture(str(p))
+        try:
+            fps = float(cap.get(cv2.CAP_PROP_FPS))
+        finally:
+            cap.release()
+        if math.isfinite(fps) and 1.0 <= fps <= 1000.0:
+            return fps
+    return 25.0
+
+
+def _check_outputs(paths: dict[str, str | None]) -> None:
+    seen: dict[str, str] = {}
+    for opt, p in paths.items():
+        if p is None:
+            continue
+        key = os.path.abspath(p)
+        if key in seen:
+            raise UsageError(f"--{seen[key]} and --{opt} name the same file {p!r}")
+        seen[key] = opt
+        if Path(p).is_dir():
+            raise UsageError(f"--{opt} {p!r} is a folder; give a file name")
+
+
+# ------------------------------------------------------------------------------ track
+def cmd_track(args: argparse.Namespace) -> int:
+    import cv2
+
+    from affinetrack.io_csv import GazeWriter, TracksWriter
+
+    roi = parse_roi(args.roi) if args.roi is not None else None
+    config = parse_config(args.config)
+    _check_outputs(
+        {"tracks": args.tracks, "gaze": args.gaze, "report": args.report, "overlay": args.overlay}
+    )
+    tracker = _make_tracker(args.method, roi, args.backend, config)
+
+    source = args.source
+    try:
+        stream = frames_mod.frames(source, max_frames=args.max_frames)
+    except (OSError, ValueError, TypeError) as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        total = frames_mod.frame_count(source)
+    except (OSError, ValueError, TypeError):
+        total = None
+    if total is not None and args.max_frames is not None:
+        total = min(total, args.max_frames)
+
+    stats = _Stats()
+    stopped: tuple[int, str] | None = None
+    bar = _progress(total, args.quiet, "tracking")
+    t_start = time.perf_counter()
+    it: Iterator[np.ndarray] = iter(stream)
+
+    def close_stream() -> None:
+        bar.close()
+        close_fn = getattr(it, "close", None)
+        if callable(close_fn):
+            try:
+                close_fn()
+            except Exception:
+                pass
+
+    # Frame 0 is processed before any output file is opened: a source whose first frame
+    # cannot be used, or a roi outside the frame, is a usage error and leaves no files.
+    try:
+        try:
+            frame = next(it)
+        except StopIteration:
+            raise UsageError(f"{source!r} yields no frames") from None
+        except (AffineTrackError, ValueError, OSError, cv2.error) as exc:
+            raise UsageError(str(exc)) from None
+        t0 = time.perf_counter()
+        try:
+            result = tracker.step(frame)
+        except (AffineTrackError, ValueError, TypeError) as exc:
+            raise UsageError(f"frame 0: {exc}") from None
+        pending: tuple[np.ndarray, Any, float] | None = (
+            frame,
+            result,
+            time.perf_counter() - t0,
+        )
+        tracks_w = gaze_w = None
+        try:
+            tracks_w = TracksWriter(args.tracks)
+            gaze_w = GazeWriter(args.gaze)
+        except OSError as exc:
+            if tracks_w is not None:  # leave no half set of files behind
+                tracks_w.close()
+                Path(args.tracks).unlink(missing_ok=True)
+            raise UsageError(f"cannot write output: {exc}") from None
+        overlay_w = None
+        if args.overlay is not None:
+            from affinetrack.report import OverlayWriter
+
+            try:
+                overlay_w = OverlayWriter(args.overlay, fps=_source_fps(source))
+            except OSError as exc:
+                for w, p in ((tracks_w, args.tracks), (gaze_w, args.gaze)):
+                    w.close()
+                    Path(p).unlink(missing_ok=True)
+                raise UsageError(f"cannot write --overlay: {exc}") from None
+    except BaseException:
+        close_stream()
+        raise
+
+    try:
+        with tracks_w, gaze_w, _Interrupt() as intr:
+            while True:
+                if pending is not None:
+                    frame, result, dt = pending
+                    pending = None
+                else:
+                    if intr.requested:
+                        raise KeyboardInterrupt
+                    try:
+                        frame = next(it)
+                    except StopIteration:
+                        break
+                    t0 = time.perf_counter()
+                    result = tracker.step(frame)
+                    dt = time.perf_counter() - t0
+                tracks_w.write(result)
+                gaze_w.write(result)
+                if overlay_w is not None:
+                    overlay_w.write(frame, result)
+                stats.add(result, dt)
+                bar.set_postfix_str(
+                    f"{result.mode} {result.n_matched + result.n_forced} matches", refresh=False
+                )
+                bar.update(1)
+    except KeyboardInterrupt:
+        stopped = (EXIT_INTERRUPT, "interrupted")
+    except (AffineTrackError, ValueError, TypeError, OSError, cv2.error) as exc:
+        stopped = (EXIT_RUNTIME, str(exc) or type(exc).__name__)
+    finally:
+        close_stream()
+    wall = time.perf_counter() - t_start
+
+    code = EXIT_OK
+    if stopped is not None:
+        code = stopped[0]
+        print(
+            f"{PROG}: stopped at frame {stats.frames}: {' '.join(stopped[1].split())}",
+            file=sys.stderr,
+        )
+    written = [args.tracks, args.gaze]
+    try:
+        if overlay_w is not None:
+            out = overlay_w.close()
+            if out is not None:
+                written.append(str(out))
+                if overlay_w.fallback_reason:
+                    _note(f"overlay: {overlay_w.fallback_reason}; wrote a strip {out} instead")
+        if args.report is not None and stats.frames > 0:
+            from affinetrack.report import plot_report
+
+            plot_report(args.gaze, args.report)
+            written.append(args.report)
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPT
+    except (OSError, ValueError) as exc:
+        _err(f"cannot write the report/overlay: {exc}")
+        code = code or EXIT_RUNTIME
+    if not args.quiet:
+        print(f"{PROG}: {stats.summary(wall)}")
+        print(f"{PROG}: wrote {', '.join(written)}")
+    return code
+
+
+# ------------------------------------------------------------------------------ demo
+_DEMO_ROWS = (
+    # (label, key, format, unit)
+    ("tracker speed", "fps", "{:.1f}", "fps"),
+    ("matches per frame", "matches", "{:.1f}", ""),
+    ("  of which forced", "forced", "{:.1f}", ""),
+    ("rejected per frame", "rejected", "{:.1f}", ""),
+    ("AFFINE mode", "affine_pct", "{:.0f}", "% of frames"),
+    ("correct matches per frame", "correct_per_frame", "{:.1f}", ""),
+    ("false-match rate", "false_rate_pct", "{:.1f}", "%"),
+    ("median error", "median_error", "{:.2f}", "px"),
+    ("gaze fixity (RMS)", "gaze_fixity", "{:.2f}", "px"),
+    ("centre-of-mass fixity (RMS)", "com_fixity", "{:.2f}", "px"),
+    ("gaze jitter (RMS)", "gaze_jitter", "{:.2f}", "px/frame^2"),
+    ("centre-of-mass jitter (RMS)", "com_jitter", "{:.2f}", "px/frame^2"),
+    ("track survival", "survival", "{:.1f}", "frames"),
+)
+
+
+def _run_demo_method(scene, frames, method, backend, quiet) -> tuple[list[Any], float]:
+    tracker = _make_tracker(method, scene.object_roi(0), backend, {})
+    results = []
+    seconds = 0.0
+    bar = _progress(len(frames), quiet, f"tracking ({method})")
+    try:
+        for frame in frames:
+            t0 = time.perf_counter()
+            results.append(tracker.step(frame))
+            seconds += time.perf_counter() - t0
+            bar.update(1)
+    finally:
+        bar.close()
+    return results, seconds
+
+
+def _demo_metrics(results, seconds, scene) -> dict[str, Any]:
+    n = len(results)
+    m: dict[str, Any] = {
+        "fps": n / seconds if seconds > 0 else math.nan,
+        "matches": float(np.mean([r.n_matched + r.n_forced for r in results])),
+        "forced": float(np.mean([r.n_forced for r in results])),
+        "rejected": float(np.mean([r.n_rejected for r in results])),
+        "affine_pct": 100.0 * sum(r.mode == "affine" for r in results) / n,
+    }
+    try:
+        from affinetrack.evaluate import RunRecord, SceneTruth, score
+    except ImportError as exc:
+        m["_note"] = f"accuracy not available ({exc})"
+        return m
+    name = str(results[0].mode) if results else "run"
+    sc = score(RunRecord.from_results(name, results, seconds), SceneTruth(scene))
+    for key in (
+        "correct_per_frame",
+        "median_error",
+        "gaze_fixity",
+        "com_fixity",
+        "gaze_jitter",
+        "com_jitter",
+        "survival",
+    ):
+        m[key] = sc.get(key, math.nan)
+    fr = sc.get("false_rate", math.nan)
+    m["false_rate_pct"] = 100.0 * fr if fr is not None else math.nan
+    return m
+
+
+def _demo_table(metrics: dict[str, dict[str, Any]]) -> str:
+    names = list(metrics)
+    width = max(len(r[0]) for r in _DEMO_ROWS) + 2
+    head = " " * width + "".join(f"{n:>10}" for n in names) + "   unit"
+    lines = [head]
+    for label, key, fmt, unit in _DEMO_ROWS:
+        cells = []
+        for n in names:
+            v = metrics[n].get(key, math.nan)
+            if v is None or (isinstance(v, float) and not math.isfinite(v)):
+                cells.append(f"{'-':>10}")
+            else:
+                cells.append(f"{fmt.format(v):>10}")
+        lines.append(f"{label:<{width}}" + "".join(cells) + f"   {unit}".rstrip())
+    return "\n".join(lines)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from affinetrack.io_csv import GazeWriter, TracksWriter
+    from affinetrack.report import OverlayWriter, plot_report
+    from affinetrack.synthetic import Scene
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {str(out)!r} exists and is not a folder")
+    methods = ("affine", "kalman") if args.method == "both" else (args.method,)
+    # Fail early (before rendering) if the backend is missing.
+    _make_tracker(methods[0], None, args.backend, {})
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"cannot create --out folder: {exc}") from None
+
+    t_all = time.perf_counter()
+    scene = Scene(n_frames=args.frames, seed=args.seed)
+    bar = _progress(scene.n_frames, args.quiet, "rendering")
+    frames = []
+    for k in range(scene.n_frames):
+        frames.append(scene.frame(k))
+        bar.update(1)
+    bar.close()
+
+    runs: dict[str, tuple[list[Any], float]] = {}
+    for method in methods:
+        runs[method] = _run_demo_method(scene, frames, method, args.backend, args.quiet)
+    metrics = {m: _demo_metrics(res, sec, scene) for m, (res, sec) in runs.items()}
+
+    primary = methods[0]
+    written = []
+    for method, (results, _sec) in runs.items():
+        suffix = "" if method == primary else f"_{method}"
+        tpath, gpath = out / f"tracks{suffix}.csv", out / f"gaze{suffix}.csv"
+        with TracksWriter(tpath) as tw, GazeWriter(gpath) as gw:
+            for r in results:
+                tw.write(r)
+                gw.write(r)
+        written += [str(tpath), str(gpath)]
+    res_p = runs[primary][0]
+    kal = runs["kalman"][0] if primary == "affine" and "kalman" in runs else None
+    report = plot_report(
+        res_p,
+        out / "report.png",
+        kalman=kal,
+        title=f"affinetrack demo: synthetic scene, {scene.n_frames} frames, "
+        f"{scene.width}x{scene.height}, method {primary}"
+        + (" (dashed: Kalman-only run)" if kal is not None else ""),
+    )
+    written.append(str(report))
+    ow = OverlayWriter(out / "overlay.mp4", fps=25.0)
+    with ow:
+        for frame, r in zip(frames, res_p):
+            ow.write(frame, r)
+    if ow.path.exists():
+        written.append(str(ow.path))
+    if ow.fallback_reason:
+        _note(f"overlay: {ow.fallback_reason}; wrote {ow.path} instead")
+
+    wall = time.perf_counter() - t_all
+    change = f", abrupt change at frame {scene.change_frames[0]}" if scene.change_frames else ""
+    occl = (
+        f", occluder over frames {scene.occluder_frames.start}-{scene.occluder_frames.stop - 1}"
+        if len(scene.occluder_frames)
+        else ""
+    )
+    print(
+        f"{PROG} demo: synthetic scene, {scene.n_frames} frames {scene.width}x{scene.height}"
+        f"{occl}{change}; backend {args.backend}"
+    )
+    print(_demo_table(metrics))
+    for m, vals in metrics.items():
+        if "_note" in vals:
+            print(f"{m}: {vals['_note']}")
+    print(
+        "correct: within 2 px of the true point; false: over 5 px off or not visible; "
+        "fixity: RMS distance from the best fixed object point (lower is steadier)"
+    )
+    print(f"{PROG} demo: done in {wall:.1f} s; wrote {', '.join(written)}")
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------------------ main
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0, 1, 2 or 130)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(None if argv is None else list(argv))
+    except SystemExit as exc:  # --help, --version, or a usage error
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    if getattr(args, "func", None) is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(args.func(args))
+    except UsageError as exc:
+        _err(str(exc))
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPT

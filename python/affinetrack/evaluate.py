@@ -1,0 +1,595 @@
+"""Accuracy of a tracker run against ground truth.
+
+A `RunRecord` is one run of any tracker (affinetrack, the KLT baseline, ...): per frame the
+track ids, positions and which rows claim the corner was seen there, plus the gaze and the
+centre of mass. A truth object says where a tracked point really is in every frame:
+
+- `SceneTruth`: exact truth from `affinetrack.synthetic.Scene` (surface points, visibility);
+- `ReferenceTracks`: a ``frame,point_id,x,y`` CSV (cmu_hotel reference tracks, oxford
+  ``gt_tracks.csv``; points may be absent from some frames);
+- `FlowTruth`: a dense ground-truth flow between two frames (Middlebury pairs).
+
+`score(record, truth)` returns a dict of metrics. The rules (also in docs/compare.md):
+
+Binding. Each track id is bound to a truth point at its first observed row (its birth):
+SceneTruth back-projects the birth position onto the object surface (a track born on the
+background, the occluder or off the image is *unbound*, "off-object"); ReferenceTracks takes
+the nearest reference point within ``bind_px`` = 1.5 px in that frame (none: unbound; the
+nearest is an ignored id: unbound too); FlowTruth binds every track born in the first frame
+where the flow is known. Unbound tracks are excluded from the accuracy counts but counted
+(``n_unbound``, ``unbound_rows``).
+
+Rows. Every later observed row of a bound track is *correct* if the truth point is visible
+(present) in that frame and the row is at most ``correct_px`` from its true position;
+*false* if the error exceeds ``false_px`` or the point is not visible / absent; otherwise
+*inaccurate* (neither). The birth row itself is not scored.
+
+Metrics (NaN with a reason in ``reasons`` when they cannot be computed):
+
+- ``correct_per_frame``: mean number of correct rows per frame over frames 1..F-1 (frame 0
+  cannot hold a match).
+- ``false_rate``: false rows / scored rows (all later observed rows of bound tracks).
+- ``median_error``: median px error over scored rows whose truth point is visible/present.
+- ``survival``: mean over bound tracks observed at least once after birth of the number of
+  frames from birth to the last correct row of the initial run of correct rows (the run
+  ends at the first scored row that is not correct; frames in which the track is not
+  observed do not end it, so a corner recovered after an occlusion keeps surviving).
+  A track that was never observed after its birth is a detection, not a track, and is not
+  counted (``n_single``).
+- ``survival_end``: of the tracks bound in the first frame, the fraction whose row in the
+  last frame is correct and still in its initial correct run.
+- ``gaze_fixity`` / ``com_fixity``: RMS px distance of the gaze (centre of mass) from the
+  best fixed object point. SceneTruth: the 3-D object point X minimising
+  sum_k |g_k - project_k(X)|^2 (linear start, then Gauss-Newton). ReferenceTracks: the
+  affine motion of the reference points present in every frame by Tomasi-Kanade (rank 3),
+  then the fixed affine point by least squares. FlowTruth: NaN (two frames).
+- ``gaze_jitter`` / ``com_jitter``: RMS of the second difference g_{k+1} - 2 g_k + g_{k-1}
+  (px/frame^2), no truth needed.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "FlowTruth",
+    "ReferenceTracks",
+    "RunRecord",
+    "SceneTruth",
+    "fixity_affine",
+    "jitter",
+    "load_suspect_ids",
+    "score",
+]
+
+
+# --------------------------------------------------------------------------- the run record
+@dataclass
+class RunRecord:
+    """One tracker run, tracker-agnostic.
+
+    name: label of the run. Per frame k (lists of length F):
+        frame_ids[k] (n_k,) int64 track ids, unique within the frame;
+        frame_xy[k] (n_k, 2) float64 positions (x, y) px;
+        frame_observed[k] (n_k,) bool, rows that claim the corner was seen at xy.
+    gaze (F, 2), com (F, 2) float64 px (NaN where undefined); seconds: tracking-loop time
+    (detection included, decoding excluded). modes: optional per-frame mode names;
+    timing: optional split of `seconds` by stage (name -> seconds).
+    Raises ValueError on inconsistent lengths, shapes or repeated ids within a frame.
+    """
+
+    name: str
+    frame_ids: list[np.ndarray]
+    frame_xy: list[np.ndarray]
+    frame_observed: list[np.ndarray]
+    gaze: np.ndarray
+    com: np.ndarray
+    seconds: float
+    modes: list[str] = field(default_factory=list)
+    timing: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.frame_ids)
+        if len(self.frame_xy) != n or len(self.frame_observed) != n:
+            raise ValueError(
+                f"{self.name}: frame_ids, frame_xy, frame_observed have lengths "
+                f"{n}, {len(self.frame_xy)}, {len(self.frame_observed)}"
+            )
+        ids_l, xy_l, obs_l = [], [], []
+        for k in range(n):
+            ids = np.asarray(self.frame_ids[k], dtype=np.int64).reshape(-1)
+            xy = np.asarray(self.frame_xy[k], dtype=np.float64)
+            if xy.size == 0:
+                xy = xy.reshape(0, 2)
+            obs = np.asarray(self.frame_observed[k], dtype=bool).reshape(-1)
+            if xy.ndim != 2 or xy.shape[1] != 2:
+                raise ValueError(f"{self.name}, frame {k}: xy must be (n, 2); got {xy.shape}")
+            if xy.shape[0] != ids.size or obs.size != ids.size:
+                raise ValueError(
+                    f"{self.name}, frame {k}: {ids.size} ids, {xy.shape[0]} positions, "
+                    f"{obs.size} observed flags"
+                )
+            if np.unique(ids).size != ids.size:
+                raise ValueError(f"{self.name}, frame {k}: track ids repeat within the frame")
+            ids_l.append(ids)
+            xy_l.append(xy)
+            obs_l.append(obs)
+        self.frame_ids, self.frame_xy, self.frame_observed = ids_l, xy_l, obs_l
+        self.gaze = np.asarray(self.gaze, dtype=np.float64).reshape(-1, 2)
+        self.com = np.asarray(self.com, dtype=np.float64).reshape(-1, 2)
+        if self.gaze.shape[0] != n or self.com.shape[0] != n:
+            raise ValueError(
+                f"{self.name}: gaze has {self.gaze.shape[0]} rows and com "
+                f"{self.com.shape[0]}; expected one per frame ({n})"
+            )
+        self.seconds = float(self.seconds)
+        self.modes = list(self.modes)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_ids)
+
+    @property
+    def fps(self) -> float:
+        """Frames per second of the tracking loop (NaN when no time was measured)."""
+        return self.n_frames / self.seconds if self.seconds > 0 else math.nan
+
+    @classmethod
+    def from_results(cls, name: str, results: Sequence[Any], seconds: float) -> RunRecord:
+        """Build from a list of `affinetrack.tracker.FrameResult` (one per frame)."""
+        return cls(
+            name=name,
+            frame_ids=[np.asarray(r.ids) for r in results],
+            frame_xy=[np.asarray(r.xy) for r in results],
+            frame_observed=[np.asarray(r.observed) for r in results],
+            gaze=np.array([r.gaze for r in results], dtype=np.float64).reshape(-1, 2),
+            com=np.array([r.com for r in results], dtype=np.float64).reshape(-1, 2),
+            seconds=seconds,
+            modes=[str(r.mode) for r in results],
+        )
+
+
+# --------------------------------------------------------------------------- truths
+def _frame_map(frames: Iterable[int] | None, n_truth: int) -> np.ndarray:
+    """Record frame j -> truth frame; identity by default. Raises ValueError if out of range."""
+    if frames is None:
+        return np.arange(n_truth)
+    fmap = np.asarray(list(frames), dtype=np.int64).reshape(-1)
+    if fmap.size and (fmap.min() < 0 or fmap.max() >= n_truth):
+        raise ValueError(f"frames must lie in [0, {n_truth - 1}]; got {fmap.min()}..{fmap.max()}")
+    return fmap
+
+
+class SceneTruth:
+    """Exact truth from an `affinetrack.synthetic.Scene`.
+
+    frames: the scene frame shown at each record frame (default 0, 1, 2, ...; pass e.g.
+    ``range(0, n, 2)`` for a run on every second frame). A track handle is the object
+    surface point (x, y, z) under the track's birth position.
+    """
+
+    kind = "exact (synthetic)"
+    unbound_word = "off-object"
+
+    def __init__(self, scene: Any, frames: Iterable[int] | None = None):
+        self.scene = scene
+        self.frames = _frame_map(frames, scene.n_frames)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frames.size)
+
+    def bind(self, k: int, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(handles (n, 3) surface points, bound (n,)) for tracks born at xy in frame k."""
+        surf, on = self.scene.backproject(int(self.frames[k]), xy)
+        return surf, np.asarray(on, dtype=bool)
+
+    def locate(self, k: int, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(true xy (n, 2), visible (n,)) of bound points in frame k."""
+        xy, vis = self.scene.project(int(self.frames[k]), handles)
+        return xy, np.asarray(vis, dtype=bool)
+
+    def fixity(self, traj: np.ndarray) -> tuple[float, str, np.ndarray | None]:
+        """RMS px distance of `traj` (F, 2) from the projections of the best fixed 3-D
+        object point; returns (rms, reason if NaN, the point (3,) or None)."""
+        ok = np.isfinite(traj).all(axis=1)
+        if ok.sum() < 2:
+            return math.nan, "fewer than 2 frames with a defined point", None
+        ks = self.frames[: traj.shape[0]][ok]
+        g = traj[ok]
+        poses = [self.scene.pose(int(k)) for k in ks]
+        rot = np.array([p[0] for p in poses])  # (m, 3, 3)
+        t = np.array([p[1] for p in poses])  # (m, 3)
+        f, cx, cy = float(self.scene.focal), float(self.scene.cx), float(self.scene.cy)
+        # Linear start: a (R2 X + t2) = R0 X + t0 with a = (u - cx) / f, same for v.
+        a = (g[:, 0] - cx) / f
+        b = (g[:, 1] - cy) / f
+        rows = np.concatenate(
+            (a[:, None] * rot[:, 2] - rot[:, 0], b[:, None] * rot[:, 2] - rot[:, 1])
+        )
+        rhs = np.concatenate((t[:, 0] - a * t[:, 2], t[:, 1] - b * t[:, 2]))
+        x = np.linalg.lstsq(rows, rhs, rcond=None)[0]
+
+        def residual(xp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            p = rot @ xp + t  # (m, 3) camera coordinates
+            z = p[:, 2:3]
+            proj = f * p[:, :2] / z + np.array([cx, cy])
+            r = (g - proj).reshape(-1)
+            # d proj / dX = f (R_{0,1} / z - p_{0,1} R_2 / z^2)
+            jac = f * (
+                rot[:, :2, :] / z[:, :, None] - p[:, :2, None] * rot[:, 2:3, :] / z[:, :, None] ** 2
+            )
+            return r, jac.reshape(-1, 3)
+
+        r, jac = residual(x)
+        cost = float(r @ r)
+        for _ in range(50):  # Gauss-Newton with step halving
+            step = np.linalg.lstsq(jac, r, rcond=None)[0]
+            for _half in range(20):
+                cand = x + step
+                r_c, jac_c = residual(cand)
+                c_c = float(r_c @ r_c)
+                if np.isfinite(c_c) and c_c <= cost:
+                    break
+                step = 0.5 * step
+            else:
+                break
+            done = cost - c_c <= 1e-12 * max(cost, 1e-300)
+            x, r, jac, cost = cand, r_c, jac_c, c_c
+            if done:
+                break
+        return math.sqrt(cost / g.shape[0]), "", x
+
+
+def load_suspect_ids(path: str | os.PathLike[str]) -> set[int]:
+    """Point ids flagged ``suspect=1`` in a ``point_id,...,suspect`` CSV (cmu_hotel quality)."""
+    out: set[int] = set()
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            if int(row["suspect"]):
+                out.add(int(row["point_id"]))
+    return out
+
+
+class ReferenceTracks:
+    """Truth from a ``frame,point_id,x,y`` CSV (0-based pixel-centre coordinates).
+
+    path: the CSV (cmu_hotel ``reference_tracks.csv``, oxford ``gt_tracks.csv``). ignore:
+    point ids to leave out (e.g. `load_suspect_ids` of ``reference_tracks_quality.csv``): a
+    track whose nearest reference point is ignored is unbound. frames: the CSV frame shown
+    at each record frame (default 0, 1, 2, ...). bind_px: binding radius (px). Points may be
+    absent from some frames (they are then "not visible" there). A handle is the point's
+    column in `table`.
+    """
+
+    kind = "reference tracks"
+    unbound_word = "unbound"
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        ignore: Iterable[int] = (),
+        frames: Iterable[int] | None = None,
+        bind_px: float = 1.5,
+    ):
+        data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        if data.shape[1] != 4:
+            raise ValueError(f"{path}: expected columns frame,point_id,x,y")
+        fr = data[:, 0].astype(np.int64)
+        pid = data[:, 1].astype(np.int64)
+        if fr.min() < 0:
+            raise ValueError(f"{path}: negative frame index")
+        self.point_ids = np.unique(pid)
+        col = np.searchsorted(self.point_ids, pid)
+        n_csv = int(fr.max()) + 1
+        #: (frames in the CSV, points, 2) positions, NaN where a point is absent.
+        self.table = np.full((n_csv, self.point_ids.size, 2), np.nan)
+        self.table[fr, col] = data[:, 2:4]
+        ign = set(int(i) for i in ignore)
+        self.ignored = np.isin(self.point_ids, sorted(ign))
+        self.frames = _frame_map(frames, n_csv)
+        self.bind_px = float(bind_px)
+        self.path = os.fspath(path)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frames.size)
+
+    def bind(self, k: int, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(handles (n, 1) point columns, bound (n,)): nearest reference point of frame k
+        within bind_px that is not ignored."""
+        ref = self.table[self.frames[k]]
+        present = np.flatnonzero(np.isfinite(ref).all(axis=1))
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        handles = np.full((xy.shape[0], 1), -1.0)
+        bound = np.zeros(xy.shape[0], dtype=bool)
+        if present.size == 0 or xy.shape[0] == 0:
+            return handles, bound
+        d2 = ((xy[:, None, :] - ref[present][None, :, :]) ** 2).sum(axis=2)
+        near = np.argmin(d2, axis=1)
+        col = present[near]
+        within = d2[np.arange(xy.shape[0]), near] <= self.bind_px**2
+        bound = within & ~self.ignored[col]
+        handles[bound, 0] = col[bound]
+        return handles, bound
+
+    def locate(self, k: int, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        col = np.asarray(handles, dtype=np.float64).reshape(-1).astype(np.int64)
+        xy = self.table[self.frames[k]][col]
+        return xy, np.isfinite(xy).all(axis=1)
+
+    def fixity(self, traj: np.ndarray) -> tuple[float, str, np.ndarray | None]:
+        """RMS px distance of `traj` (F, 2) from the best fixed affine point of the reference
+        points' Tomasi-Kanade motion; returns (rms, reason if NaN, the affine point or None)."""
+        fr = self.frames[: traj.shape[0]]
+        ok = np.isfinite(traj).all(axis=1)
+        pts = self.table[fr]  # (F, P, 2)
+        full = np.isfinite(pts).all(axis=(0, 2)) & ~self.ignored
+        if full.sum() < 4:
+            return math.nan, "fewer than 4 reference points present in every frame", None
+        return fixity_affine(traj, pts[:, full, :], ok)
+
+
+def fixity_affine(
+    traj: np.ndarray, points: np.ndarray, ok: np.ndarray | None = None
+) -> tuple[float, str, np.ndarray | None]:
+    """RMS distance of traj (F, 2) from the best fixed point of the affine motion of
+    points (F, P, 2) (complete tracks). Tomasi-Kanade: W (2F x P) centred per frame, rank-3
+    SVD W ~ M S; the fixed point X (3,) minimises sum_k |g_k - c_k - M_k X|^2 over the frames
+    in `ok`. Returns (rms, reason if NaN, X or None)."""
+    n_f = points.shape[0]
+    if ok is None:
+        ok = np.isfinite(traj).all(axis=1)
+    if ok.sum() < 3:
+        return math.nan, "fewer than 3 frames: a fixed affine point fits any path", None
+    cen = points.mean(axis=1)  # (F, 2)
+    w = (points - cen[:, None, :]).transpose(0, 2, 1).reshape(2 * n_f, -1)
+    u, s, _ = np.linalg.svd(w, full_matrices=False)
+    r = min(3, s.size)
+    m = (u[:, :r] * s[:r]).reshape(n_f, 2, r)
+    a = m[ok].reshape(-1, r)
+    b = (traj[ok] - cen[ok]).reshape(-1)
+    x = np.linalg.lstsq(a, b, rcond=None)[0]
+    res = b - a @ x
+    return math.sqrt(float(res @ res) / ok.sum()), "", x
+
+
+class FlowTruth:
+    """Dense ground-truth flow from frame 0 to frame 1 (Middlebury pairs).
+
+    u, v (H, W): the pixel centred at integer (x, y) of frame 0 moves to
+    (x + u[y, x], y + v[y, x]) in frame 1; NaN = unknown. Tracks born in frame 0 where the
+    (bilinear) flow is known are bound; the handle is the birth position.
+    """
+
+    kind = "dense flow (2 frames)"
+    unbound_word = "unbound"
+    n_frames = 2
+
+    def __init__(self, u: np.ndarray, v: np.ndarray):
+        self.u = np.asarray(u, dtype=np.float64)
+        self.v = np.asarray(v, dtype=np.float64)
+        if self.u.shape != self.v.shape or self.u.ndim != 2:
+            raise ValueError("u and v must be 2-D arrays of the same shape")
+
+    @classmethod
+    def from_npz(cls, path: str | os.PathLike[str]) -> FlowTruth:
+        with np.load(path) as z:
+            return cls(z["u"], z["v"])
+
+    def _flow(self, xy: np.ndarray) -> np.ndarray:
+        h, w = self.u.shape
+        x, y = xy[:, 0], xy[:, 1]
+        out = np.full(xy.shape, np.nan)
+        ok = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+        if not ok.any():
+            return out
+        x0 = np.minimum(np.floor(x[ok]).astype(np.int64), w - 2)
+        y0 = np.minimum(np.floor(y[ok]).astype(np.int64), h - 2)
+        fx, fy = x[ok] - x0, y[ok] - y0
+        for c, img in enumerate((self.u, self.v)):
+            out[ok, c] = (
+                img[y0, x0] * (1 - fx) * (1 - fy)
+                + img[y0, x0 + 1] * fx * (1 - fy)
+                + img[y0 + 1, x0] * (1 - fx) * fy
+                + img[y0 + 1, x0 + 1] * fx * fy
+            )
+        return out
+
+    def bind(self, k: int, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if k != 0:
+            return np.full(xy.shape, np.nan), np.zeros(xy.shape[0], dtype=bool)
+        return xy.copy(), np.isfinite(self._flow(xy)).all(axis=1)
+
+    def locate(self, k: int, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        handles = np.asarray(handles, dtype=np.float64).reshape(-1, 2)
+        xy = handles + self._flow(handles) if k == 1 else handles.copy()
+        return xy, np.isfinite(xy).all(axis=1)
+
+    def fixity(self, traj: np.ndarray) -> tuple[float, str, np.ndarray | None]:
+        return math.nan, "two frames only: any path has a fixed point", None
+
+
+# --------------------------------------------------------------------------- metrics
+def jitter(traj: np.ndarray) -> float:
+    """RMS px/frame^2 of the second difference of traj (F, 2), over frames where three
+    consecutive points are defined; NaN if there are none."""
+    traj = np.asarray(traj, dtype=np.float64).reshape(-1, 2)
+    if traj.shape[0] < 3:
+        return math.nan
+    d2 = traj[2:] - 2.0 * traj[1:-1] + traj[:-2]
+    ok = np.isfinite(d2).all(axis=1)
+    if not ok.any():
+        return math.nan
+    return math.sqrt(float((d2[ok] ** 2).sum(axis=1).mean()))
+
+
+_ACCURACY_KEYS = (
+    "correct_per_frame",
+    "false_rate",
+    "median_error",
+    "survival",
+    "survival_end",
+)
+
+
+def score(
+    record: RunRecord, truth: Any = None, *, correct_px: float = 2.0, false_px: float = 5.0
+) -> dict[str, Any]:
+    """Score `record` against `truth` (SceneTruth, ReferenceTracks, FlowTruth or None).
+
+    Returns a dict: the metrics of the module docstring (``correct_per_frame``,
+    ``false_rate``, ``median_error``, ``survival``, ``survival_end``, ``gaze_fixity``,
+    ``com_fixity``, ``gaze_jitter``, ``com_jitter``), ``fps``, counts (``n_tracks``,
+    ``n_bound``, ``n_unbound``, ``unbound_rows``, ``n_single``, ``scored``, ``correct``,
+    ``false``, ``false_absent`` (false because not visible/absent), ``inaccurate``),
+    ``per_frame_correct`` / ``per_frame_false`` (F,) arrays, ``truth`` (its kind), the fixed
+    points found (``gaze_point``, ``com_point``) and ``reasons``: metric -> why it is NaN.
+    Raises ValueError if the record has more frames than the truth.
+    """
+    n_f = record.n_frames
+    out: dict[str, Any] = {
+        "name": record.name,
+        "n_frames": n_f,
+        "fps": record.fps,
+        "seconds": record.seconds,
+        "gaze_jitter": jitter(record.gaze),
+        "com_jitter": jitter(record.com),
+        "truth": None if truth is None else truth.kind,
+        "reasons": {},
+    }
+    reasons: dict[str, str] = out["reasons"]
+    for key in ("gaze_jitter", "com_jitter"):
+        if math.isnan(out[key]):
+            reasons[key] = "fewer than 3 consecutive frames with a defined point"
+    all_ids = np.concatenate(record.frame_ids) if n_f else np.zeros(0, np.int64)
+    out["n_tracks"] = int(np.unique(all_ids).size)
+    if truth is None:
+        for key in (*_ACCURACY_KEYS, "gaze_fixity", "com_fixity"):
+            out[key] = math.nan
+            reasons[key] = "no ground truth"
+        return out
+    if n_f > truth.n_frames:
+        raise ValueError(f"record has {n_f} frames but the truth only {truth.n_frames}")
+
+    for key, traj in (("gaze", record.gaze), ("com", record.com)):
+        val, why, point = truth.fixity(traj)
+        out[f"{key}_fixity"] = val
+        out[f"{key}_point"] = point
+        if why:
+            reasons[f"{key}_fixity"] = why
+
+    slot_of: dict[int, int] = {}
+    handles: list[np.ndarray] = []  # per slot
+    bound_l: list[bool] = []
+    birth_l: list[int] = []
+    alive_l: list[bool] = []  # still in its initial run of correct rows
+    last_ok_l: list[int] = []  # frame of the last correct row of that run
+    seen_again_l: list[bool] = []
+    unbound_rows = 0
+    per_correct = np.zeros(n_f, dtype=np.int64)
+    per_false = np.zeros(n_f, dtype=np.int64)
+    n_scored = n_inacc = n_false_absent = 0
+    errors: list[np.ndarray] = []
+    end_ok: dict[int, bool] = {}
+
+    for k in range(n_f):
+        obs = record.frame_observed[k]
+        ids = record.frame_ids[k][obs]
+        xy = record.frame_xy[k][obs]
+        slots = np.array([slot_of.get(int(i), -1) for i in ids], dtype=np.int64)
+        new = slots < 0
+        if new.any():
+            h_new, b_new = truth.bind(k, xy[new])
+            for j, i in enumerate(ids[new]):
+                slot_of[int(i)] = len(bound_l)
+                handles.append(h_new[j])
+                bound_l.append(bool(b_new[j]))
+                birth_l.append(k)
+                alive_l.append(bool(b_new[j]))
+                last_ok_l.append(k)
+                seen_again_l.append(False)
+        old = ~new
+        if not old.any():
+            continue
+        s_old = slots[old]
+        is_bound = np.array([bound_l[s] for s in s_old], dtype=bool)
+        unbound_rows += int((~is_bound).sum())
+        s_b = s_old[is_bound]
+        if s_b.size == 0:
+            continue
+        true_xy, vis = truth.locate(k, np.array([handles[s] for s in s_b]))
+        err = np.linalg.norm(xy[old][is_bound] - true_xy, axis=1)
+        good = vis & (err <= correct_px)
+        bad = ~vis | ~(err <= false_px)  # NaN error (behind the camera) is false
+        per_correct[k] = int(good.sum())
+        per_false[k] = int(bad.sum())
+        n_scored += int(s_b.size)
+        n_inacc += int((~good & ~bad).sum())
+        n_false_absent += int((~vis).sum())
+        errors.append(err[vis & np.isfinite(err)])
+        for s, g in zip(s_b.tolist(), good.tolist()):
+            seen_again_l[s] = True
+            if alive_l[s]:
+                if g:
+                    last_ok_l[s] = k
+                else:
+                    alive_l[s] = False
+            if k == n_f - 1:
+                end_ok[s] = g and alive_l[s]
+
+    bound = np.array(bound_l, dtype=bool)
+    birth = np.array(birth_l, dtype=np.int64)
+    seen_again = np.array(seen_again_l, dtype=bool)
+    span = np.array(last_ok_l, dtype=np.int64) - birth + 1
+    out.update(
+        n_bound=int(bound.sum()),
+        n_unbound=int((~bound).sum()),
+        unbound_word=truth.unbound_word,
+        unbound_rows=unbound_rows,
+        n_single=int((bound & ~seen_again).sum()),
+        scored=n_scored,
+        correct=int(per_correct.sum()),
+        false=int(per_false.sum()),
+        false_absent=n_false_absent,
+        inaccurate=n_inacc,
+        per_frame_correct=per_correct,
+        per_frame_false=per_false,
+    )
+    if n_f >= 2:
+        out["correct_per_frame"] = float(per_correct[1:].mean())
+    else:
+        out["correct_per_frame"] = math.nan
+        reasons["correct_per_frame"] = "a single frame holds no match"
+    if n_scored:
+        out["false_rate"] = out["false"] / n_scored
+    else:
+        out["false_rate"] = math.nan
+        reasons["false_rate"] = "no observed row of a bound track after its birth"
+    errs = np.concatenate(errors) if errors else np.zeros(0)
+    if errs.size:
+        out["median_error"] = float(np.median(errs))
+    else:
+        out["median_error"] = math.nan
+        reasons["median_error"] = "no scored row with a visible truth point"
+    tracked = bound & seen_again
+    if tracked.any():
+        out["survival"] = float(span[tracked].mean())
+    else:
+        out["survival"] = math.nan
+        reasons["survival"] = "no bound track observed after its birth"
+    first = np.flatnonzero(bound & (birth == 0))
+    if first.size and n_f >= 2:
+        out["survival_end"] = sum(end_ok.get(int(s), False) for s in first) / first.size
+    else:
+        out["survival_end"] = math.nan
+        reasons["survival_end"] = "no track bound in the first frame, or a single frame"
+    return out

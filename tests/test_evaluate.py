@@ -1,0 +1,256 @@
+"""Tests of the accuracy metrics (affinetrack.evaluate) and of the KLT baseline (affinetrack.klt)
+on constructed runs whose right answers are known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from affinetrack.evaluate import (
+    FlowTruth,
+    ReferenceTracks,
+    RunRecord,
+    SceneTruth,
+    fixity_affine,
+    jitter,
+    score,
+)
+from affinetrack.klt import run_klt
+from affinetrack.synthetic import Scene
+
+N_FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def scene() -> Scene:
+    # Small and quick; the occluder enters the view during the first frames.
+    return Scene(n_frames=N_FRAMES, width=320, height=240)
+
+
+@pytest.fixture(scope="module")
+def surface(scene: Scene) -> np.ndarray:
+    """Object surface points seen in frame 0, on a grid over the object's box."""
+    x0, y0, x1, y1 = scene.object_roi(0)
+    gx, gy = np.meshgrid(np.linspace(x0 + 2, x1 - 3, 12), np.linspace(y0 + 2, y1 - 3, 12))
+    surf, on = scene.backproject(0, np.column_stack((gx.ravel(), gy.ravel())))
+    assert on.sum() > 40
+    return surf[on]
+
+
+def perfect_record(scene: Scene, surf: np.ndarray, shift=None) -> RunRecord:
+    """Tracks at the true positions of `surf` in every frame (observed where visible), the
+    gaze and com on the object origin. `shift(k, xy)` may alter frame k's rows."""
+    ids, xys, obs, gaze = [], [], [], []
+    for k in range(scene.n_frames):
+        xy, vis = scene.project(k, surf)
+        xy = xy.copy()
+        if shift is not None:
+            shift(k, xy)
+        ids.append(np.arange(surf.shape[0]))
+        xys.append(xy)
+        obs.append(vis)
+        gaze.append(scene.object_origin_xy(k))
+    return RunRecord("perfect", ids, xys, obs, np.array(gaze), np.array(gaze), seconds=1.0)
+
+
+def test_perfect_record_is_all_correct(scene, surface):
+    rec = perfect_record(scene, surface)
+    res = score(rec, SceneTruth(scene))
+    visible = sum(int(o.sum()) for o in rec.frame_observed[1:])
+    assert res["n_bound"] == surface.shape[0] and res["n_unbound"] == 0
+    assert res["scored"] == visible > 0
+    assert res["correct"] == res["scored"]
+    assert res["false"] == 0 and res["false_rate"] == 0.0 and res["inaccurate"] == 0
+    assert res["median_error"] < 1e-6
+    assert res["correct_per_frame"] == pytest.approx(visible / (N_FRAMES - 1))
+    assert res["survival_end"] > 0.5  # points hidden at the end (occluder) do not survive
+    assert res["gaze_fixity"] < 0.05  # the object origin is a fixed object point
+    assert res["fps"] == pytest.approx(N_FRAMES)
+
+
+def test_planted_10px_errors_are_false(scene, surface):
+    planted = {}
+
+    def shift(k, xy):
+        if k in (3, 5):
+            rows = np.arange(0, xy.shape[0], 4)
+            xy[rows, 0] += 10.0
+            planted[k] = rows
+
+    rec = perfect_record(scene, surface, shift)
+    res = score(rec, SceneTruth(scene))
+    n_planted = sum(int(rec.frame_observed[k][r].sum()) for k, r in planted.items())
+    assert n_planted > 10
+    assert res["false"] == n_planted
+    assert res["correct"] == res["scored"] - n_planted
+    assert res["false_rate"] == pytest.approx(n_planted / res["scored"])
+    np.testing.assert_array_equal(res["per_frame_false"][[3, 5]] > 0, [True, True])
+    # A track planted wrong in frame 3 survives at most frames 0-2.
+    assert res["survival"] < N_FRAMES
+
+
+def test_offsets_between_thresholds_and_at_birth(scene, surface):
+    def off3(k, xy):  # 3 px after birth: neither correct nor false
+        if k > 0:
+            xy[0, 1] += 3.0
+
+    res = score(perfect_record(scene, surface, off3), SceneTruth(scene))
+    rec = perfect_record(scene, surface)
+    assert res["false"] == 0
+    assert res["inaccurate"] == sum(int(o[0]) for o in rec.frame_observed[1:]) > 0
+
+    def birth_only(k, xy):  # an error at birth only binds another surface point
+        if k == 0:
+            xy[0, 1] += 3.0
+
+    res = score(perfect_record(scene, surface, birth_only), SceneTruth(scene))
+    assert res["inaccurate"] + res["false"] > 0
+
+
+def test_hidden_points_and_off_object_births(scene, surface):
+    # Claiming hidden points were seen is false; a track born on the background is excluded.
+    ids, xys, obs = [], [], []
+    bg = np.array([[2.0, 2.0]])  # the top-left corner shows the background
+    assert not scene.backproject(0, bg)[1][0]
+    for k in range(scene.n_frames):
+        xy, _ = scene.project(k, surface)
+        ids.append(np.arange(surface.shape[0] + 1))
+        xys.append(np.vstack((xy, bg)))
+        obs.append(np.ones(surface.shape[0] + 1, dtype=bool))  # everything "seen"
+    g = np.array([scene.object_origin_xy(k) for k in range(scene.n_frames)])
+    res = score(RunRecord("claims", ids, xys, obs, g, g, 1.0), SceneTruth(scene))
+    hidden = sum(int((~scene.project(k, surface)[1]).sum()) for k in range(1, N_FRAMES))
+    assert hidden > 0  # the occluder hides some of them
+    assert res["false_absent"] == hidden == res["false"]
+    assert res["n_unbound"] == 1 and res["unbound_rows"] == N_FRAMES - 1
+
+
+def test_gaze_fixity_fixed_point_vs_jitter(scene):
+    truth = SceneTruth(scene)
+    point = np.array([[0.2, -0.1, 0.3]])  # any fixed object point, not only the origin
+    g = np.array([scene.project(k, point)[0][0] for k in range(scene.n_frames)])
+    fix, why, found = truth.fixity(g)
+    assert fix < 0.05 and why == ""
+    np.testing.assert_allclose(found, point[0], atol=1e-3)
+    rng = np.random.default_rng(1)
+    noisy = g + rng.normal(0.0, 3.0, g.shape)
+    assert truth.fixity(noisy)[0] > 1.0
+    assert jitter(noisy) > 3.0 > jitter(g)
+    # The centre of mass of a changing subset of points is not a fixed point.
+    drift = g + np.linspace(0, 20, g.shape[0])[:, None]
+    assert truth.fixity(drift)[0] > 1.0
+
+
+def test_fixity_affine_recovers_a_fixed_affine_point():
+    rng = np.random.default_rng(2)
+    n_f, n_p = 10, 30
+    struct = rng.normal(size=(3, n_p))
+    mats = rng.normal(size=(n_f, 2, 3)) * 20
+    trans = rng.normal(size=(n_f, 2)) * 50 + 200
+    pts = np.einsum("fij,jp->fpi", mats, struct) + trans[:, None, :]
+    x = np.array([0.3, -0.5, 0.2])
+    gaze = mats @ x + trans
+    fix, why, _ = fixity_affine(gaze, pts)
+    assert fix < 1e-6 and why == ""
+    assert fixity_affine(gaze + rng.normal(0, 2, gaze.shape), pts)[0] > 0.5
+    assert math.isnan(fixity_affine(gaze[:2], pts[:2])[0])
+
+
+def _write_csv(path, rows):
+    path.write_text("frame,point_id,x,y\n" + "".join(f"{f},{p},{x},{y}\n" for f, p, x, y in rows))
+
+
+def test_reference_tracks_binding(tmp_path):
+    # Points 0, 1, 2 move by +1 px in x per frame; point 2 is absent from frame 2; point 3
+    # is ignored (suspect).
+    rows = []
+    for f in range(3):
+        for p, (x, y) in enumerate([(10, 10), (30, 10), (50, 10), (70, 10)]):
+            if not (p == 2 and f == 2):
+                rows.append((f, p, x + f, y))
+    csv_path = tmp_path / "ref.csv"
+    _write_csv(csv_path, rows)
+    truth = ReferenceTracks(csv_path, ignore={3})
+    handles, bound = truth.bind(0, np.array([[10.5, 10.5], [30.0, 12.0], [51, 10], [70, 10]]))
+    # 0.7 px: bound; 2 px: too far; 1 px: bound; ignored point: unbound.
+    np.testing.assert_array_equal(bound, [True, False, True, False])
+    assert handles[0, 0] == 0 and handles[2, 0] == 2
+
+    # Track a follows point 0; b is 10 px off in frame 2; c follows point 2, absent in
+    # frame 2; d is born next to ignored point 3; e is born far from every point.
+    def frame(f):
+        return np.array(
+            [[10 + f, 10], [30 + f + (10 if f == 2 else 0), 10], [50 + f, 10], [70 + f, 10],
+             [90, 90]], dtype=float,
+        )  # fmt: skip
+
+    ids = [np.arange(5)] * 3
+    xys = [frame(f) for f in range(3)]
+    obs = [np.ones(5, bool)] * 3
+    g = np.zeros((3, 2))
+    res = score(RunRecord("ref", ids, xys, obs, g, g, 1.0), truth)
+    assert res["n_bound"] == 3 and res["n_unbound"] == 2
+    assert res["scored"] == 6 and res["correct"] == 4
+    assert res["false"] == 2 and res["false_absent"] == 1
+    assert res["unbound_rows"] == 4
+    assert res["per_frame_correct"].tolist() == [0, 3, 1]
+    assert res["survival"] == pytest.approx((3 + 2 + 2) / 3)  # a: 0-2; b: 0-1; c: 0-1
+    # Only two points are present in every frame (the ignored one does not count).
+    assert math.isnan(res["gaze_fixity"]) and "reference points" in res["reasons"]["gaze_fixity"]
+
+
+def test_flow_truth_and_no_truth():
+    u = np.full((20, 30), 2.0)
+    v = np.full((20, 30), -1.0)
+    u[5, :] = np.nan
+    truth = FlowTruth(u, v)
+    xy0 = np.array([[3.0, 3.0], [10.0, 5.0]])
+    ids = [np.arange(2), np.arange(2)]
+    xys = [xy0, xy0 + [2.0, -1.0]]
+    obs = [np.ones(2, bool)] * 2
+    g = np.zeros((2, 2))
+    rec = RunRecord("flow", ids, xys, obs, g, g, 0.5)
+    res = score(rec, truth)
+    assert res["n_bound"] == 1 and res["correct"] == 1 and res["false"] == 0
+    assert math.isnan(res["gaze_fixity"])
+    none = score(rec, None)
+    for key in ("correct_per_frame", "false_rate", "median_error", "survival", "gaze_fixity"):
+        assert math.isnan(none[key]) and none["reasons"][key] == "no ground truth"
+    assert none["fps"] == pytest.approx(4.0)
+
+
+def test_record_validation():
+    g = np.zeros((1, 2))
+    with pytest.raises(ValueError, match="repeat"):
+        RunRecord("x", [np.array([1, 1])], [np.zeros((2, 2))], [np.ones(2, bool)], g, g, 1.0)
+    with pytest.raises(ValueError, match="positions"):
+        RunRecord("x", [np.array([1, 2])], [np.zeros((3, 2))], [np.ones(2, bool)], g, g, 1.0)
+    with pytest.raises(ValueError, match="gaze"):
+        RunRecord("x", [np.array([1])], [np.zeros((1, 2))], [np.ones(1, bool)], g[:0], g, 1.0)
+
+
+def test_klt_baseline_on_synthetic_frames(scene):
+    frames = [scene.frame(k) for k in range(6)]
+    roi = scene.object_roi(0)
+    rec = run_klt(frames, roi=roi, max_corners=100, redetect_every=3)
+    assert rec.n_frames == 6 and rec.seconds > 0
+    assert rec.gaze.shape == rec.com.shape == (6, 2)
+    assert np.isfinite(rec.gaze).all()
+    for k, (ids, xy, obs) in enumerate(zip(rec.frame_ids, rec.frame_xy, rec.frame_observed)):
+        assert ids.dtype == np.int64 and np.unique(ids).size == ids.size
+        assert xy.shape == (ids.size, 2) and obs.shape == (ids.size,) and obs.all()
+        np.testing.assert_allclose(rec.gaze[k], xy.mean(axis=0))  # the centre of mass
+    # Frame 0 detects only inside the roi (plus the 16 px margin) and at most max_corners.
+    x0, y0, x1, y1 = roi
+    xy0 = rec.frame_xy[0]
+    assert 10 < xy0.shape[0] <= 100
+    assert (xy0[:, 0] >= x0 - 16).all() and (xy0[:, 0] < x1 + 16).all()
+    assert (xy0[:, 1] >= y0 - 16).all() and (xy0[:, 1] < y1 + 16).all()
+    # Ids persist: most frame-1 points continue frame-0 tracks; new ones only at 0 and 3.
+    assert np.isin(rec.frame_ids[1], rec.frame_ids[0]).mean() > 0.8
+    assert set(rec.frame_ids[2]) <= set(rec.frame_ids[1])
+    res = score(rec, SceneTruth(scene))
+    assert res["correct_per_frame"] > 10 and res["false_rate"] < 0.2
+    assert res["median_error"] < 1.0

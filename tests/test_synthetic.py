@@ -1,0 +1,364 @@
+"""Tests of the built-in synthetic scene and of its ground truth (affinetrack.synthetic)."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from affinetrack import synthetic
+from affinetrack.synthetic import Scene
+
+
+@pytest.fixture(scope="module")
+def scene() -> Scene:
+    return Scene()
+
+
+def _on_object_points(scene: Scene, k: int, n: int, seed: int = 0):
+    """n random image points inside the object ROI of frame k that see the object."""
+    rng = np.random.default_rng(seed)
+    x0, y0, x1, y1 = scene.object_roi(k)
+    xy = np.column_stack((rng.uniform(x0, x1 - 1, 4 * n), rng.uniform(y0, y1 - 1, 4 * n)))
+    surf, on = scene.backproject(k, xy)
+    return xy[on][:n], surf[on][:n]
+
+
+def test_frame_dtype_shape_and_frames():
+    sc = Scene(n_frames=5, width=320, height=240)
+    f = sc.frame(0)
+    assert f.dtype == np.uint8
+    assert f.shape == (240, 320)
+    assert f.flags["C_CONTIGUOUS"]
+    frames = list(sc.frames())
+    assert len(frames) == 5
+    np.testing.assert_array_equal(frames[3], sc.frame(3))
+    assert (sc.n_frames, sc.width, sc.height) == (5, 320, 240)
+    # The default image is really textured, not blank.
+    assert Scene().frame(0).std() > 30
+
+
+def test_determinism():
+    a, b = Scene(seed=3), Scene(seed=3)
+    for k in (0, 37, 60, 119):
+        np.testing.assert_array_equal(a.frame(k), b.frame(k))
+    # Random access: a frame does not depend on what was rendered before it.
+    np.testing.assert_array_equal(a.frame(5), Scene(seed=3).frame(5))
+    assert not np.array_equal(Scene(seed=4).frame(0), a.frame(0))
+    # Noise is seeded per frame: consecutive frames of a static region differ only by noise.
+    assert not np.array_equal(a.frame(1), a.frame(0))
+
+
+@pytest.mark.parametrize("k", [0, 30, 61, 119])
+def test_backproject_project_round_trip(scene, k):
+    xy, surf = _on_object_points(scene, k, 500, seed=k)
+    assert len(xy) >= 200
+    xy2, vis = scene.project(k, surf)
+    assert vis.all()
+    np.testing.assert_allclose(xy2, xy, atol=1e-6, rtol=0)
+    # Points that see background or the occluder give NaN rows.
+    bg = np.array([[2.0, 2.0], [scene.width - 3.0, scene.height - 3.0]])
+    s_bg, on_bg = scene.backproject(k, bg)
+    assert not on_bg.any() and np.isnan(s_bg).all()
+
+
+def _detect(img: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    c = cv2.goodFeaturesToTrack(
+        img, 400, 0.02, 8, mask=mask.astype(np.uint8) * 255, blockSize=5
+    ).astype(np.float32)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 50, 1e-3)
+    cv2.cornerSubPix(img, c, (4, 4), (-1, -1), crit)
+    return c.reshape(-1, 2).astype(np.float64)
+
+
+def test_truth_matches_rendered_corners(scene):
+    """Corners detected in frame k, carried to k+1 by the truth, land on the corners
+    detected in frame k+1: the truth is the geometry the pixels were rendered with.
+
+    Corners: cv2.goodFeaturesToTrack + cv2.cornerSubPix on the default scene (noise 2.0),
+    keeping those whose 5-px ring lies on the object (not on the silhouette). A corner is
+    re-detected when a frame k+1 corner lies within 2 px of its predicted position.
+    Measured (seed 0) over the 5 frame pairs below: 499 corners, 88 % re-detected; of those,
+    92.5 % lie within 0.5 px, median error 0.096 px (seeds 1, 2, 3, 7: 89-95 % within
+    0.5 px, median 0.08-0.11 px). The few errors of 0.5-2 px are
+    corners where cornerSubPix did not converge (left at an integer position). This test
+    is blind to an error common to both frames; the checker test below is absolute.
+    """
+    ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    ring = 5.0 * np.column_stack((np.cos(ang), np.sin(ang)))
+    errors, n_detected = [], 0
+    for k in (0, 3, 70, 71, 100):
+        ca = _detect(scene.frame(k), scene.object_mask(k))
+        cb = _detect(scene.frame(k + 1), scene.object_mask(k + 1))
+        surf, on = scene.backproject(k, ca)
+        for i in np.flatnonzero(on):
+            on[i] = scene.backproject(k, ca[i] + ring)[1].all()
+        xy, vis = scene.project(k + 1, surf[on])
+        xy = xy[vis]
+        n_detected += len(xy)
+        d = np.linalg.norm(xy[:, None, :] - cb[None, :, :], axis=2).min(axis=1)
+        errors.append(d[d < 2.0])
+    err = np.concatenate(errors)
+    frac_redetected = len(err) / n_detected
+    frac_half_px = float(np.mean(err < 0.5))
+    median = float(np.median(err))
+    print(
+        f"\ntruth vs detected corners: {n_detected} corners, {frac_redetected:.1%} re-detected, "
+        f"{frac_half_px:.1%} within 0.5 px, median {median:.3f} px"
+    )
+    assert n_detected >= 300
+    assert frac_redetected >= 0.75
+    assert frac_half_px >= 0.85
+    assert median < 0.2
+
+
+def test_checker_corners_are_where_the_truth_projects_them(scene):
+    """Absolute check of the truth against the pixels, in every 5th frame.
+
+    The inner corners of the checker patches (``scene.checker_points``, known surface
+    points) are projected into the frame; cv2.cornerSubPix started 0.7 px away from the
+    projection converges on the rendered X-junction. Kept: visible corners whose 6-px ring
+    sees the object and whose nearest neighbouring checker corner is >= 7 px away (the
+    7x7 window must hold one junction; grazing faces compress the cells to ~4 px).
+    Measured (default scene, seed 0, noise 2.0): 237 corners, median error 0.050 px, 90 %
+    within 0.081 px (seeds 1, 2, 3, 7: median 0.041-0.049 px, 90 % within 0.07-0.11 px).
+    A 0.3-px offset, a 0.25-px shift, a half-texel texture offset or a 0.3 % scale error
+    between renderer and truth each fail this test.
+    """
+    ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    ring = 6.0 * np.column_stack((np.cos(ang), np.sin(ang)))
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+    errors = []
+    for k in range(0, scene.n_frames, 5):
+        xy, vis = scene.project(k, scene.checker_points)
+        pts = xy[vis]
+        dist = np.linalg.norm(pts[:, None, :] - xy[None, :, :], axis=2)
+        dist[dist == 0.0] = np.inf
+        keep = np.nanmin(dist, axis=1) >= 7.0
+        for i in np.flatnonzero(keep):
+            keep[i] = scene.backproject(k, pts[i] + ring)[1].all()
+        pts = pts[keep]
+        start = (pts + np.array([0.5, -0.5])).astype(np.float32).reshape(-1, 1, 2)
+        found = cv2.cornerSubPix(scene.frame(k), start, (3, 3), (-1, -1), crit).reshape(-1, 2)
+        errors.append(np.linalg.norm(found - pts, axis=1))
+    err = np.concatenate(errors)
+    print(
+        f"\nchecker corners vs truth: {len(err)} corners, median {np.median(err):.3f} px, "
+        f"90 % within {np.percentile(err, 90):.3f} px"
+    )
+    assert len(err) >= 150
+    assert np.median(err) < 0.1
+    assert np.percentile(err, 90) < 0.2
+
+
+def test_occluder_hides_then_reveals():
+    sc = Scene(noise_sigma=0.0)
+    free = Scene(noise_sigma=0.0, occluder=False)
+    _, surf = _on_object_points(sc, 0, 600)
+    frames = np.arange(sc.n_frames)
+    vis = np.array([sc.project(k, surf)[1] for k in frames])  # (n_frames, n)
+    vis_free = np.array([free.project(k, surf)[1] for k in frames])
+    assert len(sc.occluder_frames) > 0 and len(free.occluder_frames) == 0
+    by_occluder = vis_free & ~vis  # hidden only because of the bar
+    assert not by_occluder[[k for k in frames if k not in sc.occluder_frames]].any()
+
+    hidden_runs = []
+    for j in range(surf.shape[0]):
+        ks = np.flatnonzero(by_occluder[:, j])
+        if ks.size == 0 or not np.all(np.diff(ks) == 1):
+            continue
+        first, last = ks[0], ks[-1]
+        if vis[first - 1, j] and last + 1 < sc.n_frames and vis[last + 1, j]:
+            hidden_runs.append((j, first, last))
+    lengths = np.array([last - first + 1 for _, first, last in hidden_runs])
+    assert len(hidden_runs) >= 50, "a group of object points is hidden, then revealed"
+    assert np.median(lengths) >= 4 and lengths.max() >= 8
+
+    # The bar is in the pixels: where a point is hidden the image shows something else than
+    # the object, and the truth says the pixel does not see the object.
+    j, first, last = max(hidden_runs, key=lambda r: r[2] - r[1])
+    k = (first + last) // 2
+    xy, _ = sc.project(k, surf[j : j + 1])
+    assert not sc.backproject(k, xy)[1][0]
+    c, r = np.rint(xy[0]).astype(int)
+    patch = (slice(r - 2, r + 3), slice(c - 2, c + 3))
+    assert np.abs(sc.frame(k)[patch].astype(int) - free.frame(k)[patch].astype(int)).max() > 20
+
+
+def test_visibility_outside_image_behind_camera_and_nan(scene):
+    far = np.array([[6.0, 0.0, 0.0], [-6.0, 0.0, 0.0], [0.0, 5.0, 0.0], [0.0, -5.0, 0.0]])
+    for k in (0, 60):
+        xy, vis = scene.project(k, far)
+        outside = (
+            (xy[:, 0] < -0.5)
+            | (xy[:, 0] >= scene.width - 0.5)
+            | (xy[:, 1] < -0.5)
+            | (xy[:, 1] >= scene.height - 0.5)
+        )
+        assert outside.all() and not vis.any()
+        s, on = scene.backproject(k, xy)
+        assert not on.any() and np.isnan(s).all()
+    rot, t = scene.pose(0)
+    behind = (rot.T @ (np.array([0.0, 0.0, -1.0]) - t))[None, :]  # camera-frame z = -1
+    xy, vis = scene.project(0, behind)
+    assert not vis[0] and np.isnan(xy).all()
+    xy, vis = scene.project(0, np.array([[np.nan, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    assert np.isnan(xy[0]).all() and not vis[0]
+    assert np.isfinite(xy[1]).all() and not vis[1]  # the origin is inside the box
+
+
+def test_self_occlusion():
+    sc = Scene(occluder=False)
+    # Centre of the top of the large box: under the small box, never visible.
+    under = np.array([[0.0, -0.45, 0.0]])
+    # Centres of the six faces of the large box.
+    centres = np.array([[s * 0.6 * (a == 0), s * 0.45 * (a == 1), s * 0.45 * (a == 2)]
+                        for a in range(3) for s in (-1, 1)], dtype=float)  # fmt: skip
+    normals = np.sign(centres)
+    for k in range(0, sc.n_frames, 7):
+        assert not sc.project(k, under)[1][0]
+        rot, t = sc.pose(k)
+        facing = np.einsum("ij,nj,ni->n", rot, normals, centres @ rot.T + t) < 0
+        vis = sc.project(k, centres)[1]
+        assert not vis[~facing].any()  # back faces are hidden
+        assert vis[facing].sum() >= 2  # several faces seen: the object is 3-D
+        # The visible face centres are exactly what backprojection sees there.
+        xy, _ = sc.project(k, centres[vis])
+        np.testing.assert_allclose(sc.backproject(k, xy)[0], centres[vis], atol=1e-9)
+
+
+def test_abrupt_change_makes_velocity_jump():
+    def accelerations(sc):
+        o = np.array([sc.object_origin_xy(k) for k in range(sc.n_frames)])
+        v = np.diff(o, axis=0)  # v[k] = o[k+1] - o[k]
+        return np.linalg.norm(np.diff(v, axis=0), axis=1)  # acc[k-1] = |v[k] - v[k-1]|
+
+    sc = Scene()
+    (kc,) = sc.change_frames
+    acc = accelerations(sc)
+    jump = acc[kc - 1]
+    others = np.delete(acc, [kc - 2, kc - 1, kc])
+    assert jump > 4.0  # px/frame: the translation reverses
+    assert jump > 10 * others.max()
+    smooth = Scene(abrupt_change=False)
+    assert smooth.change_frames == ()
+    assert accelerations(smooth).max() < 0.5
+    # Origin truth agrees with project().
+    for k in (0, kc, kc + 1):
+        xy, _ = sc.project(k, np.zeros((1, 3)))
+        np.testing.assert_allclose(sc.object_origin_xy(k), xy[0], atol=1e-9)
+
+
+def test_motion_is_modest_and_object_in_view(scene):
+    _, surf = _on_object_points(scene, 0, 400)
+    xy = np.array([scene.project(k, surf)[0] for k in range(scene.n_frames)])
+    step = np.linalg.norm(np.diff(xy, axis=0), axis=2)
+    assert 1.0 <= np.median(step) <= 4.0
+    assert np.percentile(step, 99) <= 8.0
+    for k in range(0, scene.n_frames, 10):
+        x0, y0, x1, y1 = scene.object_roi(k)
+        assert 0 < x0 < x1 < scene.width and 0 < y0 < y1 < scene.height
+        assert scene.width / 4 < x1 - x0 < scene.width * 0.6
+        assert scene.height / 3 < y1 - y0 < scene.height * 0.7
+    rot, _ = scene.pose(10)
+    np.testing.assert_allclose(rot @ rot.T, np.eye(3), atol=1e-12)
+
+
+def test_depth_order_occluder_object_background(scene):
+    """The renderer paints background, object, occluder in that order: check the depths."""
+    for k in range(scene.n_frames):
+        rot, t = scene.pose(k)
+        z = (scene._verts @ rot.T + t)[:, 2]
+        assert z.min() > synthetic._Z_OCCLUDER and z.max() < synthetic._Z_BACKGROUND
+
+
+def test_object_roi_covers_visible_pixels(scene):
+    for k in (0, 30, 90):
+        x0, y0, x1, y1 = scene.object_roi(k)
+        mask = scene.object_mask(k)
+        assert mask.any()
+        assert not mask[:, :x0].any() and not mask[:, x1:].any()
+        assert not mask[:y0].any() and not mask[y1:].any()
+        assert mask[:, x0 + 3].any() and mask[y1 - 4].any()
+    assert Scene().object_roi() == scene.object_roi(0)
+
+
+def test_no_distractors_gives_flat_background():
+    sc = Scene(distractors=False, occluder=False, noise_sigma=0.0)
+    f = sc.frame(10)
+    grown = cv2.dilate(sc.object_mask(10).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    assert np.all(f[~grown] == 128)
+    assert Scene(noise_sigma=0.0, occluder=False).frame(10)[~grown].std() > 30
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"n_frames": 1}, "n_frames"),
+        ({"n_frames": 10.5}, "n_frames"),
+        ({"n_frames": True}, "n_frames"),
+        ({"width": 10}, "width"),
+        ({"height": "480"}, "height"),
+        ({"seed": -1}, "seed"),
+        ({"occluder": 1}, "occluder"),
+        ({"distractors": None}, "distractors"),
+        ({"noise_sigma": -0.1}, "noise_sigma"),
+        ({"noise_sigma": float("nan")}, "noise_sigma"),
+        ({"abrupt_change": "yes"}, "abrupt_change"),
+    ],
+)
+def test_parameter_validation(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        Scene(**kwargs)
+
+
+def test_keyword_only_and_call_validation(scene):
+    with pytest.raises(TypeError):
+        Scene(120)  # type: ignore[misc]
+    with pytest.raises(ValueError, match="k"):
+        scene.frame(scene.n_frames)
+    with pytest.raises(ValueError, match="k"):
+        scene.pose(-1)
+    with pytest.raises(ValueError, match="xy"):
+        scene.backproject(0, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="surf"):
+        scene.project(0, np.zeros((3, 2)))
+    pts = np.array([[300.0, 200.0]])
+    before = pts.copy()
+    scene.backproject(0, pts)
+    np.testing.assert_array_equal(pts, before)
+
+
+def test_render_time(scene):
+    scene.frame(0)
+    ks = range(0, scene.n_frames, 4)
+    t0 = time.perf_counter()
+    for k in ks:
+        scene.frame(k)
+    ms = (time.perf_counter() - t0) / len(ks) * 1e3
+    print(f"\nrender time: {ms:.1f} ms/frame at {scene.width}x{scene.height}")
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    k=st.integers(0, 119),
+    x=st.floats(-0.5, 639.49),
+    y=st.floats(-0.5, 479.49),
+)
+def test_round_trip_property(scene, k, x, y):
+    """Any image point: backproject then project returns it; a visible surface point
+    projected then backprojected returns the same surface point."""
+    surf, on = scene.backproject(k, np.array([[x, y]]))
+    if not on[0]:
+        assert np.isnan(surf).all()
+        return
+    xy, vis = scene.project(k, surf)
+    assert vis[0]
+    np.testing.assert_allclose(xy[0], [x, y], atol=1e-6, rtol=0)
+    surf2, on2 = scene.backproject(k, xy)
+    assert on2[0]
+    np.testing.assert_allclose(surf2, surf, atol=1e-9)
