@@ -9,7 +9,8 @@ help: ## show this help
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
 build-dev: ## build the extension in place (release) for PYTHONPATH=python work
-	maturin develop --release --skip-install 2>/dev/null || maturin develop --release
+	cargo build --release --features extension-module
+	cp target/release/libaffinetrack.so python/affinetrack/_core.abi3.so
 
 test: test-rust test-python ## the whole suite: cargo test, then pytest on the installed package
 

@@ -3,13 +3,14 @@
     PYTHONPATH=python python benches/compare.py [--frames N] [--quick] [--markdown PATH]
 
 Sequences: the built-in synthetic scene (`Scene()`, exact truth, roi = its object box in
-frame 0) and every sequence under ../shared/data (relative to the repository root) that
-has images: cmu_hotel (reference tracks, suspect ones ignored), oxford_merton1 (3 views,
-VGG correspondences), the Middlebury pairs (dense flow), and klt_example_sequence,
-hamburg_taxi, pepsi_can (no truth). Folders without images (hopkins155_tracks,
-oxford_model_house) are skipped and named. Each tracker (affinetrack method="affine",
-method="kalman", KLT) runs on the same list of decoded frames; the timed loop includes
-corner detection, not decoding. Metrics: `affinetrack.evaluate.score`.
+frame 0) and every sequence with images under ../shared/data (relative to the repository
+root; or $AFFINETRACK_DATA, or --data): cmu_hotel (reference tracks, suspect ones
+ignored), oxford_merton1 (3 views, VGG correspondences), the Middlebury pairs (dense
+flow), and klt_example_sequence, hamburg_taxi, pepsi_can (no truth). Folders without
+images (hopkins155_tracks, oxford_model_house) are skipped and named. Each tracker
+(affinetrack method="affine", method="kalman", KLT) runs on the same list of decoded
+frames; the timed loop includes corner detection, not decoding. Metrics:
+`affinetrack.evaluate.score`.
 
 Prints one table and writes it, with the machine, versions, date and per-run details, to
 --markdown (default docs/compare.md).
@@ -46,7 +47,7 @@ from affinetrack.synthetic import Scene
 from affinetrack.tracker import Tracker
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
+DATA = Path(os.environ.get("AFFINETRACK_DATA", REPO.parent / "shared" / "data"))
 MAX_CORNERS = 300  # the same corner budget for every tracker (affinetrack's default)
 QUICK_FRAMES = 20
 NO_TRUTH = "n/a (no ground truth)"

@@ -37,7 +37,8 @@ pub struct Factorization {
 /// sign: for i = 1..3 flip (uᵢ, vᵢ) together so that the entry of uᵢ with the
 ///       largest |·| is positive (first index on exact ties)
 /// tol  = σ₁ · max(2F, P) · ε                    (numpy.linalg.matrix_rank's tolerance)
-/// r    = 3 if σ₃ ≥ degenerate_ratio · σ₁ and σ₃ > tol, else 2
+/// r    = 3 if σ₃ > degenerate_ratio · max(σ₄, 1e-9 σ₁) and σ₃ > tol, else 2
+///        (σ₃ must stand clear of the noise floor σ₄; σ₄ = 0 for exact data)
 /// M    = U_r Σ_r / √P                           (2F × 3, zero third column if r = 2)
 /// S    = √P V_rᵀ                                (3 × P,  zero third row if r = 2)
 /// res  = sqrt(Σ_{i>r} σᵢ² / (2F · P))
@@ -46,7 +47,7 @@ pub struct Factorization {
 ///
 /// `w` is row-major with `rows · cols` entries. Errors: `InvalidInput` when
 /// rows < 4, rows is odd, cols < 4, `w.len() ≠ rows·cols`, an entry is not
-/// finite, or `degenerate_ratio` is not in [0, 1]; `Degenerate` when σ₂ ≤ tol
+/// finite, or `degenerate_ratio` is not finite and ≥ 1; `Degenerate` when σ₂ ≤ tol
 /// (the points are collinear or coincide in every frame); `Numerical` when the
 /// SVD does not converge.
 pub fn factorize(
@@ -67,9 +68,9 @@ pub fn factorize(
             w.len()
         )));
     }
-    if !(degenerate_ratio.is_finite() && (0.0..=1.0).contains(&degenerate_ratio)) {
+    if !(degenerate_ratio.is_finite() && degenerate_ratio >= 1.0) {
         return Err(TrackError::InvalidInput(format!(
-            "degenerate_ratio must be in [0, 1]; got {degenerate_ratio}"
+            "degenerate_ratio must be a finite number >= 1; got {degenerate_ratio}"
         )));
     }
     if let Some(pos) = w.iter().position(|v| !v.is_finite()) {
@@ -108,8 +109,9 @@ pub fn factorize(
             "measurement matrix has rank < 2 (σ₁ = {s1:e}, σ₂ = {s2:e}): the points are collinear"
         )));
     }
-    // r = 3 if σ₃ ≥ ratio · σ₁ (and σ₃ numerically non-zero), else 2
-    let rank = if s3 >= degenerate_ratio * s1 && s3 > tol {
+    // r = 3 if σ₃ > ratio · max(σ₄, 1e-9 σ₁) (and σ₃ numerically non-zero), else 2
+    let floor = sigma(3).max(1e-9 * s1);
+    let rank = if s3 > degenerate_ratio * floor && s3 > tol {
         3
     } else {
         2
@@ -222,7 +224,7 @@ mod tests {
             .map(|_| [rng.next() * 50.0, rng.next() * 50.0, rng.next() * 50.0])
             .collect();
         let w = affine_scene(6, &pts, &mut rng);
-        let fz = factorize(&w, 12, 30, 0.05).unwrap();
+        let fz = factorize(&w, 12, 30, 3.0).unwrap();
         assert_eq!(fz.rank, 3);
         assert_eq!(fz.singular_values.len(), 12);
         assert!(fz.singular_values.windows(2).all(|s| s[0] >= s[1]));
@@ -263,7 +265,7 @@ mod tests {
             .map(|_| [rng.next() * 50.0, rng.next() * 50.0, 0.0])
             .collect();
         let w = affine_scene(5, &pts, &mut rng);
-        let fz = factorize(&w, 10, 20, 0.05).unwrap();
+        let fz = factorize(&w, 10, 20, 3.0).unwrap();
         assert_eq!(fz.rank, 2);
         for j in 0..20 {
             assert_eq!(fz.structure[3 * j + 2], 0.0);
@@ -272,37 +274,37 @@ mod tests {
             assert_eq!(fz.motion[3 * i + 2], 0.0);
         }
         assert!(max_abs_diff(&reconstruct(&fz, 10, 20), &w) < 1e-9);
-        // A ratio of 0 still says rank 2 when σ₃ is numerically zero.
-        assert_eq!(factorize(&w, 10, 20, 0.0).unwrap().rank, 2);
+        // The least ratio (1) still says rank 2 when σ₃ is numerically zero.
+        assert_eq!(factorize(&w, 10, 20, 1.0).unwrap().rank, 2);
     }
 
     #[test]
     fn bad_input_is_reported() {
         let w = vec![1.0; 16];
         assert!(matches!(
-            factorize(&w, 4, 4, 0.05),
+            factorize(&w, 4, 4, 3.0),
             Err(TrackError::Degenerate(_))
         ));
         assert!(matches!(
-            factorize(&w, 2, 8, 0.05),
+            factorize(&w, 2, 8, 3.0),
             Err(TrackError::InvalidInput(_))
         ));
         assert!(matches!(
-            factorize(&w, 4, 3, 0.05),
+            factorize(&w, 4, 3, 3.0),
             Err(TrackError::InvalidInput(_))
         ));
         assert!(matches!(
-            factorize(&w, 4, 5, 0.05),
+            factorize(&w, 4, 5, 3.0),
             Err(TrackError::InvalidInput(_))
         ));
         assert!(matches!(
-            factorize(&w, 4, 4, 1.5),
+            factorize(&w, 4, 4, 0.5),
             Err(TrackError::InvalidInput(_))
         ));
         let mut nan = w.clone();
         nan[5] = f64::NAN;
         assert!(matches!(
-            factorize(&nan, 4, 4, 0.05),
+            factorize(&nan, 4, 4, 3.0),
             Err(TrackError::InvalidInput(_))
         ));
         // Collinear points: rank 1.
@@ -310,7 +312,7 @@ mod tests {
             .flat_map(|r| (0..6).map(move |j| (r + 1) as f64 * j as f64))
             .collect();
         assert!(matches!(
-            factorize(&line, 4, 6, 0.05),
+            factorize(&line, 4, 6, 3.0),
             Err(TrackError::Degenerate(_))
         ));
     }
@@ -332,7 +334,7 @@ mod tests {
                 *v += noise * rng.next();
             }
             let rows = 2 * frames;
-            let fz = factorize(&w, rows, npts, 1e-6).unwrap();
+            let fz = factorize(&w, rows, npts, 1.0).unwrap();
             // Random affine cameras of random 3-D points are generic: rank 3.
             prop_assert_eq!(fz.rank, 3);
             // Reprojection reproduces W to the noise level.

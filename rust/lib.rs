@@ -14,7 +14,8 @@ pub mod patch;
 pub mod pieces_py;
 pub mod py_errors;
 
-// ─── tracker: declare `mod tracker;` here (CoreTracker) ───────────────────────
+pub mod tracker;
+pub mod tracker_py;
 
 use pyo3::prelude::*;
 
@@ -25,7 +26,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     pieces_py::register_pieces(m)?;
 
     // ─── tracker: register the CoreTracker class here ─────────────────────────
-    // m.add_class::<tracker::CoreTracker>()?;
+    tracker_py::register(m)?;
 
     Ok(())
 }

@@ -5,7 +5,7 @@
 //! Euclidean norm. The NCC of two such patches is then a plain dot product, equal
 //! to OpenCV's `matchTemplate(..., TM_CCOEFF_NORMED)` at the aligned position.
 
-use numpy::ndarray::ArrayView2;
+use numpy::ndarray::{s, ArrayView2};
 
 /// A borrowed grey frame: rows are y, columns are x, any strides (C order,
 /// Fortran order, non-contiguous views and negative strides all work, without a
@@ -43,8 +43,9 @@ fn clamp_index(c: i64, d: i64, len: usize) -> usize {
 
 /// Copy the clamped (2h+1)² window around (cx, cy) into `out` (row-major) and
 /// return the sum of its values, accumulated in index order. Monomorphised per
-/// pixel type so the inner loop has no dispatch; indices are clamped into the
-/// frame, so `get` always succeeds.
+/// pixel type so the inner loop has no dispatch. A window inside the frame is
+/// read row by row (as slices when rows are contiguous); one touching the border
+/// is read pixel by pixel with clamped indices.
 #[inline]
 fn gather<T: Copy + Into<f64>>(
     a: &ArrayView2<T>,
@@ -55,6 +56,39 @@ fn gather<T: Copy + Into<f64>>(
 ) -> f64 {
     let (rows, cols) = a.dim();
     let mut sum = 0.0;
+    // Fast path: the window lies inside the frame, no clamping needed.
+    let inside = |c: i64, len: usize| {
+        c.checked_sub(h).is_some_and(|lo| lo >= 0)
+            && c.checked_add(h)
+                .and_then(|hi| usize::try_from(hi).ok())
+                .is_some_and(|hi| hi < len)
+    };
+    if inside(cx, cols) && inside(cy, rows) {
+        let (x0, y0) = (clamp_index(cx, -h, cols), clamp_index(cy, -h, rows));
+        let (x1, y1) = (clamp_index(cx, h, cols), clamp_index(cy, h, rows));
+        // In bounds: checked just above.
+        let win = a.slice(s![y0..=y1, x0..=x1]);
+        for (row, dst) in win.outer_iter().zip(out.chunks_exact_mut(x1 - x0 + 1)) {
+            match row.as_slice() {
+                // Contiguous row (the usual C-order frame): plain slice loop.
+                Some(src) => {
+                    for (d, &p) in dst.iter_mut().zip(src) {
+                        let v: f64 = p.into();
+                        *d = v;
+                        sum += v;
+                    }
+                }
+                None => {
+                    for (d, &p) in dst.iter_mut().zip(row.iter()) {
+                        let v: f64 = p.into();
+                        *d = v;
+                        sum += v;
+                    }
+                }
+            }
+        }
+        return sum;
+    }
     let mut slots = out.iter_mut();
     for dy in -h..=h {
         let row = clamp_index(cy, dy, rows);
@@ -82,8 +116,7 @@ fn gather<T: Copy + Into<f64>>(
 /// Pixel indices are clamped to the frame (border replicate). Returns `true` on
 /// success; returns `false` and fills `out` with 0 when the patch is flat
 /// (`ss ≤ 1e-12·n`), the frame is empty, x or y is not finite, or
-/// `out.len() ≠ side²`. Sums run in
-/// index order. Allocates nothing.
+/// `out.len() ≠ side²`. Sums run in index order. Allocates nothing.
 pub fn extract_normalised(img: &GreyView, x: f64, y: f64, half: usize, out: &mut [f64]) -> bool {
     let (rows, cols) = img.dim();
     let side = match patch_side(half) {

@@ -11,7 +11,7 @@ use crate::error::TrackError;
 use crate::factor;
 use crate::grid::Grid;
 use crate::kalman;
-use crate::lstsq::{self, BasisFit};
+use crate::lstsq::{self, BasisFit, BasisSolver};
 use crate::patch::{self, GreyView};
 
 /// Per-corner states (FrameResult.state, tracks.csv).
@@ -213,7 +213,7 @@ struct Pair {
 }
 
 /// The tracker core: configuration, track store, mode, and reusable scratch buffers.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct Tracker {
     pub cfg: Config,
     pub store: Store,
@@ -246,6 +246,8 @@ pub struct Tracker {
     flags: Vec<bool>,
     keep: Vec<bool>,
     w: Vec<f64>,
+    w_in: Vec<f64>,
+    solver: BasisSolver,
 }
 
 impl Tracker {
@@ -284,6 +286,8 @@ impl Tracker {
             flags: Vec::new(),
             keep: Vec::new(),
             w: Vec::new(),
+            w_in: Vec::new(),
+            solver: BasisSolver::new(),
         })
     }
 
@@ -317,8 +321,13 @@ impl Tracker {
         if !(u[0].is_finite() && u[1].is_finite()) {
             return Err(TrackError::InvalidInput("ego_motion must be finite".into()));
         }
-        if corners.iter().any(|c| !(c[0].is_finite() && c[1].is_finite())) {
-            return Err(TrackError::InvalidInput("corners contain NaN or infinite values".into()));
+        if corners
+            .iter()
+            .any(|c| !(c[0].is_finite() && c[1].is_finite()))
+        {
+            return Err(TrackError::InvalidInput(
+                "corners contain NaN or infinite values".into(),
+            ));
         }
         let (h_img, w_img) = img.dim();
         if h_img == 0 || w_img == 0 {
@@ -358,7 +367,8 @@ impl Tracker {
             self.dx.push(c[0]);
             self.dy.push(c[1]);
         }
-        self.grid.rebuild(&self.dx, &self.dy, cfg.max_search_radius.max(8.0));
+        self.grid
+            .rebuild(&self.dx, &self.dy, cfg.max_search_radius.max(8.0));
 
         // 1. predict: x' = F x − u, P' = F P Fᵀ + Q (a track without filter: pos − u)
         let n = self.store.len();
@@ -381,7 +391,11 @@ impl Tracker {
             for i in 0..n {
                 let pr = self.preds[i];
                 let filtered = self.store.has_filter[i];
-                let rad = if filtered { cfg.max_search_radius } else { cfg.init_search_radius };
+                let rad = if filtered {
+                    cfg.max_search_radius
+                } else {
+                    cfg.init_search_radius
+                };
                 let s_inv = if filtered {
                     kalman::innovation_cov(&self.store.p[i], r).try_inverse()
                 } else {
@@ -392,21 +406,31 @@ impl Tracker {
                 }
                 let tmpl = &self.store.tmpl[i * side2..(i + 1) * side2];
                 let (dpatch, dvalid, pairs) = (&self.dpatch, &self.dvalid, &mut self.pairs);
-                self.grid.for_each_in_box(pr[0] - rad, pr[1] - rad, pr[0] + rad, pr[1] + rad, |j| {
-                    let d = Vector2::new(corners[j][0] - pr[0], corners[j][1] - pr[1]);
-                    if d.dot(&d) > rad * rad || !dvalid[j] {
-                        return;
-                    }
-                    if let Some(si) = s_inv {
-                        if d.dot(&(si * d)) > cfg.gate_chi2 {
+                self.grid.for_each_in_box(
+                    pr[0] - rad,
+                    pr[1] - rad,
+                    pr[0] + rad,
+                    pr[1] + rad,
+                    |j| {
+                        let d = Vector2::new(corners[j][0] - pr[0], corners[j][1] - pr[1]);
+                        if d.dot(&d) > rad * rad || !dvalid[j] {
                             return;
                         }
-                    }
-                    let sc = patch::ncc(tmpl, &dpatch[j * side2..(j + 1) * side2]);
-                    if sc >= cfg.min_correlation {
-                        pairs.push(Pair { score: sc, track: i as u32, det: j as u32 });
-                    }
-                });
+                        if let Some(si) = s_inv {
+                            if d.dot(&(si * d)) > cfg.gate_chi2 {
+                                return;
+                            }
+                        }
+                        let sc = patch::ncc(tmpl, &dpatch[j * side2..(j + 1) * side2]);
+                        if sc >= cfg.min_correlation {
+                            pairs.push(Pair {
+                                score: sc,
+                                track: i as u32,
+                                det: j as u32,
+                            });
+                        }
+                    },
+                );
             }
         }
         greedy_assign(&mut self.pairs, n, m, &mut self.assign, &mut self.det_owner);
@@ -444,12 +468,16 @@ impl Tracker {
                     self.idx_a.push(i);
                 }
             }
-            // basis set: the K longest-seen (ties: lower id)
+            // basis set: the K with the longest structure history (ties: lower id)
             self.idx_b.clear();
             self.idx_b.extend_from_slice(&self.idx_a);
             {
                 let st = &self.store;
-                self.idx_b.sort_by(|&a, &b| st.seen[b].cmp(&st.seen[a]).then(st.id[a].cmp(&st.id[b])));
+                self.idx_b.sort_by(|&a, &b| {
+                    st.s_count[b]
+                        .cmp(&st.s_count[a])
+                        .then(st.id[a].cmp(&st.id[b]))
+                });
             }
             self.idx_b.truncate(cfg.basis_corners);
             let fit2 = match self.fit(corners, false) {
@@ -557,7 +585,11 @@ impl Tracker {
         };
         self.gaze = Some(gaze);
 
-        let mode_out = if cfg.apply_structure { self.mode } else { KALMAN };
+        let mode_out = if cfg.apply_structure {
+            self.mode
+        } else {
+            KALMAN
+        };
         if self.mode == KALMAN {
             self.try_initialise();
         }
@@ -595,7 +627,11 @@ impl Tracker {
             n_predicted,
             n_tracks: nt,
             rms_error,
-            structure_variance: if var_n > 0 { var_sum / var_n as f64 } else { f64::NAN },
+            structure_variance: if var_n > 0 {
+                var_sum / var_n as f64
+            } else {
+                f64::NAN
+            },
             gaze_speed: (gaze[0] - gaze0[0]).hypot(gaze[1] - gaze0[1]),
         })
     }
@@ -615,7 +651,7 @@ impl Tracker {
         if self.fit_s.len() < self.cfg.min_basis_corners {
             return None;
         }
-        lstsq::fit_basis(&self.fit_s, &self.fit_xy, self.rank).ok()
+        self.solver.fit(&self.fit_s, &self.fit_xy, self.rank).ok()
     }
 
     /// flags[k] = the k-th track of idx_b (`basis_set`) or idx_a is an outlier under `fit`:
@@ -655,24 +691,31 @@ impl Tracker {
                 let s = vec3(&self.store.s[i]);
                 let p = lstsq::predict(&fit.h, s);
                 let c = lstsq::prediction_cov(fit, s, &self.store.s_cov[i], r, self.rank);
-                let Some(c_inv) = c.try_inverse() else { continue };
+                let Some(c_inv) = c.try_inverse() else {
+                    continue;
+                };
                 let rad = cfg.max_force_radius;
                 let tmpl = &self.store.tmpl[i * side2..(i + 1) * side2];
                 let (dpatch, dvalid, owner, pairs) =
                     (&self.dpatch, &self.dvalid, &self.det_owner, &mut self.pairs);
-                self.grid.for_each_in_box(p[0] - rad, p[1] - rad, p[0] + rad, p[1] + rad, |j| {
-                    if owner[j] >= 0 || !dvalid[j] {
-                        return;
-                    }
-                    let d = Vector2::new(corners[j][0] - p[0], corners[j][1] - p[1]);
-                    if d.dot(&d) > rad * rad || d.dot(&(c_inv * d)) > cfg.structure_gate_chi2 {
-                        return;
-                    }
-                    let sc = patch::ncc(tmpl, &dpatch[j * side2..(j + 1) * side2]);
-                    if sc >= cfg.min_correlation {
-                        pairs.push(Pair { score: sc, track: i as u32, det: j as u32 });
-                    }
-                });
+                self.grid
+                    .for_each_in_box(p[0] - rad, p[1] - rad, p[0] + rad, p[1] + rad, |j| {
+                        if owner[j] >= 0 || !dvalid[j] {
+                            return;
+                        }
+                        let d = Vector2::new(corners[j][0] - p[0], corners[j][1] - p[1]);
+                        if d.dot(&d) > rad * rad || d.dot(&(c_inv * d)) > cfg.structure_gate_chi2 {
+                            return;
+                        }
+                        let sc = patch::ncc(tmpl, &dpatch[j * side2..(j + 1) * side2]);
+                        if sc >= cfg.min_correlation {
+                            pairs.push(Pair {
+                                score: sc,
+                                track: i as u32,
+                                det: j as u32,
+                            });
+                        }
+                    });
             }
         }
         // assign among free corners only; owners of matched corners are kept
@@ -706,7 +749,8 @@ impl Tracker {
         }
         st.pos[i] = z;
         let side2 = self.side2;
-        st.tmpl[i * side2..(i + 1) * side2].copy_from_slice(&self.dpatch[j * side2..(j + 1) * side2]);
+        st.tmpl[i * side2..(i + 1) * side2]
+            .copy_from_slice(&self.dpatch[j * side2..(j + 1) * side2]);
         st.hits[i] += 1;
         st.seen[i] += 1;
         st.missed[i] = 0;
@@ -728,7 +772,8 @@ impl Tracker {
         st.p.push(Matrix4::zeros());
         st.has_filter.push(false);
         st.pos.push(z);
-        st.tmpl.extend_from_slice(&self.dpatch[j * side2..(j + 1) * side2]);
+        st.tmpl
+            .extend_from_slice(&self.dpatch[j * side2..(j + 1) * side2]);
         st.hits.push(1);
         st.seen.push(1);
         st.missed.push(0);
@@ -750,7 +795,8 @@ impl Tracker {
     fn accumulate(&mut self, i: usize, z: [f64; 2], h: &[[f64; 4]; 2]) {
         let r = self.r();
         let g = if self.rank == 2 { 0.0 } else { 1.0 };
-        let b = nalgebra::Matrix2x3::new(h[0][0], h[0][1], h[0][2] * g, h[1][0], h[1][1], h[1][2] * g);
+        let b =
+            nalgebra::Matrix2x3::new(h[0][0], h[0][1], h[0][2] * g, h[1][0], h[1][1], h[1][2] * g);
         let d = Vector2::new(z[0] - h[0][3], z[1] - h[1][3]);
         let st = &mut self.store;
         st.info[i] += b.transpose() * b / r;
@@ -783,7 +829,8 @@ impl Tracker {
         }
         {
             let st = &self.store;
-            self.idx_a.sort_by(|&a, &b| st.hits[b].cmp(&st.hits[a]).then(st.id[a].cmp(&st.id[b])));
+            self.idx_a
+                .sort_by(|&a, &b| st.hits[b].cmp(&st.hits[a]).then(st.id[a].cmp(&st.id[b])));
         }
         self.idx_a.truncate(self.cfg.basis_corners);
         let p = self.idx_a.len();
@@ -796,9 +843,48 @@ impl Tracker {
                 self.w[(2 * k + 1) * p + col] = z[1];
             }
         }
-        let Ok(fac) = factor::factorize(&self.w, 2 * f, p, self.cfg.degenerate_ratio) else {
+        let ratio = self.cfg.degenerate_ratio;
+        let Ok(mut fac) = factor::factorize(&self.w, 2 * f, p, ratio) else {
             return;
         };
+        // robust start: drop corners whose trajectory the rank-r model misses by more than
+        // max_affine_residual (RMS px over the 2F coordinates), e.g. background corners
+        self.keep.clear();
+        for col in 0..p {
+            let mut ss = 0.0;
+            for row in 0..2 * f {
+                let m = &fac.motion[row * 3..row * 3 + 3];
+                let s = &fac.structure[col * 3..col * 3 + 3];
+                let fit = m[0] * s[0] + m[1] * s[1] + m[2] * s[2] + fac.centroid[row];
+                ss += (self.w[row * p + col] - fit).powi(2);
+            }
+            self.keep
+                .push((ss / (2 * f) as f64).sqrt() <= self.cfg.max_affine_residual);
+        }
+        let n_in = self.keep.iter().filter(|&&k| k).count();
+        if n_in < self.cfg.min_affine_corners {
+            return;
+        }
+        if n_in < p {
+            self.w_in.clear();
+            for row in 0..2 * f {
+                for col in 0..p {
+                    if self.keep[col] {
+                        self.w_in.push(self.w[row * p + col]);
+                    }
+                }
+            }
+            let mut k = 0;
+            let keep = &self.keep;
+            self.idx_a.retain(|_| {
+                k += 1;
+                keep[k - 1]
+            });
+            let Ok(fac2) = factor::factorize(&self.w_in, 2 * f, n_in, ratio) else {
+                return;
+            };
+            fac = fac2;
+        }
         if fac.residual_rms > self.cfg.max_affine_residual {
             return;
         }
@@ -847,7 +933,11 @@ impl Tracker {
         self.keep.clear();
         for i in 0..n {
             let st = &self.store;
-            let limit = if st.s_known[i] { self.cfg.max_missed_structured } else { self.cfg.max_missed };
+            let limit = if st.s_known[i] {
+                self.cfg.max_missed_structured
+            } else {
+                self.cfg.max_missed
+            };
             let drop = (!st.has_filter[i] && st.missed[i] >= 1) || st.missed[i] > limit;
             self.keep.push(!drop);
         }
@@ -916,7 +1006,13 @@ fn pair_order(a: &Pair, b: &Pair) -> std::cmp::Ordering {
 }
 
 /// One-to-one assignment by score: assign[i] = corner of track i or −1; det_owner[j] likewise.
-fn greedy_assign(pairs: &mut [Pair], n: usize, m: usize, assign: &mut Vec<i64>, det_owner: &mut Vec<i64>) {
+fn greedy_assign(
+    pairs: &mut [Pair],
+    n: usize,
+    m: usize,
+    assign: &mut Vec<i64>,
+    det_owner: &mut Vec<i64>,
+) {
     assign.clear();
     assign.resize(n, -1);
     det_owner.clear();

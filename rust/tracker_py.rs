@@ -3,7 +3,7 @@
 //! validate → borrow the frame without copying → `py.detach` (GIL released) → pack the
 //! outputs as NumPy arrays. Panics are caught by `guard` and surface as AffineTrackError.
 
-use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -14,9 +14,10 @@ use crate::tracker::{Config, FrameSummary, Tracker};
 
 fn get<'py, T: FromPyObjectOwned<'py>>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<T> {
     match d.get_item(key)? {
-        Some(v) => v
-            .extract::<T>()
-            .map_err(|e| PyValueError::new_err(format!("config value {key}: {e}"))),
+        Some(v) => v.extract::<T>().map_err(|e| {
+            let e: PyErr = e.into();
+            PyValueError::new_err(format!("config value {key}: {e}"))
+        }),
         None => Err(PyValueError::new_err(format!("config is missing {key:?}"))),
     }
 }
@@ -58,7 +59,9 @@ impl CoreTracker {
     #[new]
     fn new(config: &Bound<'_, PyDict>) -> PyResult<Self> {
         let cfg = config_from_dict(config)?;
-        Ok(CoreTracker { inner: Tracker::new(cfg)? })
+        Ok(CoreTracker {
+            inner: Tracker::new(cfg)?,
+        })
     }
 
     fn reset(&mut self) {
@@ -119,7 +122,10 @@ fn pack<'py>(py: Python<'py>, t: &Tracker, s: &FrameSummary) -> PyResult<Bound<'
     d.set_item("mode", s.mode)?;
     d.set_item("gaze", PyArray1::from_slice(py, &s.gaze))?;
     d.set_item("com", PyArray1::from_slice(py, &s.com))?;
-    d.set_item("h", PyArray2::from_vec2(py, &[s.h[0].to_vec(), s.h[1].to_vec()])?)?;
+    d.set_item(
+        "h",
+        PyArray2::from_vec2(py, &[s.h[0].to_vec(), s.h[1].to_vec()])?,
+    )?;
     d.set_item("h_valid", s.h_valid)?;
     d.set_item("rank", s.rank)?;
     d.set_item("n_detected", s.n_detected)?;

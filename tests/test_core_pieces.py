@@ -206,22 +206,10 @@ def test_ncc_is_a_plain_dot_product(rng):
 
 
 def _reference_factorize(w: np.ndarray, ratio: float):
-    """The documented convention with numpy.linalg.svd."""
-    rows, cols = w.shape
-    c = w.mean(axis=1)
-    u, s, vt = np.linalg.svd(w - c[:, None], full_matrices=False)
-    for i in range(3):
-        if u[np.argmax(np.abs(u[:, i])), i] < 0:
-            u[:, i] *= -1
-            vt[i] *= -1
-    tol = s[0] * max(rows, cols) * np.finfo(float).eps
-    rank = 3 if (s[2] >= ratio * s[0] and s[2] > tol) else 2
-    m = np.zeros((rows, 3))
-    st = np.zeros((cols, 3))
-    m[:, :rank] = u[:, :rank] * s[:rank] / np.sqrt(cols)
-    st[:, :rank] = np.sqrt(cols) * vt[:rank].T
-    res = np.sqrt(np.sum(s[rank:] ** 2) / (rows * cols))
-    return dict(singular_values=s, rank=rank, motion=m, structure=st, centroid=c, residual_rms=res)
+    """The NumPy reference (affinetrack.reference.factorize, on numpy.linalg.svd)."""
+    from affinetrack.reference import factorize
+
+    return factorize(w, ratio)
 
 
 def _affine_scene(rng, frames: int, pts: np.ndarray, noise: float) -> np.ndarray:
@@ -242,8 +230,8 @@ def test_factorize_matches_numpy_svd(rng, frames, npts, planar):
     if planar:
         pts[:, 2] = 0.0
     w = _affine_scene(rng, frames, pts, noise=0.2)
-    got = core.factorize(w, 0.05)
-    want = _reference_factorize(w, 0.05)
+    got = core.factorize(w, 3.0)
+    want = _reference_factorize(w, 3.0)
     assert got["rank"] == want["rank"] == (2 if planar else 3)
     scale = np.abs(w).max()
     for key in ("singular_values", "motion", "structure", "centroid"):
@@ -271,7 +259,7 @@ def test_factorize_memory_order_and_errors(rng):
         bad[1, 2] = np.inf
         core.factorize(bad)
     with pytest.raises(ValueError, match="degenerate_ratio"):
-        core.factorize(w, 2.0)
+        core.factorize(w, 0.5)
     line = np.outer(np.arange(1.0, 5.0), np.arange(6.0))
     with pytest.raises(core.DegenerateError, match="collinear"):
         core.factorize(line)

@@ -4,6 +4,8 @@ on constructed runs whose right answers are known."""
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +17,7 @@ from affinetrack.evaluate import (
     SceneTruth,
     fixity_affine,
     jitter,
+    load_suspect_ids,
     score,
 )
 from affinetrack.klt import run_klt
@@ -254,3 +257,28 @@ def test_klt_baseline_on_synthetic_frames(scene):
     res = score(rec, SceneTruth(scene))
     assert res["correct_per_frame"] > 10 and res["false_rate"] < 0.2
     assert res["median_error"] < 1.0
+
+
+DATA = Path(
+    os.environ.get("AFFINETRACK_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
+)
+HOTEL = DATA / "cmu_hotel" / "reference_tracks"
+
+
+@pytest.mark.skipif(not HOTEL.is_dir(), reason=f"cmu_hotel reference tracks not found under {DATA}")
+def test_cmu_hotel_reference_tracks():
+    ignore = load_suspect_ids(HOTEL / "reference_tracks_quality.csv")
+    assert len(ignore) == 18  # as documented in its SOURCE.md
+    truth = ReferenceTracks(HOTEL / "reference_tracks.csv", ignore=ignore)
+    assert truth.table.shape == (51, 491, 2) and truth.n_frames == 51
+    assert np.isfinite(truth.table).all()
+    keep = ~truth.ignored
+    ref0 = truth.table[0, keep]
+    handles, bound = truth.bind(0, ref0 + 0.5)
+    assert bound.all()
+    xy50, present = truth.locate(50, handles)
+    np.testing.assert_allclose(xy50, truth.table[50, keep])
+    assert present.all()
+    # The centroid of the points used by Tomasi-Kanade is their affine origin: fixity 0.
+    centroid = truth.table[:, keep].mean(axis=1)
+    assert truth.fixity(centroid)[0] < 1e-9

@@ -25,6 +25,7 @@ _LAZY = {
     "FrameError": ("affinetrack.errors", "FrameError"),
     "ConfigError": ("affinetrack.errors", "ConfigError"),
     "DegenerateError": ("affinetrack.errors", "DegenerateError"),
+    "NumericalError": ("affinetrack.errors", "NumericalError"),
 }
 
 __all__ = sorted([*_LAZY, "frames"]) + ["__version__"]

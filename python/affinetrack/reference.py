@@ -97,11 +97,12 @@ def factorize(w: np.ndarray, degenerate_ratio: float) -> dict[str, Any]:
         if u[np.argmax(np.abs(u[:, i])), i] < 0:
             u[:, i] = -u[:, i]
             vt[i] = -vt[i]
-    if sv[1] <= 0:
-        raise ValueError("measurement matrix has rank < 2")
+    tol = sv[0] * max(rows, cols) * np.finfo(float).eps  # numpy's matrix_rank tolerance
+    if not (sv[0] > 0 and sv[1] > tol):
+        raise ValueError("measurement matrix has rank < 2: the points are collinear")
     # rank 3 when sigma3 stands clear of the noise floor sigma4 (exact data: sigma4 = 0)
     floor = max(sv[3] if sv.size > 3 else 0.0, 1e-9 * sv[0])
-    rank = 3 if sv[2] > degenerate_ratio * floor else 2
+    rank = 3 if (sv[2] > degenerate_ratio * floor and sv[2] > tol) else 2
     motion = np.zeros((rows, 3))
     structure = np.zeros((cols, 3))
     motion[:, :rank] = u[:, :rank] * sv[:rank] / math.sqrt(cols)

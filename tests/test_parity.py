@@ -1,0 +1,70 @@
+"""Parity: the Rust core against the pure-NumPy reference (`affinetrack.reference`).
+
+Both run the same per-frame algorithm (docs/algorithm.md) on the same frames through the
+same `Tracker` front (same Harris corners, same fovea). Required: identical ids, states,
+modes, ranks and counts in every frame; positions, gaze and centre of mass equal to 1e-9 px;
+the basis h to 1e-7 px (it goes through an SVD/QR in one and LAPACK in the other).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from affinetrack import synthetic
+from affinetrack.frames import frames
+from affinetrack.tracker import Tracker
+
+from .conftest import DATA, need_data
+
+COUNTS = ("n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted", "n_tracks")
+
+
+def _compare_runs(frame_list, roi=None, **kwargs):
+    rust = Tracker(roi=roi, backend="rust", **kwargs)
+    ref = Tracker(roi=roi, backend="reference", **kwargs)
+    modes = []
+    for k, frame in enumerate(frame_list):
+        a, b = rust.step(frame), ref.step(frame)
+        where = f"frame {k}"
+        assert a.mode == b.mode, where
+        assert a.rank == b.rank, where
+        assert a.fovea == b.fovea, where
+        for c in COUNTS:
+            assert getattr(a, c) == getattr(b, c), f"{where}: {c}"
+        np.testing.assert_array_equal(a.ids, b.ids, err_msg=where)
+        np.testing.assert_array_equal(a.state, b.state, err_msg=where)
+        np.testing.assert_allclose(a.xy, b.xy, rtol=0, atol=1e-9, err_msg=where)
+        np.testing.assert_allclose(a.gaze, b.gaze, rtol=0, atol=1e-9, err_msg=where)
+        np.testing.assert_allclose(a.com, b.com, rtol=0, atol=1e-9, err_msg=where)
+        assert a.h_valid == b.h_valid, where
+        if a.h_valid:
+            np.testing.assert_allclose(a.h, b.h, rtol=0, atol=1e-7, err_msg=where)
+        for c in ("rms_error", "structure_variance", "gaze_speed"):
+            np.testing.assert_allclose(
+                getattr(a, c), getattr(b, c), rtol=1e-7, atol=1e-9, err_msg=f"{where}: {c}"
+            )
+        modes.append(a.mode)
+    return modes
+
+
+@pytest.mark.parametrize("method", ["affine", "kalman"])
+def test_parity_synthetic_scene(method):
+    scene = synthetic.Scene(n_frames=40)
+    modes = _compare_runs(list(scene.frames()), roi=scene.object_roi(0), method=method)
+    if method == "affine":
+        assert "affine" in modes, "the run never reached AFFINE mode: parity of it untested"
+
+
+@need_data("cmu_hotel")
+@pytest.mark.parametrize("method", ["affine", "kalman"])
+def test_parity_cmu_hotel(method):
+    frame_list = list(frames(DATA / "cmu_hotel" / "images", max_frames=25))
+    modes = _compare_runs(frame_list, method=method, max_corners=200)
+    if method == "affine":
+        assert "affine" in modes
+
+
+@need_data("pepsi_can")
+def test_parity_pepsi_can():
+    _compare_runs(list(frames(DATA / "pepsi_can" / "images")), method="affine")

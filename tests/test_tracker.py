@@ -1,0 +1,146 @@
+"""Behaviour of the Tracker API on the built-in scene and on real data (Rust backend)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import affinetrack
+from affinetrack import synthetic
+from affinetrack.evaluate import RunRecord, SceneTruth, score
+from affinetrack.frames import frames
+from affinetrack.reference import STATE_NAMES
+from affinetrack.tracker import Tracker
+
+from .conftest import DATA, need_data
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return synthetic.Scene(n_frames=80)
+
+
+@pytest.fixture(scope="module")
+def scene_frames(scene):
+    return list(scene.frames())
+
+
+def _run(frame_list, **kw):
+    tr = Tracker(**kw)
+    return [tr.step(f) for f in frame_list]
+
+
+def test_frame_result_fields_are_consistent(scene, scene_frames):
+    res = _run(scene_frames[:30], roi=scene.object_roi(0))
+    for r in res:
+        n = r.ids.shape[0]
+        assert r.xy.shape == (n, 2) and r.state.shape == (n,)
+        assert r.ids.dtype == np.int64 and r.xy.dtype == np.float64
+        assert len(set(r.ids.tolist())) == n, "ids must be unique within a frame"
+        assert np.all(np.diff(r.ids) > 0), "rows are in creation order"
+        assert np.isfinite(r.xy).all() and np.isfinite(r.gaze).all()
+        assert r.n_tracks == n
+        counts = np.bincount(r.state, minlength=5)
+        assert counts[1] == r.n_matched and counts[4] == r.n_predicted
+        assert counts[0] == r.n_new and counts[2] == r.n_forced
+        assert r.n_total == r.n_matched + r.n_forced
+        assert r.mode in ("kalman", "affine")
+        assert set(r.state_names) <= set(STATE_NAMES)
+    # a corner seen in one frame and matched in the next keeps its id
+    assert res[5].n_matched > 50
+
+
+def test_affine_mode_is_reached_and_gaze_follows_fovea(scene, scene_frames):
+    res = _run(scene_frames[:40], roi=scene.object_roi(0))
+    modes = [r.mode for r in res]
+    assert "affine" in modes
+    first = modes.index("affine")
+    assert first <= 10, f"AFFINE mode only from frame {first}"
+    # the fovea keeps its size and is centred on the previous frame's gaze
+    w0 = res[0].fovea[2] - res[0].fovea[0]
+    for prev, cur in zip(res, res[1:]):
+        assert cur.fovea[2] - cur.fovea[0] == w0
+        cx = (cur.fovea[0] + cur.fovea[2]) / 2
+        assert abs(cx - prev.gaze[0]) <= 1.0 or cur.fovea[0] == 0 or cur.fovea[2] == 640
+
+
+def test_reset_starts_a_new_stream(scene_frames):
+    tr = Tracker()
+    a = [tr.step(f) for f in scene_frames[:5]]
+    tr.reset()
+    b = [tr.step(f) for f in scene_frames[:5]]
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.ids, y.ids)
+        np.testing.assert_array_equal(x.xy, y.xy)
+    tr.reset()
+    small = np.zeros((60, 80), np.uint8)
+    tr.step(small)  # a different size is fine after reset
+
+
+def test_affine_beats_kalman_on_the_built_in_scene(scene, scene_frames):
+    """The SPEC's promise on the scene with occluder, distractors and an abrupt change.
+
+    Measured (80 frames, seed 0): see the README table; asserted with margin here:
+    affine has at most half Kalman's false-match rate, at least as many correct matches,
+    and a gaze at least twice as steady as the centre of mass of the Kalman run.
+    """
+    truth = SceneTruth(scene)
+    roi = scene.object_roi(0)
+    out = {}
+    for method in ("affine", "kalman"):
+        res = _run(scene_frames, roi=roi, method=method)
+        out[method] = score(RunRecord.from_results(method, res, 1.0), truth)
+    a, k = out["affine"], out["kalman"]
+    assert a["false_rate"] <= 0.5 * k["false_rate"], (a["false_rate"], k["false_rate"])
+    assert a["correct_per_frame"] >= k["correct_per_frame"]
+    assert a["gaze_fixity"] <= 0.5 * k["com_fixity"]
+
+
+def test_occluded_corners_come_back_with_their_ids(scene, scene_frames):
+    """Corners hidden by the occluder for several frames are forced back with their id."""
+    res = _run(scene_frames[:60], roi=scene.object_roi(0))
+    forced_after_gap = 0
+    last_seen: dict[int, int] = {}
+    for r in res:
+        for i, s in zip(r.ids.tolist(), r.state.tolist()):
+            if s in (0, 1, 2):
+                if s == 2 and i in last_seen and r.frame_index - last_seen[i] >= 3:
+                    forced_after_gap += 1
+                last_seen[i] = r.frame_index
+    assert forced_after_gap >= 5, forced_after_gap
+
+
+def test_top_level_exports():
+    assert callable(affinetrack.frames)
+    assert affinetrack.Tracker is Tracker
+    assert issubclass(affinetrack.ConfigError, ValueError)
+
+
+@need_data("cmu_hotel")
+def test_cmu_hotel_agrees_with_reference_tracks():
+    """Kalman tracker on cmu_hotel vs the course's reference tracks (not exact truth).
+
+    A track is bound to the nearest reference point within 1.5 px where it is born; its
+    later observed positions are compared. Measured: see the closing note / README.
+    """
+    from affinetrack.evaluate import ReferenceTracks
+
+    ref_dir = DATA / "cmu_hotel" / "reference_tracks"
+    q = np.loadtxt(ref_dir / "reference_tracks_quality.csv", delimiter=",", skiprows=1)
+    truth = ReferenceTracks(ref_dir / "reference_tracks.csv", ignore=q[q[:, 2] == 1, 0])
+    frame_list = list(frames(DATA / "cmu_hotel" / "images"))
+    for method in ("kalman", "affine"):
+        res = _run(frame_list, method=method)
+        s = score(RunRecord.from_results(method, res, 1.0), truth)
+        assert s["false_rate"] < 0.05, (method, s)
+        assert s["median_error"] < 1.0, (method, s)
+        assert s["correct_per_frame"] > 50, (method, s)
+
+
+@need_data("klt_example_sequence", "hamburg_taxi", "pepsi_can")
+@pytest.mark.parametrize("sub", ["klt_example_sequence", "hamburg_taxi", "pepsi_can"])
+def test_runs_on_real_sequences(sub):
+    res = _run(list(frames(DATA / sub / "images")))
+    assert len(res) >= 10
+    assert max(r.n_matched for r in res) > 10
+    assert all(np.isfinite(r.gaze).all() for r in res)
