@@ -1,11 +1,13 @@
 //! Criterion benches of the core pieces, one `criterion_group!` per area so that
 //! further areas (the tracker) add a group and an entry in `criterion_main!`.
 //!
-//! Run: `cargo bench --bench core` (add a filter, e.g. `-- kalman`).
+//! Run: `cargo bench --bench core` (add a filter, e.g. `-- kalman`, `-- tracker`).
+//! After the criterion groups, `main` prints the 25 Hz budget table of the whole
+//! `Tracker::step` (see the tracker section and docs/benchmarks.md).
 
 use std::hint::black_box;
 
-use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
+use criterion::{criterion_group, BatchSize, Criterion, Throughput};
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 use numpy::ndarray::Array2;
 
@@ -200,16 +202,681 @@ fn bench_lstsq(c: &mut Criterion) {
     g.finish();
 }
 
+// ─── tracker ─────────────────────────────────────────────────────────────────
+//
+// The whole per-frame `Tracker::step` on a synthetic scene rendered in Rust (no Python):
+// a procedural texture (value noise at three scales plus a faint checker) is warped by a
+// small similarity transform (translation ±8/±5 px, rotation ±0.4°, scale ±0.4 % about
+// the image centre) that moves smoothly along a closed cycle of `CYCLE` frames and comes
+// back, so the tracker can be stepped for ever. The n "corners" are points of the texture
+// on a jittered grid, mapped through the same transform (so they move with the texture)
+// plus 0.25 px position noise; per frame 4 % of them are missing (as Harris drops corners)
+// and 4 % spurious corners are added at random places. Frame size grows with n so the
+// density stays near one corner per 25–35 px: 640×480 (n ≤ 300), 1280×960 (1000),
+// 1920×1080 (3000). The world is planar, so the factorisation finds rank 2 (the same code
+// path as rank 3).
+//
+// One criterion iteration = one `step` on the next frame of the cycle (the tracker is
+// not Clone, so it is stepped on: a sample averages over consecutive cycle phases; the
+// store size and mode are stationary after warm-up). Variants:
+//   kalman_pure    min_affine_corners = basis_corners = huge: never initialises, pure
+//                  Reid–Murray matching (plus the per-frame initialisation check);
+//   kalman_shadow  apply_structure = false ("kalman" method): the affine machinery runs
+//                  in shadow (basis fits, outlier tests, structure), nothing is applied;
+//   affine         the default config, AFFINE mode: Kalman matching + basis + rejection +
+//                  forced matches + structure.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::OnceLock;
+use std::time::{Duration, Instant, SystemTime};
+
+use criterion::BenchmarkId;
+
+use affinetrack::tracker::{Config, FrameSummary, Tracker, AFFINE};
+
+/// Nominal corner counts.
+const SIZES: [usize; 4] = [100, 300, 1000, 3000];
+/// Frames of the closed motion cycle (pre-rendered).
+const CYCLE: usize = 24;
+/// Frames stepped before a tracker is benchmarked (it reaches AFFINE mode at ~frame 5).
+const WARMUP_FRAMES: usize = 12;
+/// Per-frame probability that a corner is not detected / fraction of spurious corners.
+const DROPOUT: f64 = 0.04;
+const SPURIOUS: f64 = 0.04;
+/// The 25 Hz frame budget.
+const BUDGET: Duration = Duration::from_millis(40);
+
+fn frame_size(n: usize) -> (usize, usize) {
+    match n {
+        0..=300 => (640, 480),
+        301..=1000 => (1280, 960),
+        _ => (1920, 1080),
+    }
+}
+
+/// splitmix64 finaliser.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Deterministic uniform number in [0, 1) from three keys.
+fn unit(a: u64, b: u64, c: u64) -> f64 {
+    let h = mix(a ^ mix(b ^ mix(c)));
+    ((h >> 11) as f64) / ((1u64 << 53) as f64)
+}
+
+/// Smooth value noise in [0, 1): random lattice values every `cell` px, smoothstep blend.
+fn value_noise(x: f64, y: f64, cell: f64, seed: u64) -> f64 {
+    let (gx, gy) = (x / cell, y / cell);
+    let (ix, iy) = (gx.floor(), gy.floor());
+    let (fx, fy) = (gx - ix, gy - iy);
+    let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
+    let (ix, iy) = (ix as i64, iy as i64);
+    let v = |dx: i64, dy: i64| unit((ix + dx) as u64, (iy + dy) as u64, seed);
+    let top = v(0, 0) + sx * (v(1, 0) - v(0, 0));
+    let bot = v(0, 1) + sx * (v(1, 1) - v(0, 1));
+    top + sy * (bot - top)
+}
+
+/// The similarity transform of frame k (image = c + s R(θ) (world − c) + t).
+#[derive(Clone, Copy)]
+struct Warp {
+    c: [f64; 2],
+    t: [f64; 2],
+    cos: f64,
+    sin: f64,
+    s: f64,
+}
+
+impl Warp {
+    fn of_frame(k: usize, w: usize, h: usize) -> Warp {
+        let ph = 2.0 * std::f64::consts::PI * (k % CYCLE) as f64 / CYCLE as f64;
+        let theta = (0.4f64).to_radians() * (ph + 0.7).sin();
+        Warp {
+            c: [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0],
+            t: [8.0 * ph.sin(), 5.0 * (ph + 1.3).sin()],
+            cos: theta.cos(),
+            sin: theta.sin(),
+            s: 1.0 + 0.004 * (ph + 2.1).sin(),
+        }
+    }
+
+    fn forward(&self, p: [f64; 2]) -> [f64; 2] {
+        let (dx, dy) = (p[0] - self.c[0], p[1] - self.c[1]);
+        [
+            self.c[0] + self.s * (self.cos * dx - self.sin * dy) + self.t[0],
+            self.c[1] + self.s * (self.sin * dx + self.cos * dy) + self.t[1],
+        ]
+    }
+
+    fn inverse(&self, p: [f64; 2]) -> [f64; 2] {
+        let (dx, dy) = (
+            (p[0] - self.c[0] - self.t[0]) / self.s,
+            (p[1] - self.c[1] - self.t[1]) / self.s,
+        );
+        [
+            self.c[0] + self.cos * dx + self.sin * dy,
+            self.c[1] - self.sin * dx + self.cos * dy,
+        ]
+    }
+}
+
+/// A pre-rendered cycle of frames with their corners.
+struct Scene {
+    n: usize,
+    width: usize,
+    height: usize,
+    frames: Vec<Array2<u8>>,
+    corners: Vec<Vec<[f64; 2]>>,
+}
+
+impl Scene {
+    fn render(n: usize) -> Scene {
+        let (w, h) = frame_size(n);
+        // texture raster over world coordinates [−M, w + M] × [−M, h + M], 1 texel/px
+        const M: usize = 48;
+        let (tw, th) = (w + 2 * M + 1, h + 2 * M + 1);
+        let mut tex = vec![0f32; tw * th];
+        for ty in 0..th {
+            for tx in 0..tw {
+                let (x, y) = (tx as f64 - M as f64, ty as f64 - M as f64);
+                let v = 1.0 * (value_noise(x, y, 31.0, 11) - 0.5)
+                    + 0.8 * (value_noise(x, y, 11.0, 12) - 0.5)
+                    + 0.6 * (value_noise(x, y, 4.7, 13) - 0.5);
+                let checker = if ((x / 16.0).floor() as i64 + (y / 16.0).floor() as i64) & 1 == 0 {
+                    1.0
+                } else {
+                    -1.0
+                };
+                tex[ty * tw + tx] = (128.0 + 200.0 * v + 12.0 * checker) as f32;
+            }
+        }
+        let sample = |x: f64, y: f64| -> f64 {
+            let (x, y) = (
+                (x + M as f64).clamp(0.0, (tw - 2) as f64),
+                (y + M as f64).clamp(0.0, (th - 2) as f64),
+            );
+            let (ix, iy) = (x.floor() as usize, y.floor() as usize);
+            let (fx, fy) = (x - ix as f64, y - iy as f64);
+            let at = |xx: usize, yy: usize| tex[yy * tw + xx] as f64;
+            let top = at(ix, iy) + fx * (at(ix + 1, iy) - at(ix, iy));
+            let bot = at(ix, iy + 1) + fx * (at(ix + 1, iy + 1) - at(ix, iy + 1));
+            top + fy * (bot - top)
+        };
+
+        // world corners: jittered grid inside a 24 px margin, in a random order (Harris
+        // returns corners strongest first, i.e. spatially scattered)
+        let margin = 24.0;
+        let (ww, wh) = (w as f64 - 2.0 * margin, h as f64 - 2.0 * margin);
+        let spacing = (ww * wh / n as f64).sqrt();
+        let cols = (ww / spacing).ceil().max(1.0) as usize;
+        let rows = n.div_ceil(cols).max((wh / spacing).ceil() as usize);
+        let (cw, ch) = (ww / cols as f64, wh / rows as f64);
+        let mut cells: Vec<usize> = (0..cols * rows).collect();
+        let mut rng = Lcg(0xC0FFEE ^ n as u64);
+        for i in (1..cells.len()).rev() {
+            let j = (((rng.next() + 1.0) / 2.0) * (i + 1) as f64) as usize;
+            cells.swap(i, j.min(i));
+        }
+        cells.truncate(n);
+        let world: Vec<[f64; 2]> = cells
+            .iter()
+            .map(|&c| {
+                let (cx, cy) = ((c % cols) as f64 + 0.5, (c / cols) as f64 + 0.5);
+                [
+                    margin + (cx + 0.35 * rng.next()) * cw,
+                    margin + (cy + 0.35 * rng.next()) * ch,
+                ]
+            })
+            .collect();
+
+        let mut frames = Vec::with_capacity(CYCLE);
+        let mut corners = Vec::with_capacity(CYCLE);
+        for k in 0..CYCLE {
+            let warp = Warp::of_frame(k, w, h);
+            let mut img = Array2::<u8>::zeros((h, w));
+            for y in 0..h {
+                for x in 0..w {
+                    let p = warp.inverse([x as f64, y as f64]);
+                    let noise = 6.0 * (unit(x as u64, y as u64, 1000 + k as u64) - 0.5);
+                    img[(y, x)] = (sample(p[0], p[1]) + noise).round().clamp(0.0, 255.0) as u8;
+                }
+            }
+            let inside = |p: [f64; 2]| {
+                p[0] >= 7.0 && p[0] <= w as f64 - 8.0 && p[1] >= 7.0 && p[1] <= h as f64 - 8.0
+            };
+            let mut cs = Vec::with_capacity(n + n / 10);
+            for (i, &wp) in world.iter().enumerate() {
+                if unit(i as u64, k as u64, 7) < DROPOUT {
+                    continue;
+                }
+                let p = warp.forward(wp);
+                // 0.25 px Gaussian localisation noise (Box–Muller)
+                let u1 = 1.0 - unit(i as u64, k as u64, 8);
+                let u2 = unit(i as u64, k as u64, 9);
+                let rad = 0.25 * (-2.0 * u1.ln()).sqrt();
+                let ang = 2.0 * std::f64::consts::PI * u2;
+                let q = [p[0] + rad * ang.cos(), p[1] + rad * ang.sin()];
+                if inside(q) {
+                    cs.push(q);
+                }
+            }
+            let extra = (SPURIOUS * n as f64).round() as usize;
+            for e in 0..extra {
+                let q = [
+                    8.0 + unit(e as u64, k as u64, 20) * (w as f64 - 17.0),
+                    8.0 + unit(e as u64, k as u64, 21) * (h as f64 - 17.0),
+                ];
+                // interleave them with the real corners, as a detector would
+                let at = (unit(e as u64, k as u64, 22) * cs.len() as f64) as usize;
+                cs.insert(at.min(cs.len()), q);
+            }
+            frames.push(img);
+            corners.push(cs);
+        }
+        Scene {
+            n,
+            width: w,
+            height: h,
+            frames,
+            corners,
+        }
+    }
+}
+
+static SCENES: [OnceLock<Scene>; 4] = [const { OnceLock::new() }; 4];
+
+fn scene(n: usize) -> &'static Scene {
+    let k = SIZES
+        .iter()
+        .position(|&s| s == n)
+        .expect("n is one of SIZES");
+    SCENES[k].get_or_init(|| Scene::render(n))
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Variant {
+    KalmanPure,
+    KalmanShadow,
+    Affine,
+}
+
+const VARIANTS: [Variant; 3] = [Variant::KalmanPure, Variant::KalmanShadow, Variant::Affine];
+
+impl Variant {
+    fn name(self) -> &'static str {
+        match self {
+            Variant::KalmanPure => "kalman_pure",
+            Variant::KalmanShadow => "kalman_shadow",
+            Variant::Affine => "affine",
+        }
+    }
+
+    fn config(self) -> Config {
+        match self {
+            Variant::KalmanPure => Config {
+                min_affine_corners: 1 << 40,
+                basis_corners: 1 << 40,
+                ..Config::default()
+            },
+            Variant::KalmanShadow => Config {
+                apply_structure: false,
+                ..Config::default()
+            },
+            Variant::Affine => Config::default(),
+        }
+    }
+
+    /// The internal mode (`Tracker::mode`) the variant should be in after warm-up.
+    fn expects_affine(self) -> bool {
+        self != Variant::KalmanPure
+    }
+}
+
+/// Per-runner counts, summed over the frames stepped (for the workload table).
+#[derive(Default, Clone, Copy)]
+struct Counts {
+    frames: u64,
+    off_mode: u64,
+    detected: u64,
+    matched: u64,
+    forced: u64,
+    rejected: u64,
+    new: u64,
+    tracks: u64,
+}
+
+/// A tracker stepping through a scene's cycle.
+struct Runner {
+    scene: &'static Scene,
+    variant: Variant,
+    tracker: Tracker,
+    k: usize,
+    counts: Counts,
+}
+
+impl Runner {
+    fn new(scene: &'static Scene, variant: Variant) -> Runner {
+        let tracker = Tracker::new(variant.config()).expect("valid config");
+        let mut r = Runner {
+            scene,
+            variant,
+            tracker,
+            k: 0,
+            counts: Counts::default(),
+        };
+        for _ in 0..WARMUP_FRAMES {
+            r.step();
+        }
+        r.check_mode("after warm-up");
+        r.counts = Counts::default();
+        r
+    }
+
+    fn in_expected_mode(&self) -> bool {
+        (self.tracker.mode == AFFINE) == self.variant.expects_affine()
+    }
+
+    fn check_mode(&self, when: &str) {
+        if !self.in_expected_mode() {
+            eprintln!(
+                "WARNING: tracker/{}/{}: not in {} mode {when} (mode = {}); the numbers \
+                 do not measure what they claim",
+                self.variant.name(),
+                self.scene.n,
+                if self.variant.expects_affine() {
+                    "AFFINE"
+                } else {
+                    "KALMAN"
+                },
+                self.tracker.mode
+            );
+        }
+    }
+
+    /// One `Tracker::step` on the next frame of the cycle.
+    #[inline]
+    fn step(&mut self) -> FrameSummary {
+        let f = self.k % CYCLE;
+        self.k += 1;
+        let view = GreyView::U8(self.scene.frames[f].view());
+        let out = self
+            .tracker
+            .step(
+                black_box(&view),
+                black_box(&self.scene.corners[f]),
+                [0.0, 0.0],
+            )
+            .expect("step succeeds");
+        let c = &mut self.counts;
+        c.frames += 1;
+        c.off_mode += u64::from(!((self.tracker.mode == AFFINE) == self.variant.expects_affine()));
+        c.detected += out.n_detected as u64;
+        c.matched += out.n_matched as u64;
+        c.forced += out.n_forced as u64;
+        c.rejected += out.n_rejected as u64;
+        c.new += out.n_new as u64;
+        c.tracks += out.n_tracks as u64;
+        out
+    }
+}
+
+/// Set when a tracker bench routine ran (so the budget summary follows the filter).
+static TRACKER_RAN: AtomicBool = AtomicBool::new(false);
+
+fn bench_tracker(c: &mut Criterion) {
+    let mut g = c.benchmark_group("tracker");
+    g.sample_size(30);
+    for &n in &SIZES {
+        g.throughput(Throughput::Elements(n as u64));
+        for &v in &VARIANTS {
+            let mut runner: Option<Runner> = None;
+            g.bench_function(BenchmarkId::new(v.name(), n), |b| {
+                TRACKER_RAN.store(true, Ordering::Relaxed);
+                let r = runner.get_or_insert_with(|| Runner::new(scene(n), v));
+                b.iter(|| black_box(r.step()));
+            });
+            if let Some(r) = runner {
+                if r.counts.off_mode > 0 {
+                    eprintln!(
+                        "WARNING: tracker/{}/{n}: {} of {} measured steps were not in the \
+                         expected mode",
+                        v.name(),
+                        r.counts.off_mode,
+                        r.counts.frames
+                    );
+                }
+            }
+        }
+    }
+    g.finish();
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let m = v.len();
+    if m == 0 {
+        f64::NAN
+    } else if m % 2 == 1 {
+        v[m / 2]
+    } else {
+        0.5 * (v[m / 2 - 1] + v[m / 2])
+    }
+}
+
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Criterion's median (ns per iteration) of `tracker/<variant>/<n>`, if written by this run.
+fn criterion_median(variant: &str, n: usize, since: SystemTime) -> Option<f64> {
+    let home = std::env::var_os("CRITERION_HOME")
+        .map(std::path::PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("CARGO_TARGET_DIR")
+                .map(|d| std::path::PathBuf::from(d).join("criterion"))
+        })
+        .unwrap_or_else(|| {
+            std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/criterion")
+        });
+    let path = home.join(format!("tracker/{variant}/{n}/new/estimates.json"));
+    let meta = std::fs::metadata(&path).ok()?;
+    if meta.modified().ok()? < since {
+        return None;
+    }
+    let text = std::fs::read_to_string(&path).ok()?;
+    let rest = &text[text.find("\"median\":")?..];
+    let rest = &rest[rest.find("\"point_estimate\":")? + "\"point_estimate\":".len()..];
+    let end = rest.find([',', '}'])?;
+    rest[..end].trim().parse().ok()
+}
+
+fn process_start() -> SystemTime {
+    static START: OnceLock<SystemTime> = OnceLock::new();
+    *START.get_or_init(SystemTime::now)
+}
+
+/// Own timing of every (variant, n), interleaved round by round so machine noise hits all
+/// alike; prints the 25 Hz budget table and the targets. Runs after the criterion groups
+/// when `--bench` is given and the tracker benches were selected; AFFINETRACK_BUDGET=0
+/// turns it off, AFFINETRACK_BUDGET_ROUNDS sets the rounds (default 12 cycles).
+fn budget_summary() {
+    let wanted = std::env::args().any(|a| a == "--bench") && TRACKER_RAN.load(Ordering::Relaxed);
+    if !wanted || std::env::var("AFFINETRACK_BUDGET").is_ok_and(|v| v == "0") {
+        return;
+    }
+    let rounds: usize = std::env::var("AFFINETRACK_BUDGET_ROUNDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(12)
+        .max(1);
+    let mut runners: Vec<Runner> = Vec::new();
+    for &n in &SIZES {
+        for &v in &VARIANTS {
+            let mut r = Runner::new(scene(n), v);
+            for _ in 0..2 * CYCLE {
+                r.step();
+            }
+            r.counts = Counts::default();
+            runners.push(r);
+        }
+    }
+    let mut times: Vec<Vec<f64>> = vec![Vec::with_capacity(rounds * CYCLE); runners.len()];
+    for _ in 0..rounds {
+        for (r, t) in runners.iter_mut().zip(times.iter_mut()) {
+            for _ in 0..CYCLE {
+                let t0 = Instant::now();
+                black_box(r.step());
+                t.push(t0.elapsed().as_secs_f64() * 1e9);
+            }
+        }
+    }
+    let med: Vec<f64> = times.iter_mut().map(|t| median(t)).collect();
+    let p90: Vec<f64> = times.iter().map(|t| quantile(t, 0.9)).collect();
+    let at = |n: usize, v: Variant| {
+        SIZES.iter().position(|&s| s == n).unwrap() * VARIANTS.len()
+            + VARIANTS.iter().position(|&x| x == v).unwrap()
+    };
+    let budget_ns = BUDGET.as_secs_f64() * 1e9;
+
+    println!();
+    println!(
+        "══ 25 Hz budget: Tracker::step per frame (own timing: median of {} steps per row, \
+         {rounds} interleaved rounds of the {CYCLE}-frame cycle) ══",
+        rounds * CYCLE
+    );
+    println!(
+        "{:>5}  {:>9}  {:<13}  {:>10}  {:>10}  {:>9}  {:>8}",
+        "n", "frame", "variant", "median", "p90", "ns/corner", "budget"
+    );
+    for &n in &SIZES {
+        let (w, h) = frame_size(n);
+        for &v in &VARIANTS {
+            let k = at(n, v);
+            println!(
+                "{:>5}  {:>9}  {:<13}  {:>7.3} ms  {:>7.3} ms  {:>9.0}  {:>7.2}%",
+                n,
+                format!("{w}x{h}"),
+                v.name(),
+                med[k] / 1e6,
+                p90[k] / 1e6,
+                med[k] / n as f64,
+                100.0 * med[k] / budget_ns
+            );
+        }
+    }
+
+    // criterion's own medians, when this run wrote them
+    let since = process_start();
+    let crit: Vec<Option<f64>> = SIZES
+        .iter()
+        .flat_map(|&n| {
+            VARIANTS
+                .iter()
+                .map(move |&v| criterion_median(v.name(), n, since))
+        })
+        .collect();
+    if crit.iter().any(Option::is_some) {
+        println!();
+        println!("criterion median per step (ms), same rows:");
+        println!(
+            "{:>5}  {:>12}  {:>14}  {:>8}",
+            "n", "kalman_pure", "kalman_shadow", "affine"
+        );
+        for (i, &n) in SIZES.iter().enumerate() {
+            let cell = |j: usize| match crit[i * VARIANTS.len() + j] {
+                Some(ns) => format!("{:.3}", ns / 1e6),
+                None => "-".into(),
+            };
+            println!("{:>5}  {:>12}  {:>14}  {:>8}", n, cell(0), cell(1), cell(2));
+        }
+    }
+
+    println!();
+    println!("workload per frame (means over the timed steps):");
+    println!(
+        "{:>5}  {:<13}  {:>8}  {:>8}  {:>7}  {:>8}  {:>6}  {:>7}  {:>9}",
+        "n", "variant", "detected", "matched", "forced", "rejected", "new", "tracks", "off-mode"
+    );
+    for &n in &SIZES {
+        for &v in &VARIANTS {
+            let c = runners[at(n, v)].counts;
+            let f = c.frames.max(1) as f64;
+            println!(
+                "{:>5}  {:<13}  {:>8.1}  {:>8.1}  {:>7.1}  {:>8.1}  {:>6.1}  {:>7.1}  {:>9}",
+                n,
+                v.name(),
+                c.detected as f64 / f,
+                c.matched as f64 / f,
+                c.forced as f64 / f,
+                c.rejected as f64 / f,
+                c.new as f64 / f,
+                c.tracks as f64 / f,
+                c.off_mode
+            );
+        }
+    }
+
+    println!();
+    println!("targets:");
+    let a300 = med[at(300, Variant::Affine)];
+    println!(
+        "  full affine step at 300 corners < 0.5 ms: {:.3} ms -> {}",
+        a300 / 1e6,
+        if a300 < 0.5e6 { "HOLDS" } else { "FAILS" }
+    );
+    for &v in &VARIANTS {
+        let per: Vec<f64> = [300, 1000, 3000]
+            .iter()
+            .map(|&n| med[at(n, v)] / n as f64)
+            .collect();
+        let (lo, hi) = per.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        });
+        let ratio = hi / lo;
+        let label = if v == Variant::Affine {
+            "target"
+        } else {
+            "info"
+        };
+        println!(
+            "  [{label}] {:<13} per-corner cost 300/1000/3000: {:.0}/{:.0}/{:.0} ns, max/min {:.2} \
+             (flat within 1.5x: {})",
+            v.name(),
+            per[0],
+            per[1],
+            per[2],
+            ratio,
+            if ratio <= 1.5 { "HOLDS" } else { "FAILS" }
+        );
+    }
+    let worst = med[at(3000, Variant::Affine)];
+    println!(
+        "  affine at 3000 corners uses {:.1}% of the 40 ms frame budget",
+        100.0 * worst / budget_ns
+    );
+}
+
+/// `AFFINETRACK_PROFILE=variant:n:frames` (e.g. `affine:300:2000`): step one tracker for
+/// `frames` frames after warm-up and print the mean time, nothing else (for callgrind).
+fn profile_run(spec: &str) {
+    let parts: Vec<&str> = spec.split(':').collect();
+    let v = VARIANTS
+        .iter()
+        .copied()
+        .find(|v| Some(&v.name()) == parts.first())
+        .unwrap_or(Variant::Affine);
+    let n = parts
+        .get(1)
+        .and_then(|s| s.parse().ok())
+        .filter(|n| SIZES.contains(n))
+        .unwrap_or(300);
+    let frames: usize = parts.get(2).and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let sc = scene(n);
+    let mut r = Runner::new(sc, v);
+    let t0 = Instant::now();
+    for _ in 0..frames {
+        black_box(r.step());
+    }
+    let dt = t0.elapsed().as_secs_f64() / frames as f64;
+    r.check_mode("at the end");
+    println!(
+        "profile {}/{n} ({}x{}): {frames} frames, mean {:.3} ms/frame",
+        v.name(),
+        sc.width,
+        sc.height,
+        dt * 1e3
+    );
+}
+
 criterion_group!(kalman_benches, bench_kalman);
 criterion_group!(patch_benches, bench_patch);
 criterion_group!(grid_benches, bench_grid);
 criterion_group!(factor_benches, bench_factor);
 criterion_group!(lstsq_benches, bench_lstsq);
-// ─── tracker: add `criterion_group!(tracker_benches, ...)` above and list it here
-criterion_main!(
-    kalman_benches,
-    patch_benches,
-    grid_benches,
-    factor_benches,
-    lstsq_benches
-);
+criterion_group!(tracker_benches, bench_tracker);
+
+/// `criterion_main!` plus the 25 Hz budget summary of the tracker benches (see
+/// docs/benchmarks.md). `AFFINETRACK_PROFILE=variant:n:frames` skips criterion and only
+/// steps one tracker (for valgrind/callgrind).
+fn main() {
+    if let Ok(spec) = std::env::var("AFFINETRACK_PROFILE") {
+        profile_run(&spec);
+        return;
+    }
+    process_start();
+    kalman_benches();
+    patch_benches();
+    grid_benches();
+    factor_benches();
+    lstsq_benches();
+    tracker_benches();
+    Criterion::default().configure_from_args().final_summary();
+    budget_summary();
+}

@@ -815,7 +815,7 @@ impl Tracker {
     }
 
     /// SPEC steps 3–4: with ≥ M corners matched in each of the last F frames, factorise the
-    /// K longest-matched ones (Tomasi–Kanade) and switch to AFFINE mode.
+    /// K of them nearest the fixation point (Tomasi–Kanade) and switch to AFFINE mode.
     fn try_initialise(&mut self) {
         let f = self.cfg.history_frames;
         self.idx_a.clear();
@@ -828,9 +828,12 @@ impl Tracker {
             return;
         }
         {
+            // the K nearest the fixation point (ties: lower id): the object under the fovea
             let st = &self.store;
+            let g = self.gaze.unwrap_or(self.com);
+            let d2 = |i: usize| (st.out[i][0] - g[0]).powi(2) + (st.out[i][1] - g[1]).powi(2);
             self.idx_a
-                .sort_by(|&a, &b| st.hits[b].cmp(&st.hits[a]).then(st.id[a].cmp(&st.id[b])));
+                .sort_by(|&a, &b| d2(a).total_cmp(&d2(b)).then(st.id[a].cmp(&st.id[b])));
         }
         self.idx_a.truncate(self.cfg.basis_corners);
         let p = self.idx_a.len();

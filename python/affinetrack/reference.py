@@ -505,7 +505,8 @@ class ReferenceCore:
         elig = [t for t in self.tracks if t.state == MATCHED and t.hits >= f]
         if len(elig) < cfg["min_affine_corners"]:
             return
-        elig.sort(key=lambda t: (-t.hits, t.id))
+        g = self.gaze  # the K nearest the fixation point: the object under the fovea
+        elig.sort(key=lambda t: ((t.out[0] - g[0]) ** 2 + (t.out[1] - g[1]) ** 2, t.id))
         elig = elig[: cfg["basis_corners"]]
         w = np.zeros((2 * f, len(elig)))
         for col, t in enumerate(elig):

@@ -148,18 +148,27 @@ def _object_face_texture(rng: np.random.Generator, la: float, lb: float, rho: fl
     base = float(rng.uniform(70.0, 190.0))
     tex = np.full((h, w), base, dtype=np.float32)
     margin = 0.04
-    n_rect = max(4, int(round(9.0 * la * lb)))
+    cell = float(rng.uniform(0.06, 0.09))
+    n = 3
+    cx0 = float(rng.uniform(margin, la - margin - n * cell))
+    cy0 = float(rng.uniform(margin, lb - margin - n * cell))
+    n_rect = max(6, int(round(24.0 * la * lb)))
     for _ in range(n_rect):
-        rw = min(float(rng.uniform(0.08, 0.30)), la - 2 * margin)
-        rh = min(float(rng.uniform(0.08, 0.30)), lb - 2 * margin)
+        rw = min(float(rng.uniform(0.06, 0.24)), la - 2 * margin)
+        rh = min(float(rng.uniform(0.06, 0.24)), lb - 2 * margin)
         x0 = float(rng.uniform(margin, la - margin - rw))
         y0 = float(rng.uniform(margin, lb - margin - rh))
         level = _contrasting_level(rng, base)
+        # keep a one-cell ring around the checker clear, so its junctions stay clean
+        if (
+            x0 < cx0 + (n + 1) * cell
+            and x0 + rw > cx0 - cell
+            and y0 < cy0 + (n + 1) * cell
+            and y0 + rh > cy0 - cell
+        ):
+            continue
         _paint_rect(tex, x0 * rho, y0 * rho, (x0 + rw) * rho, (y0 + rh) * rho, level)
-    cell = float(rng.uniform(0.06, 0.09))
-    n = 3
-    x0 = float(rng.uniform(margin, la - margin - n * cell))
-    y0 = float(rng.uniform(margin, lb - margin - n * cell))
+    x0, y0 = cx0, cy0
     lo, hi = float(rng.uniform(20.0, 60.0)), float(rng.uniform(195.0, 235.0))
     _paint_checker(tex, x0 * rho, y0 * rho, cell * rho, n, n, lo, hi)
     inner = [(x0 + i * cell, y0 + j * cell) for j in range(1, n) for i in range(1, n)]
@@ -167,11 +176,15 @@ def _object_face_texture(rng: np.random.Generator, la: float, lb: float, rho: fl
 
 
 def _background_texture(rng: np.random.Generator, lx: float, ly: float, rho: float) -> np.ndarray:
-    """Dense clutter of small rectangles, thin bars and checker patches (lx x ly units)."""
+    """Clutter of small rectangles, thin bars and checker patches (lx x ly units).
+
+    Corner-rich enough to lure a tracker into false matches, but (seen from the camera)
+    not denser in corners than the object, so a fovea on the object is mostly object.
+    """
     w, h = int(math.ceil(lx * rho)) + 1, int(math.ceil(ly * rho)) + 1
     tex = np.full((h, w), 110.0, dtype=np.float32)
     area = lx * ly
-    for _ in range(int(round(14.0 * area))):
+    for _ in range(int(round(5.0 * area))):
         rw, rh = float(rng.uniform(0.08, 0.40)), float(rng.uniform(0.08, 0.40))
         if rng.random() < 0.25:  # thin bar, horizontal or vertical
             if rng.random() < 0.5:
@@ -182,7 +195,7 @@ def _background_texture(rng: np.random.Generator, lx: float, ly: float, rho: flo
         dark = rng.random() < 0.5  # dark or light on the mid-grey ground, never mid-grey
         level = float(rng.uniform(10.0, 80.0) if dark else rng.uniform(150.0, 245.0))
         _paint_rect(tex, x0 * rho, y0 * rho, (x0 + rw) * rho, (y0 + rh) * rho, level)
-    for _ in range(int(round(0.6 * area))):
+    for _ in range(int(round(0.25 * area))):
         cell = float(rng.uniform(0.05, 0.10))
         nx, ny = int(rng.integers(2, 5)), int(rng.integers(2, 5))
         x0, y0 = float(rng.uniform(0.0, lx - nx * cell)), float(rng.uniform(0.0, ly - ny * cell))
