@@ -33,11 +33,13 @@ import cv2
 import numpy as np
 
 from affinetrack import harris
+from affinetrack.config import TrackerConfig
 from affinetrack.evaluate import (
     FlowTruth,
     ReferenceTracks,
     RunRecord,
     SceneTruth,
+    jitter,
     load_suspect_ids,
     score,
 )
@@ -48,7 +50,9 @@ from affinetrack.tracker import Tracker
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("AFFINETRACK_DATA", REPO.parent / "shared" / "data"))
-MAX_CORNERS = 300  # the same corner budget for every tracker (affinetrack's default)
+# The same corner budget and detection margin for every tracker: affinetrack's defaults.
+MAX_CORNERS = TrackerConfig().max_corners
+MARGIN = TrackerConfig().fovea_margin
 QUICK_FRAMES = 20
 NO_TRUTH = "n/a (no ground truth)"
 
@@ -178,7 +182,12 @@ def run_all(seq: Sequence, backend: str, repeat: int) -> list[tuple[RunRecord, d
     runners = [
         ("affine", lambda: run_affinetrack(seq, "affine", backend)),
         ("kalman", lambda: run_affinetrack(seq, "kalman", backend)),
-        ("klt", lambda: run_klt(seq.frames, max_corners=MAX_CORNERS, roi=seq.roi, name="KLT")),
+        (
+            "klt",
+            lambda: run_klt(
+                seq.frames, max_corners=MAX_CORNERS, roi=seq.roi, margin=MARGIN, name="KLT"
+            ),
+        ),
     ]
     out = []
     for _, run in runners:
@@ -301,11 +310,13 @@ def details_rows(all_runs) -> list[list[str]]:
                     return "–"
                 return fmt.format(val)
 
-            fix_aff = "–"
-            if acc and rec.modes and n_aff >= 3:
+            fix_aff = jit_aff = "–"
+            if rec.modes and n_aff >= 3:
                 g = rec.gaze.copy()
                 g[np.array(rec.modes) != "affine"] = np.nan
-                val = seq.truth.fixity(g)[0]
+                val = jitter(g)
+                jit_aff = f"{val:.2f}" if math.isfinite(val) else "–"
+                val = seq.truth.fixity(g)[0] if acc else math.nan
                 fix_aff = f"{val:.2f}" if math.isfinite(val) else "–"
             rows.append(
                 [
@@ -323,6 +334,7 @@ def details_rows(all_runs) -> list[list[str]]:
                     num("inaccurate"),
                     num("survival_end", "{:.0%}"),
                     fix_aff,
+                    jit_aff,
                     num("com_fixity", "{:.2f}"),
                     f"{res['com_jitter']:.2f}" if math.isfinite(res["com_jitter"]) else "–",
                 ]
@@ -345,6 +357,7 @@ DETAILS_HEAD = [
     "2–5 px",
     "survival to end",
     "gaze fixity, affine frames px",
+    "gaze jitter, affine frames",
     "com fixity px",
     "com jitter",
 ]
@@ -475,8 +488,9 @@ def main(argv: list[str] | None = None) -> int:
         "without a reference point within 1.5 px). False (hidden/absent): false rows, of which "
         "the truth point was not visible. 2–5 px: scored rows neither correct nor false. "
         "Survival to end: of the tracks bound in frame 0, the share still correct (and never "
-        "wrong in between) in the last frame. Gaze fixity, affine frames: the same fit over the "
-        "frames in AFFINE mode only (without the jump at the KALMAN -> AFFINE switch). "
+        "wrong in between) in the last frame. Gaze fixity / jitter, affine frames: the same "
+        "over the frames in AFFINE mode only (without the KALMAN-mode frames and the jump at "
+        "the switch). "
         "ms/frame by stage: affinetrack = Harris detection / per-frame core / Python glue; "
         "KLT = LK flow (forward + backward) / goodFeaturesToTrack.",
         "",

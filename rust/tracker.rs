@@ -59,7 +59,7 @@ impl Default for Config {
             max_search_radius: 25.0,
             max_missed: 5,
             max_missed_structured: 25,
-            history_frames: 5,
+            history_frames: 8,
             min_affine_corners: 8,
             basis_corners: 50,
             min_basis_corners: 6,
@@ -225,6 +225,8 @@ pub struct Tracker {
     pub h: [[f64; 4]; 2],
     pub h_valid: bool,
     pub frame_index: i64,
+    /// (rows, cols) of the stream's frames, fixed by the first frame; None after reset.
+    pub frame_dim: Option<(usize, usize)>,
     q: Matrix4<f64>,
     side2: usize,
     // scratch (reused every frame)
@@ -268,6 +270,7 @@ impl Tracker {
             h: [[0.0; 4]; 2],
             h_valid: false,
             frame_index: -1,
+            frame_dim: None,
             dpatch: Vec::new(),
             dvalid: Vec::new(),
             dx: Vec::new(),
@@ -304,6 +307,7 @@ impl Tracker {
         self.h = [[0.0; 4]; 2];
         self.h_valid = false;
         self.frame_index = -1;
+        self.frame_dim = None;
     }
 
     fn r(&self) -> f64 {
@@ -318,6 +322,9 @@ impl Tracker {
         corners: &[[f64; 2]],
         u: [f64; 2],
     ) -> Result<FrameSummary, TrackError> {
+        // every input check comes before the first change of state
+        self.check_frame(img)?;
+        self.check_points(img.dim(), corners, u)?;
         if !(u[0].is_finite() && u[1].is_finite()) {
             return Err(TrackError::InvalidInput("ego_motion must be finite".into()));
         }
@@ -338,6 +345,7 @@ impl Tracker {
         let half = cfg.patch_size / 2;
         let side2 = self.side2;
         let m = corners.len();
+        self.frame_dim = Some((h_img, w_img));
         self.frame_index += 1;
 
         let gaze0 = match self.gaze {
@@ -977,6 +985,84 @@ impl Tracker {
         st.truncate(w);
         st.tmpl.truncate(w * side2);
         st.hist.truncate(w * f);
+    }
+}
+
+/// Largest ego-motion accepted per axis (px per frame): far beyond any real camera, small
+/// enough that predicted positions stay finite over every track's lifetime.
+pub const MAX_EGO_MOTION: f64 = 1e6;
+
+impl Tracker {
+    /// Smallest frame side (px) the core accepts: the correlation patch plus a pixel of
+    /// border on each side (`patch_size + 2`).
+    pub fn min_frame_side(&self) -> usize {
+        self.cfg.patch_size + 2
+    }
+
+    /// Check a frame against the stream, changing nothing: at least `min_frame_side` px
+    /// in each direction, the same (rows, cols) as the stream's first frame (until
+    /// `reset`), and for float frames every pixel finite. `InvalidInput` saying what was
+    /// expected and what came.
+    pub fn check_frame(&self, img: &GreyView) -> Result<(), TrackError> {
+        let (rows, cols) = img.dim();
+        let side = self.min_frame_side();
+        if rows < side || cols < side {
+            return Err(TrackError::InvalidInput(format!(
+                "frame {cols}x{rows} (W x H) is too small: at least {side}x{side} px needed \
+                 for patch_size={}",
+                self.cfg.patch_size
+            )));
+        }
+        if let Some((r0, c0)) = self.frame_dim {
+            if (r0, c0) != (rows, cols) {
+                return Err(TrackError::InvalidInput(format!(
+                    "frame size changed from {c0}x{r0} to {cols}x{rows} (W x H); call reset() \
+                     to start a new stream"
+                )));
+            }
+        }
+        if let GreyView::F32(a) = img {
+            if let Some(v) = a.iter().find(|v| !v.is_finite()) {
+                return Err(TrackError::InvalidInput(format!(
+                    "frame contains non-finite values (e.g. {v})"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Check one frame's corners and ego-motion, changing nothing: corners finite and
+    /// inside the `dim` = (rows, cols) frame (x in [−0.5, cols − 0.5], y likewise), the
+    /// ego-motion finite with |u| ≤ `MAX_EGO_MOTION` per axis.
+    pub fn check_points(
+        &self,
+        dim: (usize, usize),
+        corners: &[[f64; 2]],
+        u: [f64; 2],
+    ) -> Result<(), TrackError> {
+        if !u.iter().all(|v| v.is_finite() && v.abs() <= MAX_EGO_MOTION) {
+            return Err(TrackError::InvalidInput(format!(
+                "ego_motion must be finite with |dx|, |dy| <= {MAX_EGO_MOTION:e} px; got ({}, {})",
+                u[0], u[1]
+            )));
+        }
+        let (rows, cols) = (dim.0 as f64, dim.1 as f64);
+        let inside = |c: &[f64; 2]| {
+            c[0] >= -0.5 && c[0] <= cols - 0.5 && c[1] >= -0.5 && c[1] <= rows - 0.5
+        };
+        if let Some(k) = corners.iter().position(|c| !(c[0].is_finite() && c[1].is_finite())) {
+            return Err(TrackError::InvalidInput(format!(
+                "corners contain NaN or infinite values (row {k})"
+            )));
+        }
+        let outside = corners.iter().filter(|c| !inside(c)).count();
+        if outside > 0 {
+            return Err(TrackError::InvalidInput(format!(
+                "{outside} corner(s) lie outside the {}x{} frame",
+                dim.1, dim.0
+            )));
+        }
+        Ok(())
     }
 }
 
