@@ -846,12 +846,22 @@ fn profile_run(spec: &str) {
     }
     let dt = t0.elapsed().as_secs_f64() / frames as f64;
     r.check_mode("at the end");
+    let c = r.counts;
+    let f = c.frames.max(1) as f64;
     println!(
-        "profile {}/{n} ({}x{}): {frames} frames, mean {:.3} ms/frame",
+        "profile {}/{n} ({}x{}): {frames} frames, mean {:.3} ms/frame; per frame: detected \
+         {:.1} matched {:.1} forced {:.1} rejected {:.1} new {:.1} tracks {:.1}, off-mode {}",
         v.name(),
         sc.width,
         sc.height,
-        dt * 1e3
+        dt * 1e3,
+        c.detected as f64 / f,
+        c.matched as f64 / f,
+        c.forced as f64 / f,
+        c.rejected as f64 / f,
+        c.new as f64 / f,
+        c.tracks as f64 / f,
+        c.off_mode
     );
 }
 

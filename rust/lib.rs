@@ -13,6 +13,8 @@ pub mod lstsq;
 pub mod patch;
 pub mod pieces_py;
 pub mod py_errors;
+pub mod state;
+pub mod state_py;
 
 pub mod tracker;
 pub mod tracker_py;

@@ -15,6 +15,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyType;
 
 use crate::error::TrackError;
 
@@ -70,6 +71,38 @@ pub fn guard<T>(f: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
             "internal error: {}",
             panic_message(payload.as_ref())
         ))),
+    }
+}
+
+/// `affinetrack.errors.<name>(msg)`, the Python-defined errors that are also
+/// `ValueError`s (`FrameError`, `ConfigError`); a plain `ValueError` if that module
+/// cannot be imported (it always can once `_core` is loaded by the package).
+fn python_value_error(py: Python<'_>, name: &str, msg: String) -> PyErr {
+    let ty = py
+        .import("affinetrack.errors")
+        .and_then(|m| m.getattr(name))
+        .ok()
+        .and_then(|t| t.cast_into::<PyType>().ok());
+    match ty {
+        Some(ty) => PyErr::from_type(ty, msg),
+        None => PyValueError::new_err(msg),
+    }
+}
+
+/// `FrameError` (a `ValueError`): the frame is not a usable image for this stream.
+pub fn frame_error(py: Python<'_>, msg: String) -> PyErr {
+    python_value_error(py, "FrameError", msg)
+}
+
+/// `ConfigError` (a `ValueError`): a configuration value is missing or out of range.
+pub fn config_error(py: Python<'_>, msg: String) -> PyErr {
+    python_value_error(py, "ConfigError", msg)
+}
+
+/// The message of a [`TrackError`] without its kind prefix.
+pub fn message(e: &TrackError) -> &str {
+    match e {
+        TrackError::InvalidInput(m) | TrackError::Degenerate(m) | TrackError::Numerical(m) => m,
     }
 }
 

@@ -1,28 +1,39 @@
 //! Python binding of the tracker core: `affinetrack._core.CoreTracker`.
 //!
 //! validate → borrow the frame without copying → `py.detach` (GIL released) → pack the
-//! outputs as NumPy arrays. Panics are caught by `guard` and surface as AffineTrackError.
+//! outputs as NumPy arrays. Every method body runs inside `guard`, so a panic surfaces as
+//! AffineTrackError. Errors by meaning: a bad frame raises FrameError, a bad config
+//! ConfigError (both ValueErrors, from `affinetrack.errors`), other bad arguments
+//! TypeError/ValueError; a rejected call leaves the tracker exactly as it was.
 
-use numpy::{PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods, PyReadonlyArray2,
+};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyTuple};
 
+use crate::error::TrackError;
 use crate::patch::GreyView;
 use crate::pieces_py::guard;
+use crate::py_errors::{config_error, frame_error, message};
+use crate::state_py;
 use crate::tracker::{Config, FrameSummary, Tracker};
 
 fn get<'py, T: FromPyObjectOwned<'py>>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<T> {
+    let py = d.py();
     match d.get_item(key)? {
         Some(v) => v.extract::<T>().map_err(|e| {
             let e: PyErr = e.into();
-            PyValueError::new_err(format!("config value {key}: {e}"))
+            config_error(py, format!("config value {key}: {e}"))
         }),
-        None => Err(PyValueError::new_err(format!("config is missing {key:?}"))),
+        None => Err(config_error(py, format!("config is missing {key:?}"))),
     }
 }
 
-fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<Config> {
+/// The core config from a dict (the keys of `TrackerConfig.core_dict()`); a missing key or
+/// a value of the wrong type raises ConfigError naming it (ranges: `Config::validate`).
+pub(crate) fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<Config> {
     Ok(Config {
         patch_size: get(d, "patch_size")?,
         min_correlation: get(d, "min_correlation")?,
@@ -45,10 +56,97 @@ fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<Config> {
     })
 }
 
+/// What the caller passed, for messages: `float64 array of shape (3, 2)` or the type name.
+fn describe(obj: &Bound<'_, PyAny>) -> String {
+    match obj.cast::<PyUntypedArray>() {
+        Ok(a) => format!("{} array of shape {:?}", a.dtype(), a.shape()),
+        Err(_) => match obj.get_type().name() {
+            Ok(name) => name.to_string(),
+            Err(_) => "an object of unknown type".into(),
+        },
+    }
+}
+
+/// Corners as owned (x, y) pairs: a float64 (n, 2) array of any strides.
+fn corners_from(obj: &Bound<'_, PyAny>) -> PyResult<Vec<[f64; 2]>> {
+    let want = "corners must be a float64 numpy array of shape (n, 2)";
+    let untyped = obj
+        .cast::<PyUntypedArray>()
+        .map_err(|_| PyTypeError::new_err(format!("{want}; got {}", describe(obj))))?;
+    let Ok(arr) = obj.cast::<PyArray2<f64>>() else {
+        return Err(if untyped.ndim() == 2 {
+            PyTypeError::new_err(format!("{want}; got {}", describe(obj)))
+        } else {
+            PyValueError::new_err(format!("{want}; got {}", describe(obj)))
+        });
+    };
+    if arr.shape()[1] != 2 {
+        return Err(PyValueError::new_err(format!(
+            "{want}; got {}",
+            describe(obj)
+        )));
+    }
+    let ro = arr
+        .try_readonly()
+        .map_err(|e| PyValueError::new_err(format!("corners cannot be read: {e}")))?;
+    Ok(ro.as_array().rows().into_iter().map(|r| [r[0], r[1]]).collect())
+}
+
+/// The frame as a borrowed grey view, or TypeError (not an array, wrong dtype) /
+/// FrameError (not 2-D).
+enum Frame<'py> {
+    U8(PyReadonlyArray2<'py, u8>),
+    F32(PyReadonlyArray2<'py, f32>),
+}
+
+fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Frame<'py>> {
+    let py = obj.py();
+    let want = "frame must be a 2-D (H, W) numpy array of dtype uint8 or float32";
+    let untyped = obj
+        .cast::<PyUntypedArray>()
+        .map_err(|_| PyTypeError::new_err(format!("{want}; got {}", describe(obj))))?;
+    let borrow = |e: numpy::BorrowError| PyValueError::new_err(format!("frame cannot be read: {e}"));
+    if let Ok(a) = obj.cast::<PyArray2<u8>>() {
+        return Ok(Frame::U8(a.try_readonly().map_err(borrow)?));
+    }
+    if let Ok(a) = obj.cast::<PyArray2<f32>>() {
+        return Ok(Frame::F32(a.try_readonly().map_err(borrow)?));
+    }
+    let dtype_ok = {
+        let dt = untyped.dtype();
+        dt.is_equiv_to(&numpy::dtype::<u8>(py)) || dt.is_equiv_to(&numpy::dtype::<f32>(py))
+    };
+    if dtype_ok {
+        Err(frame_error(py, format!("{want}; got {}", describe(obj))))
+    } else {
+        Err(PyTypeError::new_err(format!("{want}; got {}", describe(obj))))
+    }
+}
+
+/// One step; on an input error also says whether the frame was at fault (re-checked only
+/// on the error path, so a good frame is scanned once).
+fn run(
+    t: &mut Tracker,
+    view: &GreyView,
+    pts: &[[f64; 2]],
+    u: [f64; 2],
+) -> Result<FrameSummary, (TrackError, bool)> {
+    t.step(view, pts, u).map_err(|e| {
+        let frame_fault = matches!(e, TrackError::InvalidInput(_)) && t.check_frame(view).is_err();
+        (e, frame_fault)
+    })
+}
+
 /// The per-frame core. `CoreTracker(config: dict)`; `step(frame, corners, ego_motion)`
-/// with frame a 2-D uint8 or float32 array (any strides; read in place), corners a
-/// C-contiguous (n, 2) float64 array of (x, y) px, ego_motion (dx, dy) px; returns a dict
-/// (see `affinetrack.FrameResult`). Raises ValueError/TypeError for bad input.
+/// with frame a 2-D uint8 or float32 array (any strides; read in place, all values
+/// finite, at least patch_size + 2 px each way, the same size as the stream's first frame
+/// until `reset()`), corners an (n, 2) float64 array of (x, y) px inside the frame (any
+/// strides), ego_motion (dx, dy) px, finite, |·| ≤ 1e6; returns a dict (see
+/// `affinetrack.FrameResult`). Raises TypeError for a wrong type or dtype, FrameError for
+/// a bad frame, ValueError for bad corners or ego-motion; a rejected frame changes nothing.
+///
+/// `get_state()` / `set_state(state)` save and restore everything that carries over between
+/// frames (a dict of NumPy arrays, see `rust/state_py.rs`); CoreTracker pickles through them.
 #[pyclass(module = "affinetrack._core")]
 pub struct CoreTracker {
     inner: Tracker,
@@ -57,13 +155,15 @@ pub struct CoreTracker {
 #[pymethods]
 impl CoreTracker {
     #[new]
-    fn new(config: &Bound<'_, PyDict>) -> PyResult<Self> {
-        let cfg = config_from_dict(config)?;
-        Ok(CoreTracker {
-            inner: Tracker::new(cfg)?,
+    fn new(py: Python<'_>, config: &Bound<'_, PyDict>) -> PyResult<Self> {
+        guard(|| {
+            let cfg = config_from_dict(config)?;
+            let inner = Tracker::new(cfg).map_err(|e| config_error(py, message(&e).into()))?;
+            Ok(CoreTracker { inner })
         })
     }
 
+    /// Forget every track and the frame size: the next frame starts a new stream.
     fn reset(&mut self) {
         self.inner.reset();
     }
@@ -71,6 +171,12 @@ impl CoreTracker {
     /// Number of live tracks.
     fn __len__(&self) -> usize {
         self.inner.store.len()
+    }
+
+    /// The config dict this core runs with.
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        state_py::config_to_dict(py, &self.inner.cfg)
     }
 
     #[pyo3(signature = (frame, corners, ego_motion=(0.0, 0.0)))]
@@ -81,33 +187,64 @@ impl CoreTracker {
         corners: &Bound<'py, PyAny>,
         ego_motion: (f64, f64),
     ) -> PyResult<Bound<'py, PyDict>> {
-        let corners: PyReadonlyArray2<'py, f64> = corners.extract().map_err(|_| {
-            PyTypeError::new_err("corners must be a 2-D float64 numpy array of shape (n, 2)")
-        })?;
-        if corners.shape()[1] != 2 {
-            return Err(PyValueError::new_err(format!(
-                "corners must have shape (n, 2); got {:?}",
-                corners.shape()
-            )));
-        }
-        let flat = corners.as_slice().map_err(|_| {
-            PyValueError::new_err("corners must be C-contiguous (use numpy.ascontiguousarray)")
-        })?;
-        let pts: Vec<[f64; 2]> = flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
-        let u = [ego_motion.0, ego_motion.1];
-        let inner = &mut self.inner;
-        let summary = if let Ok(a) = frame.extract::<PyReadonlyArray2<'py, u8>>() {
-            let view = GreyView::U8(a.as_array());
-            py.detach(|| guard(|| inner.step(&view, &pts, u).map_err(Into::into)))?
-        } else if let Ok(a) = frame.extract::<PyReadonlyArray2<'py, f32>>() {
-            let view = GreyView::F32(a.as_array());
-            py.detach(|| guard(|| inner.step(&view, &pts, u).map_err(Into::into)))?
-        } else {
-            return Err(PyTypeError::new_err(
-                "frame must be a 2-D numpy array of dtype uint8 or float32",
-            ));
-        };
-        pack(py, &self.inner, &summary)
+        guard(|| {
+            let frame = frame_from(frame)?;
+            let pts = corners_from(corners)?;
+            let u = [ego_motion.0, ego_motion.1];
+            let inner = &mut self.inner;
+            let result = match &frame {
+                Frame::U8(a) => {
+                    let view = GreyView::U8(a.as_array());
+                    py.detach(|| guard(|| Ok(run(inner, &view, &pts, u))))?
+                }
+                Frame::F32(a) => {
+                    let view = GreyView::F32(a.as_array());
+                    py.detach(|| guard(|| Ok(run(inner, &view, &pts, u))))?
+                }
+            };
+            let summary = result.map_err(|(e, frame_fault)| match e {
+                TrackError::InvalidInput(m) if frame_fault => frame_error(py, m),
+                e => PyErr::from(e),
+            })?;
+            pack(py, &self.inner, &summary)
+        })
+    }
+
+    /// Everything that carries over to the next frame, as a dict of NumPy arrays and
+    /// scalars (layout: `rust/state_py.rs`). `set_state` of it resumes exactly.
+    fn get_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        guard(|| state_py::to_dict(py, &self.inner.snapshot()))
+    }
+
+    /// Replace this tracker's state (and config) by `state` from `get_state`. The state is
+    /// checked first (ValueError naming the bad key; the tracker is then unchanged).
+    fn set_state(&mut self, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        guard(|| {
+            let d = state.cast::<PyDict>().map_err(|_| {
+                PyTypeError::new_err(format!(
+                    "state must be a dict from CoreTracker.get_state(); got {}",
+                    describe(state)
+                ))
+            })?;
+            let s = state_py::from_dict(d)?;
+            self.inner = Tracker::from_snapshot(s)?;
+            Ok(())
+        })
+    }
+
+    fn __getstate__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        self.get_state(py)
+    }
+
+    fn __setstate__(&mut self, state: &Bound<'_, PyAny>) -> PyResult<()> {
+        self.set_state(state)
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyTuple>> {
+        let py = slf.py();
+        let cls = slf.get_type().into_any();
+        let snap = slf.borrow().inner.snapshot();
+        guard(|| state_py::reduce_args(py, cls, &snap))
     }
 }
 
