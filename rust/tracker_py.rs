@@ -7,7 +7,8 @@
 //! TypeError/ValueError; a rejected call leaves the tracker exactly as it was.
 
 use numpy::{
-    PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods, PyReadonlyArray2,
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadonlyArray2, PyUntypedArray,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;

@@ -313,7 +313,7 @@ def test_output_contract(synthetic):
     assert xy.dtype == np.float64 and xy.shape == (len(resp), 2) and xy.flags.c_contiguous
     assert resp.dtype == np.float64 and resp.ndim == 1
     assert (resp > 0).all() and (np.diff(resp) <= 0).all()
-    assert resp[-1] >= 0.01 * resp[0]
+    assert resp[-1] >= 0.003 * resp[0]  # the default rel_threshold
     h, w = synthetic.shape
     b = 6
     assert (xy[:, 0] >= b - 0.5).all() and (xy[:, 0] <= w - 1 - b + 0.5).all()

@@ -285,7 +285,7 @@ def detect_corners(
     sigma_d: float = 1.0,
     sigma_i: float = 1.5,
     kappa: float = 0.04,
-    rel_threshold: float = 0.01,
+    rel_threshold: float = 0.003,
     min_distance: int = 3,
     border: int = 6,
     roi: tuple[float, float, float, float] | None = None,

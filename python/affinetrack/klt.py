@@ -10,7 +10,7 @@ interest. Each point is a track with its own id; the object point (the gaze) is 
 of mass of the current points.
 
 Differences from lk_track.py, each chosen so that the comparison is fair to KLT:
-- qualityLevel 0.01 (lk_track.py: 0.3), the same relative threshold as affinetrack's
+- qualityLevel 0.003 (lk_track.py: 0.3), the same relative threshold as affinetrack's
   Harris detector, so that KLT gets the same corner budget (max_corners, default 300;
   lk_track.py: 500) instead of a handful of very strong corners.
 - the status flags of both LK passes must be set as well (lk_track.py ignores them; a
@@ -71,7 +71,7 @@ def run_klt(
     fb_threshold: float = 1.0,
     win: int = 15,
     levels: int = 2,
-    quality_level: float = 0.01,
+    quality_level: float = 0.003,
     min_distance: int = 7,
     block_size: int = 7,
     margin: int = 16,
