@@ -30,4 +30,4 @@ def test_core_tracker_methods_are_in_the_stub():
     stub = Path(affinetrack.__file__).with_name("_core.pyi").read_text()
     for name, _ in inspect.getmembers(core.CoreTracker):
         if not name.startswith("_"):
-            assert f"def {name}(" in stub, name
+            assert f"def {name}(" in stub, f"CoreTracker.{name} is missing from _core.pyi"
