@@ -96,7 +96,10 @@ impl TrackerState {
             )));
         }
         if self.next_id < 0 {
-            return Err(invalid(format!("next_id must be >= 0; got {}", self.next_id)));
+            return Err(invalid(format!(
+                "next_id must be >= 0; got {}",
+                self.next_id
+            )));
         }
         for k in 0..n {
             let id = st.id[k];
@@ -130,7 +133,9 @@ impl TrackerState {
         }
         if let Some((r, c)) = self.frame_dim {
             if r == 0 || c == 0 {
-                return Err(invalid(format!("frame size must be at least 1x1; got {c}x{r}")));
+                return Err(invalid(format!(
+                    "frame size must be at least 1x1; got {c}x{r}"
+                )));
             }
         }
         if let Some(&s) = st.state.iter().find(|&&s| s > PREDICTED) {

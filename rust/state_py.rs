@@ -100,7 +100,10 @@ pub fn to_dict<'py>(py: Python<'py>, s: &TrackerState) -> PyResult<Bound<'py, Py
     d.set_item("frame_index", s.frame_index)?;
     d.set_item("h_valid", s.h_valid)?;
     d.set_item("gaze_valid", s.gaze.is_some())?;
-    d.set_item("gaze", array(py, s.gaze.unwrap_or([0.0; 2]).to_vec(), &[2])?)?;
+    d.set_item(
+        "gaze",
+        array(py, s.gaze.unwrap_or([0.0; 2]).to_vec(), &[2])?,
+    )?;
     d.set_item("com", array(py, s.com.to_vec(), &[2])?)?;
     let h: Vec<f64> = s.h.iter().flatten().copied().collect();
     d.set_item("h", array(py, h, &[2, 4])?)?;
@@ -203,8 +206,8 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
     let cfg_dict = cfg_obj
         .cast::<PyDict>()
         .map_err(|_| bad("config must be a dict".into()))?;
-    let cfg = crate::tracker_py::config_from_dict(cfg_dict)
-        .map_err(|e| bad(format!("config: {e}")))?;
+    let cfg =
+        crate::tracker_py::config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays
     cfg.validate()
         .map_err(|e| bad(format!("config: {}", crate::py_errors::message(&e))))?;
@@ -213,7 +216,9 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
 
     let id: Vec<i64> = {
         let obj = item(d, "id")?;
-        let n = obj.len().map_err(|_| bad("id must be a 1-D int64 array".into()))?;
+        let n = obj
+            .len()
+            .map_err(|_| bad("id must be a 1-D int64 array".into()))?;
         values(d, "id", "int64", &[n])?
     };
     let n = id.len();

@@ -59,7 +59,7 @@ impl Default for Config {
             max_search_radius: 25.0,
             max_missed: 5,
             max_missed_structured: 25,
-            history_frames: 8,
+            history_frames: 6,
             min_affine_corners: 8,
             basis_corners: 50,
             min_basis_corners: 6,
@@ -564,11 +564,11 @@ impl Tracker {
 
         // new tracks from every corner no track took
         let mut n_new = 0usize;
-        for j in 0..m {
+        for (j, &z) in corners.iter().enumerate() {
             if self.det_owner[j] >= 0 {
                 continue;
             }
-            self.push_track(corners[j], j);
+            self.push_track(z, j);
             n_new += 1;
         }
 
@@ -1047,10 +1047,12 @@ impl Tracker {
             )));
         }
         let (rows, cols) = (dim.0 as f64, dim.1 as f64);
-        let inside = |c: &[f64; 2]| {
-            c[0] >= -0.5 && c[0] <= cols - 0.5 && c[1] >= -0.5 && c[1] <= rows - 0.5
-        };
-        if let Some(k) = corners.iter().position(|c| !(c[0].is_finite() && c[1].is_finite())) {
+        let inside =
+            |c: &[f64; 2]| c[0] >= -0.5 && c[0] <= cols - 0.5 && c[1] >= -0.5 && c[1] <= rows - 0.5;
+        if let Some(k) = corners
+            .iter()
+            .position(|c| !(c[0].is_finite() && c[1].is_finite()))
+        {
             return Err(TrackError::InvalidInput(format!(
                 "corners contain NaN or infinite values (row {k})"
             )));

@@ -90,7 +90,12 @@ fn corners_from(obj: &Bound<'_, PyAny>) -> PyResult<Vec<[f64; 2]>> {
     let ro = arr
         .try_readonly()
         .map_err(|e| PyValueError::new_err(format!("corners cannot be read: {e}")))?;
-    Ok(ro.as_array().rows().into_iter().map(|r| [r[0], r[1]]).collect())
+    Ok(ro
+        .as_array()
+        .rows()
+        .into_iter()
+        .map(|r| [r[0], r[1]])
+        .collect())
 }
 
 /// The frame as a borrowed grey view, or TypeError (not an array, wrong dtype) /
@@ -106,7 +111,8 @@ fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Frame<'py>> {
     let untyped = obj
         .cast::<PyUntypedArray>()
         .map_err(|_| PyTypeError::new_err(format!("{want}; got {}", describe(obj))))?;
-    let borrow = |e: numpy::BorrowError| PyValueError::new_err(format!("frame cannot be read: {e}"));
+    let borrow =
+        |e: numpy::BorrowError| PyValueError::new_err(format!("frame cannot be read: {e}"));
     if let Ok(a) = obj.cast::<PyArray2<u8>>() {
         return Ok(Frame::U8(a.try_readonly().map_err(borrow)?));
     }
@@ -120,7 +126,10 @@ fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Frame<'py>> {
     if dtype_ok {
         Err(frame_error(py, format!("{want}; got {}", describe(obj))))
     } else {
-        Err(PyTypeError::new_err(format!("{want}; got {}", describe(obj))))
+        Err(PyTypeError::new_err(format!(
+            "{want}; got {}",
+            describe(obj)
+        )))
     }
 }
 

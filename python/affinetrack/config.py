@@ -80,7 +80,7 @@ class TrackerConfig:
     max_search_radius: float = 25.0
     max_missed: int = 5
     max_missed_structured: int = 25
-    history_frames: int = 8
+    history_frames: int = 6
     min_affine_corners: int = 8
     basis_corners: int = 50
     min_basis_corners: int = 6
