@@ -24,16 +24,19 @@ def _check_int(name: str, value: Any, lo: int, hi: int) -> None:
         raise ConfigError(f"{name} must be in [{lo}, {hi}]; got {value}")
 
 
-def _check_float(name: str, value: Any, lo: float, hi: float, *, open_lo: bool = False) -> None:
+def _check_float(
+    name: str, value: Any, lo: float, hi: float, *, open_lo: bool = False, open_hi: bool = False
+) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ConfigError(f"{name} must be a number; got {value!r}")
     v = float(value)
     if not math.isfinite(v):
         raise ConfigError(f"{name} must be finite; got {value!r}")
     below = v <= lo if open_lo else v < lo
-    if below or v > hi:
-        bracket = "(" if open_lo else "["
-        raise ConfigError(f"{name} must be in {bracket}{lo}, {hi}]; got {value}")
+    above = v >= hi if open_hi else v > hi
+    if below or above:
+        interval = f"{'(' if open_lo else '['}{lo}, {hi}{')' if open_hi else ']'}"
+        raise ConfigError(f"{name} must be in {interval}; got {value}")
 
 
 @dataclass(frozen=True)
@@ -125,7 +128,7 @@ class TrackerConfig:
         _check_float("max_force_radius", self.max_force_radius, 0.0, 1e4, open_lo=True)
         _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
         _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
-        _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True)
+        _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True, open_hi=True)
         _check_float("harris_rel_threshold", self.harris_rel_threshold, 0.0, 1.0)
         _check_int("harris_min_distance", self.harris_min_distance, 1, 100)
 

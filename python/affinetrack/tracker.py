@@ -7,6 +7,7 @@ margin), runs the per-frame core (Rust by default, or the NumPy reference) and r
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -20,6 +21,13 @@ from affinetrack.reference import MODE_NAMES, STATE_NAMES
 
 BACKENDS = ("rust", "reference")
 _DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
+#: Harris keeps corners this far (px) from the edges (`detect_corners(border=6)`), so a
+#: frame needs more than twice that in each direction.
+_HARRIS_BORDER = 6
+#: Largest ego-motion accepted per axis, px per frame (the Rust core's MAX_EGO_MOTION).
+MAX_EGO_MOTION = 1e6
+#: Layout version of `Tracker.save_state()`.
+STATE_VERSION = 1
 
 
 @dataclass
@@ -82,16 +90,21 @@ def as_grey(frame: Any) -> np.ndarray:
     """Validate a frame and return it as a 2-D uint8 or float32 grey image.
 
     Accepts (H, W) grey or (H, W, 3|4) colour (BGR/BGRA order, as OpenCV reads), dtypes
-    uint8, uint16, float32, float64, all values finite. uint8 grey is passed through
-    without a copy; anything else is converted. Raises TypeError for a non-array or a
-    wrong dtype, FrameError (a ValueError) for a wrong shape, empty or non-finite frame.
+    uint8, uint16, float32, float64 (either byte order), any memory layout, all values
+    finite (and, for floats, within the float32 range). uint8 grey is passed through
+    without a copy; anything else is converted. Raises TypeError for a non-array (list,
+    None, str, ...) or a wrong dtype (bool, complex, int32, object, ...), FrameError (a
+    ValueError) for a wrong shape (1-D, 4-D, (H, W, 2)), an empty or non-finite frame.
     """
     if not isinstance(frame, np.ndarray):
-        raise TypeError(f"frame must be a numpy array; got {type(frame).__name__}")
-    if frame.dtype not in _DTYPES:
         raise TypeError(
-            f"frame dtype must be uint8, uint16, float32 or float64; got {frame.dtype}"
+            "frame must be a numpy array (H, W) grey or (H, W, 3|4) colour; "
+            f"got {type(frame).__name__}"
         )
+    if frame.dtype.type not in _DTYPES:
+        raise TypeError(f"frame dtype must be uint8, uint16, float32 or float64; got {frame.dtype}")
+    if not frame.dtype.isnative:
+        frame = frame.astype(frame.dtype.newbyteorder("="))
     if frame.ndim == 3 and frame.shape[2] in (3, 4):
         w = np.array([0.114, 0.587, 0.299], dtype=np.float64)  # BGR -> luma
         grey = frame[..., :3].astype(np.float64) @ w
@@ -105,8 +118,19 @@ def as_grey(frame: Any) -> np.ndarray:
     if frame.dtype != np.uint8:
         if not np.isfinite(frame).all():
             raise FrameError("frame contains NaN or infinite values")
-        frame = frame.astype(np.float32)
+        with np.errstate(over="ignore"):
+            frame = frame.astype(np.float32)
+        if not np.isfinite(frame).all():
+            raise FrameError(
+                "frame values exceed the float32 range (|v| > 3.4e38); scale the intensities"
+            )
     return frame
+
+
+def min_frame_side(config: TrackerConfig) -> int:
+    """Smallest frame side (px) a Tracker accepts: the correlation patch plus a pixel each
+    side, and more than twice the Harris border."""
+    return max(config.patch_size + 2, 2 * _HARRIS_BORDER + 1)
 
 
 class Tracker:
@@ -134,8 +158,8 @@ class Tracker:
         self._core = self._make_core()
         self.reset()
 
-    def _make_core(self):
-        cfg = self.config.core_dict()
+    def _make_core(self, config: TrackerConfig | None = None):
+        cfg = (config or self.config).core_dict()
         if self.backend == "reference":
             from affinetrack.reference import ReferenceCore
 
@@ -172,6 +196,7 @@ class Tracker:
         positions to use instead of the built-in Harris detector. A frame that is rejected
         (TypeError/ValueError) leaves the tracker exactly as it was.
         """
+        # every check comes before the first change of state
         grey = as_grey(frame)
         shape = grey.shape
         if self._shape is not None and shape != self._shape:
@@ -179,15 +204,29 @@ class Tracker:
                 f"frame size changed from {self._shape[1]}x{self._shape[0]} to "
                 f"{shape[1]}x{shape[0]} (W x H); call reset() to start a new stream"
             )
-        side = self.config.patch_size
-        if shape[0] < side + 2 or shape[1] < side + 2:
+        side = min_frame_side(self.config)
+        if shape[0] < side or shape[1] < side:
             raise FrameError(
-                f"frame {shape[1]}x{shape[0]} is too small: at least "
-                f"{side + 2}x{side + 2} px needed for patch_size={side}"
+                f"frame {shape[1]}x{shape[0]} (W x H) is too small: at least {side}x{side} px "
+                f"needed (patch_size={self.config.patch_size}, Harris border {_HARRIS_BORDER})"
             )
         u = _check_ego(ego_motion)
+        fovea_before = self._fovea
         if self._fovea is None and self.roi is not None:
             self._fovea = _clip_box(self.roi, shape)
+        try:
+            pts = self._corners(grey, corners)
+            out = self._core.step(grey, np.ascontiguousarray(pts, dtype=np.float64), u)
+        except BaseException:
+            self._fovea = fovea_before
+            raise
+        self._shape = shape
+        self.frame_index += 1
+        return self._result(out, pts, shape)
+
+    def _corners(self, grey: np.ndarray, corners: Any) -> np.ndarray:
+        """The frame's corners: `corners` checked, or Harris in the fovea plus margin."""
+        shape = grey.shape
         det_roi = self._detection_roi(shape)
         if corners is None:
             from affinetrack.harris import detect_corners
@@ -205,9 +244,9 @@ class Tracker:
             )
         else:
             pts = _check_corners(corners, shape)
-        out = self._core.step(grey, np.ascontiguousarray(pts, dtype=np.float64), u)
-        self._shape = shape
-        self.frame_index += 1
+        return pts
+
+    def _result(self, out: dict, pts: np.ndarray, shape: tuple[int, int]) -> FrameResult:
         fovea = self._fovea if self._fovea is not None else (0, 0, shape[1], shape[0])
         result = FrameResult(
             frame_index=self.frame_index,
@@ -236,6 +275,91 @@ class Tracker:
         if self._fovea is not None:
             self._fovea = _centre_box(self._fovea, result.gaze, shape)
         return result
+
+    # -- saving and restoring a run
+    def save_state(self) -> dict[str, Any]:
+        """Everything needed to resume this run exactly, as a dict of plain values and NumPy
+        arrays: the config, roi, fovea, frame size and index, and the core's tracks
+        (`core`, the layout of `CoreTracker.get_state()`, the same for both backends).
+
+        `Tracker.load_state(state)` on any Tracker (either backend) continues the run with
+        identical results; pickling a Tracker goes through these two methods.
+        """
+        if self.backend == "reference":
+            from affinetrack.state import reference_get_state
+
+            core = reference_get_state(self._core)
+            core["frame_shape"] = self._shape
+        else:
+            core = self._core.get_state()
+        return {
+            "version": STATE_VERSION,
+            "backend": self.backend,
+            "config": dataclasses.asdict(self.config),
+            "roi": self.roi,
+            "shape": self._shape,
+            "fovea": self._fovea,
+            "frame_index": self.frame_index,
+            "core": core,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        """Continue the run saved by `save_state` (from either backend) in this Tracker,
+        which keeps its backend and takes the saved config. The state is validated first:
+        TypeError/ValueError (ConfigError for a bad config) naming what is wrong, and the
+        Tracker is then unchanged."""
+        from affinetrack.state import check_state, reference_set_state
+
+        if not isinstance(state, dict):
+            raise TypeError(f"state must be a dict from save_state(); got {type(state).__name__}")
+        missing = sorted(
+            {"version", "config", "roi", "shape", "fovea", "frame_index", "core"} - set(state)
+        )
+        if missing:
+            raise ValueError(f"tracker state is missing {missing}")
+        if state["version"] != STATE_VERSION:
+            raise ValueError(
+                f"tracker state version {state['version']!r} is not supported "
+                f"(this build reads {STATE_VERSION})"
+            )
+        if not isinstance(state["config"], dict):
+            raise ValueError("tracker state: config must be a dict")
+        config = TrackerConfig.from_kwargs(**state["config"])
+        roi = _check_roi(state["roi"])
+        shape = _check_int_tuple(state["shape"], 2, "shape")
+        if shape is not None and min(shape) < min_frame_side(config):
+            raise ValueError(f"tracker state: shape {shape} is smaller than a usable frame")
+        fovea = _check_int_tuple(state["fovea"], 4, "fovea")
+        frame_index = state["frame_index"]
+        if isinstance(frame_index, bool) or not isinstance(frame_index, (int, np.integer)):
+            raise ValueError(f"tracker state: frame_index must be an int; got {frame_index!r}")
+        if frame_index < -1:
+            raise ValueError(f"tracker state: frame_index must be >= -1; got {frame_index}")
+        if (shape is None) != (frame_index < 0):
+            raise ValueError("tracker state: shape must be set exactly when a frame was seen")
+        core_state = check_state(state["core"], config.core_dict())
+        core = self._make_core(config)
+        if self.backend == "reference":
+            reference_set_state(core, core_state)
+        else:
+            core_state["frame_shape"] = shape
+            core.set_state(core_state)
+        self.config = config
+        self.roi = roi
+        self._core = core
+        self._shape = shape
+        self._fovea = fovea
+        self.frame_index = int(frame_index)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return self.save_state()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        backend = state.get("backend") if isinstance(state, dict) else None
+        if backend not in BACKENDS:
+            raise ValueError(f"tracker state: backend must be one of {BACKENDS}; got {backend!r}")
+        self.backend = backend
+        self.load_state(state)
 
 
 def track(source: Any, *, max_frames: int | None = None, **kwargs: Any) -> Iterator[FrameResult]:
@@ -295,13 +419,29 @@ def _centre_box(box, centre, shape) -> tuple[int, int, int, int]:
 def _check_ego(ego: Any) -> tuple[float, float]:
     if ego is None:
         return (0.0, 0.0)
+    if isinstance(ego, (str, bytes)):
+        raise TypeError(f"ego_motion must be (dx, dy) numbers; got {type(ego).__name__}")
     try:
         dx, dy = (float(v) for v in ego)
     except (TypeError, ValueError):
         raise ValueError(f"ego_motion must be (dx, dy) numbers; got {ego!r}") from None
     if not (math.isfinite(dx) and math.isfinite(dy)):
         raise ValueError(f"ego_motion must be finite; got {ego!r}")
+    if max(abs(dx), abs(dy)) > MAX_EGO_MOTION:
+        raise ValueError(f"ego_motion must be at most {MAX_EGO_MOTION:g} px per axis; got {ego!r}")
     return (dx, dy)
+
+
+def _check_int_tuple(value: Any, n: int, name: str) -> tuple[int, ...] | None:
+    if value is None:
+        return None
+    try:
+        vals = tuple(int(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"tracker state: {name} must be None or {n} ints; got {value!r}") from None
+    if len(vals) != n or min(vals) < 0:
+        raise ValueError(f"tracker state: {name} must be None or {n} ints >= 0; got {value!r}")
+    return vals
 
 
 def _check_corners(corners: Any, shape) -> np.ndarray:

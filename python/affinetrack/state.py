@@ -1,0 +1,258 @@
+"""A tracker core's state as a dict of NumPy arrays, to save a run and resume it exactly.
+
+The Rust core has `CoreTracker.get_state()` / `set_state()`; this module gives the NumPy
+reference (`ReferenceCore`) the same layout, so a state saved by either backend can be
+loaded into either. Layout (n tracks, side2 = patch_size**2, F = history_frames), version 1:
+
+    version int; config dict (the core config, `TrackerConfig.core_dict()`);
+    next_id, mode, rank, frame_index int; h_valid, gaze_valid bool;
+    gaze (2,), com (2,), h (2, 4) float64; frame_shape (rows, cols) or None;
+    id (n,) int64; x (n, 4); p (n, 4, 4); pos (n, 2); tmpl (n, side2); hist (n, F, 2);
+    s (n, 3); s_cov (n, 3, 3); info (n, 3, 3); ivec (n, 3); out (n, 2) float64;
+    has_filter, s_known (n,) bool; hits, seen, missed, s_count (n,) int64; state (n,) uint8.
+
+`check_state` validates a state from outside (ValueError naming the key) the way the Rust
+`TrackerState::validate` does, so a restored reference core cannot fail later on it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from affinetrack.reference import AFFINE, KALMAN, PREDICTED, ReferenceCore, _Track
+
+STATE_VERSION = 1
+
+_FLOAT_COLUMNS = {  # key -> shape after the track axis (None: from the config)
+    "x": (4,),
+    "p": (4, 4),
+    "pos": (2,),
+    "tmpl": None,
+    "hist": None,
+    "s": (3,),
+    "s_cov": (3, 3),
+    "info": (3, 3),
+    "ivec": (3,),
+    "out": (2,),
+}
+_BOOL_COLUMNS = ("has_filter", "s_known")
+_COUNT_COLUMNS = ("hits", "seen", "missed", "s_count")
+
+
+def _bad(msg: str) -> ValueError:
+    return ValueError(f"tracker state: {msg}")
+
+
+def _array(state: dict, key: str, dtype: Any, shape: tuple[int, ...]) -> np.ndarray:
+    if key not in state:
+        raise _bad(f"missing key {key!r}")
+    try:
+        arr = np.asarray(state[key]).astype(dtype, casting="safe")
+    except (TypeError, ValueError) as exc:
+        raise _bad(f"{key} must be a {np.dtype(dtype).name} array: {exc}") from None
+    if arr.shape != shape:
+        raise _bad(f"{key} must have shape {list(shape)}; got {list(arr.shape)}")
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise _bad(f"{key} must contain only finite values")
+    return arr
+
+
+def _int(state: dict, key: str) -> int:
+    if key not in state:
+        raise _bad(f"missing key {key!r}")
+    v = state[key]
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+        raise _bad(f"{key} must be an int; got {v!r}")
+    return int(v)
+
+
+def _bool(state: dict, key: str) -> bool:
+    if key not in state:
+        raise _bad(f"missing key {key!r}")
+    v = state[key]
+    if not isinstance(v, (bool, np.bool_)):
+        raise _bad(f"{key} must be a bool; got {v!r}")
+    return bool(v)
+
+
+def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Validate a core state and return it normalised (exact dtypes, copies).
+
+    `config`, if given, is the core config the state must have been saved with. Raises
+    TypeError if `state` is not a dict, ValueError naming the key for anything a tracker
+    could not continue from (missing key, wrong shape or dtype, non-finite value, ids not
+    strictly increasing or not below next_id, mode/rank/state out of range, a filtered
+    track's covariance not symmetric positive definite).
+    """
+    if not isinstance(state, dict):
+        raise TypeError(f"state must be a dict from get_state(); got {type(state).__name__}")
+    version = _int(state, "version")
+    if version != STATE_VERSION:
+        raise _bad(f"version {version} is not supported (this build reads {STATE_VERSION})")
+    cfg = state.get("config")
+    if not isinstance(cfg, dict):
+        raise _bad("config must be a dict")
+    if config is not None and dict(cfg) != dict(config):
+        diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))
+        raise _bad(f"saved with a different config (differs in {diff})")
+    side = cfg.get("patch_size")
+    frames = cfg.get("history_frames")
+    if not (isinstance(side, int) and side >= 1 and isinstance(frames, int) and frames >= 2):
+        raise _bad("config must have int patch_size >= 1 and history_frames >= 2")
+
+    out: dict[str, Any] = {"version": version, "config": dict(cfg)}
+    if "id" not in state:
+        raise _bad("missing key 'id'")
+    ids = np.asarray(state["id"])
+    if ids.ndim != 1:
+        raise _bad(f"id must have shape [n]; got {list(ids.shape)}")
+    n = ids.shape[0]
+    out["id"] = _array(state, "id", np.int64, (n,))
+    shapes = {"tmpl": (side * side,), "hist": (frames, 2)}
+    for key, tail in _FLOAT_COLUMNS.items():
+        out[key] = _array(state, key, np.float64, (n, *(tail or shapes[key])))
+    for key in _BOOL_COLUMNS:
+        out[key] = _array(state, key, np.bool_, (n,))
+    for key in _COUNT_COLUMNS:
+        out[key] = _array(state, key, np.int64, (n,))
+        if ((out[key] < 0) | (out[key] >= 2**32)).any():
+            raise _bad(f"{key} must be in [0, 2^32)")
+    out["state"] = _array(state, "state", np.uint8, (n,))
+    if (out["state"] > PREDICTED).any():
+        raise _bad(f"track states must be in 0..={PREDICTED}")
+    for key in ("gaze", "com"):
+        out[key] = _array(state, key, np.float64, (2,))
+    out["h"] = _array(state, "h", np.float64, (2, 4))
+    for key in ("next_id", "mode", "rank", "frame_index"):
+        out[key] = _int(state, key)
+    for key in ("h_valid", "gaze_valid"):
+        out[key] = _bool(state, key)
+    shape = state.get("frame_shape")
+    if shape is not None:
+        try:
+            rows, cols = (int(v) for v in shape)
+        except (TypeError, ValueError):
+            raise _bad(f"frame_shape must be None or (rows, cols); got {shape!r}") from None
+        if rows < 1 or cols < 1:
+            raise _bad(f"frame size must be at least 1x1; got {cols}x{rows}")
+        shape = (rows, cols)
+    out["frame_shape"] = shape
+
+    if out["next_id"] < 0:
+        raise _bad(f"next_id must be >= 0; got {out['next_id']}")
+    ids = out["id"]
+    if n and (ids[0] < 0 or ids[-1] >= out["next_id"]):
+        raise _bad(f"track ids must lie in [0, next_id = {out['next_id']})")
+    if n > 1 and not (np.diff(ids) > 0).all():
+        raise _bad("track ids must be strictly increasing")
+    if out["mode"] not in (KALMAN, AFFINE):
+        raise _bad(f"mode must be {KALMAN} (kalman) or {AFFINE} (affine); got {out['mode']}")
+    if out["rank"] not in (2, 3):
+        raise _bad(f"rank must be 2 or 3; got {out['rank']}")
+    if out["frame_index"] < -1:
+        raise _bad(f"frame_index must be >= -1; got {out['frame_index']}")
+    for k in np.nonzero(out["has_filter"])[0]:
+        p = out["p"][k]
+        scale = max(float(np.abs(p).max()), 1e-300)
+        sym = float(np.abs(p - p.T).max()) <= 1e-9 * scale
+        try:
+            np.linalg.cholesky(0.5 * (p + p.T))
+        except np.linalg.LinAlgError:
+            sym = False
+        if not sym:
+            raise _bad(f"covariance p of track {ids[k]} is not symmetric positive definite")
+    return out
+
+
+def reference_get_state(core: ReferenceCore) -> dict[str, Any]:
+    """The state of a NumPy reference core, in the layout of `CoreTracker.get_state()`."""
+    cfg = core.cfg
+    side2 = cfg["patch_size"] ** 2
+    f = cfg["history_frames"]
+    tracks = core.tracks
+    n = len(tracks)
+
+    def col(name, shape, dtype=np.float64):
+        arr = np.zeros((n, *shape), dtype=dtype)
+        for k, t in enumerate(tracks):
+            arr[k] = getattr(t, name)
+        return arr
+
+    gaze_valid = core.gaze is not None
+    return {
+        "version": STATE_VERSION,
+        "config": dict(cfg),
+        "next_id": int(core.next_id),
+        "mode": int(core.mode),
+        "rank": int(core.rank),
+        "frame_index": int(core.frame_index),
+        "h_valid": bool(core.h_valid),
+        "gaze_valid": gaze_valid,
+        "gaze": np.array(core.gaze if gaze_valid else (0.0, 0.0), dtype=np.float64),
+        "com": np.array(core.com if core.com is not None else (0.0, 0.0), dtype=np.float64),
+        "h": np.array(core.h, dtype=np.float64),
+        "frame_shape": None,
+        "id": np.array([t.id for t in tracks], dtype=np.int64),
+        "x": col("x", (4,)),
+        "p": col("p", (4, 4)),
+        "has_filter": col("has_filter", (), np.bool_),
+        "pos": col("pos", (2,)),
+        "tmpl": col("tmpl", (side2,)),
+        "hits": col("hits", (), np.int64),
+        "seen": col("seen", (), np.int64),
+        "missed": col("missed", (), np.int64),
+        "hist": col("hist", (f, 2)),
+        "s_known": col("s_known", (), np.bool_),
+        "s": col("s", (3,)),
+        "s_cov": col("s_cov", (3, 3)),
+        "info": col("info", (3, 3)),
+        "ivec": col("ivec", (3,)),
+        "s_count": col("s_count", (), np.int64),
+        "state": col("state", (), np.uint8),
+        "out": col("out", (2,)),
+    }
+
+
+def reference_set_state(core: ReferenceCore, state: Any) -> None:
+    """Load a state (from either backend) into a NumPy reference core with the same config.
+
+    The state is validated first (`check_state`); on error the core is unchanged.
+    """
+    s = check_state(state, core.cfg)
+    tracks = []
+    for k in range(s["id"].shape[0]):
+        t = _Track()
+        t.id = int(s["id"][k])
+        t.x = s["x"][k].copy()
+        t.p = s["p"][k].copy()
+        t.has_filter = bool(s["has_filter"][k])
+        t.pos = s["pos"][k].copy()
+        t.tmpl = s["tmpl"][k].copy()
+        t.hits = int(s["hits"][k])
+        t.seen = int(s["seen"][k])
+        t.missed = int(s["missed"][k])
+        t.hist = s["hist"][k].copy()
+        t.s_known = bool(s["s_known"][k])
+        t.s = s["s"][k].copy()
+        t.s_cov = s["s_cov"][k].copy()
+        t.info = s["info"][k].copy()
+        t.ivec = s["ivec"][k].copy()
+        t.s_count = int(s["s_count"][k])
+        t.state = int(s["state"][k])
+        t.out = s["out"][k].copy()
+        tracks.append(t)
+    core.tracks = tracks
+    core.next_id = s["next_id"]
+    core.mode = s["mode"]
+    core.rank = s["rank"]
+    core.frame_index = s["frame_index"]
+    core.h = s["h"].copy()
+    core.h_valid = s["h_valid"]
+    if s["gaze_valid"]:
+        core.gaze = s["gaze"].copy()
+        core.com = s["com"].copy()
+    else:
+        core.gaze = None
+        core.com = None
