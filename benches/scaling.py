@@ -32,7 +32,9 @@ to --png.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as _dt
+import json
 import math
 import os
 import platform
@@ -313,68 +315,103 @@ def plot(cfgs: list[Config], path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import FixedLocator, NullFormatter, NullLocator
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5.2), constrained_layout=True)
-    colours = {"total": "black", "det": "tab:blue", "core": "tab:red", "glue": "tab:gray"}
-    names = {"total": "Tracker.step", "det": "Harris", "core": "core (Rust)", "glue": "glue"}
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(13, 5.8))
+    fig.subplots_adjust(left=0.06, right=0.99, top=0.88, bottom=0.2, wspace=0.18)
+    parts = (
+        ("total", "Tracker.step (all)", "black", 2.2),
+        ("det", "Harris detect_corners", "tab:blue", 1.4),
+        ("core", "core (Rust CoreTracker.step)", "tab:red", 1.4),
+        ("glue", "Python glue", "tab:gray", 1.4),
+    )
+    styles = (("o", "-"), ("s", "--"))
 
-    def series(ax: Any, group: list[Config], x: list[float], style: str, tag: str) -> None:
-        for key in ("total", "det", "core", "glue"):
+    def series(ax: Any, group: list[Config], x: list[float], style: tuple[str, str]) -> None:
+        for key, _, colour, lw in parts:
             y = [median(getattr(c, key)) for c in group]
-            ax.plot(
-                x, y, style, color=colours[key], lw=2 if key == "total" else 1.3, ms=6,
-                label=f"{names[key]}, {tag}",
-            )  # fmt: skip
+            ax.plot(x, y, marker=style[0], ls=style[1], color=colour, lw=lw, ms=5.5)
 
-    markers = ["o-", "s--"]
+    handles = []
     for i, size in enumerate(CORNER_SIZES):
         group = [c for c in cfgs if c.sweep == "corners" and c.size == size]
         if not group:
             continue
         x = [statistics.fmean(c.n) for c in group]
-        series(ax1, group, x, markers[i], f"{size[0]}x{size[1]}")
-    ax1.set_xlabel("corners detected per frame (max_corners 100 ... 3000, whole frame)")
+        series(ax1, group, x, styles[i])
+        labels: dict[int, list[str]] = {}  # which max_corners gave which n
+        for k, xi in enumerate(x):
+            same = next((j for j in labels if abs(x[j] - xi) <= 0.02 * xi), k)
+            labels.setdefault(same, []).append(str(group[k].max_corners))
+        for j, names in labels.items():
+            ax1.annotate(
+                ", ".join(names), (x[j], median(group[j].total)), textcoords="offset points",
+                xytext=(0, 7), ha="center", fontsize=7.5,
+            )  # fmt: skip
+        handles.append(
+            Line2D([], [], color="black", marker=styles[i][0], ls=styles[i][1],
+                   label=f"{size[0]}x{size[1]}, whole frame")
+        )  # fmt: skip
+    ax1.legend(handles=handles, fontsize=8, loc="center right", title="labels: max_corners",
+               title_fontsize=7.5)  # fmt: skip
+    ax1.set_xlabel("corners detected per frame (whole frame, harris_rel_threshold=0.001)")
     ax1.set_title("frame time vs corners")
+    ticks = [100, 200, 300, 500, 1000, 2000, 3000]
+    ax1.xaxis.set_major_locator(FixedLocator(ticks))
+    ax1.set_xticklabels([str(t) for t in ticks])
+
+    handles = []
     for i, fovea in enumerate((True, False)):
         group = [c for c in cfgs if c.sweep == "size" and c.fovea == fovea]
+        if not group:
+            continue
         x = [c.size[0] * c.size[1] / 1e6 for c in group]
-        series(ax2, group, x, markers[i], "fovea" if fovea else "whole frame")
-    ax2.set_xlabel("image size (megapixels: 320x240 ... 1920x1080), max_corners=300")
+        series(ax2, group, x, styles[i])
+        name = "fovea (roi = object box)" if fovea else "whole frame (roi=None)"
+        handles.append(
+            Line2D([], [], color="black", marker=styles[i][0], ls=styles[i][1], label=name)
+        )
+    ax2.legend(handles=handles, fontsize=8, loc="center right")
+    ax2.set_xlabel("image size, max_corners=300 (log scale by pixel count)")
     ax2.set_title("frame time vs image size")
+    mp = [w * h / 1e6 for w, h in SIZES]
+    ax2.xaxis.set_major_locator(FixedLocator(mp))
+    ax2.set_xticklabels([f"{w}x{h}\n{w * h / 1e6:.2f} MP" for w, h in SIZES], fontsize=8)
+
     for ax in (ax1, ax2):
         ax.set_xscale("log")
         ax.set_yscale("log")
+        # set_xscale resets the locators: put the fixed ticks back
+        ax.xaxis.set_major_locator(FixedLocator(ticks if ax is ax1 else mp))
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        if ax is ax1:
+            ax.set_xticklabels([str(t) for t in ticks])
+        else:
+            ax.set_xticklabels([f"{w}x{h}\n{w * h / 1e6:.2f} MP" for w, h in SIZES], fontsize=8)
         ax.axhline(BUDGET_MS, color="tab:green", lw=2, ls=":")
-        ax.text(
-            ax.get_xlim()[0], BUDGET_MS * 1.08, "  40 ms = 25 Hz budget",
-            color="tab:green", va="bottom",
+        ax.annotate(
+            "40 ms = 25 Hz budget", (0.01, BUDGET_MS), xycoords=("axes fraction", "data"),
+            xytext=(2, 3), textcoords="offset points", color="tab:green", fontsize=9,
         )  # fmt: skip
-        ax.set_ylabel("time per frame (ms, median)")
+        ax.set_ylabel("time per frame (ms, median, log scale)")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7.5, ncol=2, loc="lower right")
-    fig.suptitle("affinetrack Tracker.step on the synthetic scene (median per frame)")
+    fig.legend(
+        handles=[Line2D([], [], color=c, lw=lw, label=lab) for _, lab, c, lw in parts],
+        loc="lower center", ncol=4, fontsize=9, frameon=False,
+    )  # fmt: skip
+    fig.suptitle(
+        "affinetrack Tracker.step on the synthetic scene: where the frame time goes "
+        "(median per frame)"
+    )
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 # -------------------------------------------------------------------------------- main
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=40, help="frames per run (default 40)")
-    ap.add_argument("--warmup", type=int, default=8, help="frames not timed per run")
-    ap.add_argument("--repeats", type=int, default=3, help="runs per configuration")
-    ap.add_argument("--quick", action="store_true", help="20 frames, 1 repeat, fewer configs")
-    ap.add_argument("--markdown", type=Path, default=ROOT / "docs" / "scaling.md")
-    ap.add_argument("--png", type=Path, default=ROOT / "docs" / "scaling.png")
-    ap.add_argument("--no-write", action="store_true", help="print only")
-    args = ap.parse_args()
-    if args.quick:
-        args.frames, args.repeats, args.warmup = 20, 1, 6
-    if args.frames <= args.warmup:
-        ap.error("--frames must exceed --warmup")
-    info = machine()
-    cfgs = make_configs(args.quick)
-
+def measure(args: argparse.Namespace, cfgs: list[Config]):
+    """Render the frames, time every configuration, time the Harris stages."""
     t_start = time.perf_counter()
     sizes = sorted({c.size for c in cfgs}, key=lambda s: s[0] * s[1])
     frames: dict[tuple[int, int], list[np.ndarray]] = {}
@@ -394,6 +431,61 @@ def main() -> None:
     runs = 8 if args.quick else 25
     stage_rows = {size: harris_stages(frames[size][0], runs) for size in ((640, 480), (1920, 1080))
                   if size in frames}  # fmt: skip
+
+    return cfgs, stage_rows, runs
+
+
+def _to_json(info, cfgs, stage_rows, meta) -> dict[str, Any]:
+    return {
+        "machine": info,
+        "meta": list(meta),
+        "configs": [dataclasses.asdict(c) for c in cfgs],
+        "stages": [[list(size), rows] for size, rows in stage_rows.items()],
+    }
+
+
+def _from_json(d: dict[str, Any]):
+    cfgs = []
+    for c in d["configs"]:
+        c["size"] = tuple(c["size"])
+        cfgs.append(Config(**c))
+    stages = {tuple(size): [tuple(r) for r in rows] for size, rows in d["stages"]}
+    return d["machine"], cfgs, stages, tuple(d["meta"])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=40, help="frames per run (default 40)")
+    ap.add_argument("--warmup", type=int, default=8, help="frames not timed per run")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per configuration")
+    ap.add_argument("--quick", action="store_true", help="20 frames, 1 repeat, fewer configs")
+    ap.add_argument("--markdown", type=Path, default=ROOT / "docs" / "scaling.md")
+    ap.add_argument("--png", type=Path, default=ROOT / "docs" / "scaling.png")
+    ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--save-json", type=Path, help="also save the raw per-frame samples")
+    ap.add_argument(
+        "--load-json", type=Path, help="re-print and re-plot saved samples, no timing"
+    )
+    args = ap.parse_args()
+    if args.quick:
+        args.frames, args.repeats, args.warmup = 20, 1, 6
+    if args.frames <= args.warmup:
+        ap.error("--frames must exceed --warmup")
+    info = machine()
+    cfgs = make_configs(args.quick)
+
+    t_start = time.perf_counter()
+    if args.load_json is not None:
+        saved = json.loads(args.load_json.read_text())
+        info, cfgs, stage_rows, meta = _from_json(saved)
+        args.repeats, args.frames, args.warmup, runs = meta
+    else:
+        cfgs, stage_rows, runs = measure(args, cfgs)
+    if args.save_json is not None:
+        args.save_json.write_text(
+            json.dumps(_to_json(info, cfgs, stage_rows, (args.repeats, args.frames,
+                                                          args.warmup, runs)))
+        )  # fmt: skip
 
     t_corners, t_sizes = tables(cfgs)
     samples = args.repeats * (args.frames - args.warmup)

@@ -357,7 +357,7 @@ fn ncc(a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>) -> PyResult<f64> {
 /// structure (P, 3), centroid (2F,), residual_rms (float, px). Raises ValueError
 /// for bad shapes or values and DegenerateError for rank < 2 data.
 #[pyfunction]
-#[pyo3(signature = (w, degenerate_ratio=3.0))]
+#[pyo3(signature = (w, degenerate_ratio=2.0))]
 fn factorize<'py>(
     py: Python<'py>,
     w: &Bound<'py, PyAny>,

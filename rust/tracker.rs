@@ -63,7 +63,7 @@ impl Default for Config {
             min_affine_corners: 8,
             basis_corners: 50,
             min_basis_corners: 6,
-            degenerate_ratio: 3.0,
+            degenerate_ratio: 2.0,
             max_affine_residual: 1.5,
             structure_gate_chi2: 9.21,
             max_force_radius: 20.0,

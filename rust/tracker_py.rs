@@ -60,7 +60,11 @@ pub(crate) fn config_from_dict(d: &Bound<'_, PyDict>) -> PyResult<Config> {
 /// What the caller passed, for messages: `float64 array of shape (3, 2)` or the type name.
 fn describe(obj: &Bound<'_, PyAny>) -> String {
     match obj.cast::<PyUntypedArray>() {
-        Ok(a) => format!("{} array of shape {:?}", a.dtype(), a.shape()),
+        Ok(a) => {
+            let dims: Vec<String> = a.shape().iter().map(|d| d.to_string()).collect();
+            let comma = if dims.len() == 1 { "," } else { "" };
+            format!("{} array of shape ({}{comma})", a.dtype(), dims.join(", "))
+        }
         Err(_) => match obj.get_type().name() {
             Ok(name) => name.to_string(),
             Err(_) => "an object of unknown type".into(),
@@ -160,6 +164,8 @@ fn run(
 #[pyclass(module = "affinetrack._core")]
 pub struct CoreTracker {
     inner: Tracker,
+    /// Test hook: the next `step` panics inside its guarded, GIL-released section.
+    panic_next_step: bool,
 }
 
 #[pymethods]
@@ -169,7 +175,10 @@ impl CoreTracker {
         guard(|| {
             let cfg = config_from_dict(config)?;
             let inner = Tracker::new(cfg).map_err(|e| config_error(py, message(&e).into()))?;
-            Ok(CoreTracker { inner })
+            Ok(CoreTracker {
+                inner,
+                panic_next_step: false,
+            })
         })
     }
 
@@ -201,16 +210,21 @@ impl CoreTracker {
             let frame = frame_from(frame)?;
             let pts = corners_from(corners)?;
             let u = [ego_motion.0, ego_motion.1];
+            let arm = std::mem::take(&mut self.panic_next_step);
             let inner = &mut self.inner;
+            let mut go = |view: GreyView| {
+                py.detach(|| {
+                    guard(|| {
+                        if arm {
+                            panic!("deliberate panic inside CoreTracker.step (test hook)");
+                        }
+                        Ok(run(inner, &view, &pts, u))
+                    })
+                })
+            };
             let result = match &frame {
-                Frame::U8(a) => {
-                    let view = GreyView::U8(a.as_array());
-                    py.detach(|| guard(|| Ok(run(inner, &view, &pts, u))))?
-                }
-                Frame::F32(a) => {
-                    let view = GreyView::F32(a.as_array());
-                    py.detach(|| guard(|| Ok(run(inner, &view, &pts, u))))?
-                }
+                Frame::U8(a) => go(GreyView::U8(a.as_array()))?,
+                Frame::F32(a) => go(GreyView::F32(a.as_array()))?,
             };
             let summary = result.map_err(|(e, frame_fault)| match e {
                 TrackError::InvalidInput(m) if frame_fault => frame_error(py, m),
@@ -238,8 +252,15 @@ impl CoreTracker {
             })?;
             let s = state_py::from_dict(d)?;
             self.inner = Tracker::from_snapshot(s)?;
+            self.panic_next_step = false;
             Ok(())
         })
+    }
+
+    /// Test hook: make the next `step` panic inside its guarded section (before the core
+    /// runs, so the state is untouched); a test proves it arrives as AffineTrackError.
+    fn _test_panic_next_step(&mut self) {
+        self.panic_next_step = true;
     }
 
     fn __getstate__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {

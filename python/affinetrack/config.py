@@ -87,7 +87,7 @@ class TrackerConfig:
     min_affine_corners: int = 8
     basis_corners: int = 50
     min_basis_corners: int = 6
-    degenerate_ratio: float = 3.0
+    degenerate_ratio: float = 2.0
     max_affine_residual: float = 1.5
     structure_gate_chi2: float = 9.21
     max_force_radius: float = 20.0
