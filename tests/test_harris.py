@@ -231,8 +231,8 @@ def test_corners_match_numpy_reference_pipeline(which, request):
     """Same peaks, order and refined positions as the NumPy/SciPy reference pipeline:
     measured 100 of 100 identical (max position difference 2.4e-6 px); asserted 98."""
     img = request.getfixturevalue(which)
-    ours = detect_corners(img, max_corners=100)
-    ref = reference_corners(img, k=100)
+    ours = detect_corners(img, max_corners=100, min_distance=3, rel_threshold=0.01)
+    ref = reference_corners(img, k=100, md=3, rel=0.01)
     assert ours.shape == ref.shape == (100, 2)
     close = np.abs(ours - ref).max(axis=1) < 1e-3
     assert close.mean() >= 0.98, close.mean()
@@ -313,7 +313,7 @@ def test_output_contract(synthetic):
     assert xy.dtype == np.float64 and xy.shape == (len(resp), 2) and xy.flags.c_contiguous
     assert resp.dtype == np.float64 and resp.ndim == 1
     assert (resp > 0).all() and (np.diff(resp) <= 0).all()
-    assert resp[-1] >= 0.003 * resp[0]  # the default rel_threshold
+    assert resp[-1] >= 0.01 * resp[0]
     h, w = synthetic.shape
     b = 6
     assert (xy[:, 0] >= b - 0.5).all() and (xy[:, 0] <= w - 1 - b + 0.5).all()

@@ -95,7 +95,7 @@ class TrackerConfig:
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
     harris_rel_threshold: float = 0.003
-    harris_min_distance: int = 3
+    harris_min_distance: int = 1
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:

@@ -285,7 +285,7 @@ def detect_corners(
     sigma_d: float = 1.0,
     sigma_i: float = 1.5,
     kappa: float = 0.04,
-    rel_threshold: float = 0.003,
+    rel_threshold: float = 0.01,
     min_distance: int = 3,
     border: int = 6,
     roi: tuple[float, float, float, float] | None = None,
@@ -375,6 +375,8 @@ def detect_corners(
         return _empty(return_response)
     thr = float(np.float32(rel * rmax))
     strong = (thr, cv2.CMP_GE) if thr > 0.0 else (0.0, cv2.CMP_GT)  # and always R > 0
+    if win.size == 1:  # OpenCV takes a 1x1 array with a scalar for two scalars: (4, 1) out
+        strong = (np.full_like(win, strong[0]), strong[1])
     dx0, dy0, dx1, dy1 = max(wx0 - md, 0), max(wy0 - md, 0), min(wx1 + md, cw), min(wy1 + md, ch)
     dil = bufs[0][: (dy1 - dy0) * (dx1 - dx0)].reshape(dy1 - dy0, dx1 - dx0)
     kernel = np.ones((2 * md + 1, 2 * md + 1), dtype=np.uint8)
