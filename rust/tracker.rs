@@ -95,8 +95,9 @@ impl Config {
                 return bad(name, "must be a finite number > 0");
             }
         }
-        if self.min_correlation > 1.0 {
-            return bad("min_correlation", "must be <= 1");
+        if self.min_correlation >= 1.0 {
+            // the NCC of identical patches is 1 only up to rounding: 1 would match at random
+            return bad("min_correlation", "must be < 1 (e.g. 0.999)");
         }
         if !(self.degenerate_ratio.is_finite() && self.degenerate_ratio >= 1.0) {
             return bad("degenerate_ratio", "must be a finite number >= 1");
@@ -363,8 +364,10 @@ impl Tracker {
         self.h_valid = false;
 
         // corner patches, computed once per frame
-        self.dpatch.clear();
-        self.dpatch.resize(m * side2, 0.0);
+        // grow only: extract_normalised writes every element (zeros for a flat patch)
+        if self.dpatch.len() < m * side2 {
+            self.dpatch.resize(m * side2, 0.0);
+        }
         self.dvalid.clear();
         self.dx.clear();
         self.dy.clear();
