@@ -34,3 +34,6 @@ compare: ## affinetrack vs OpenCV KLT on the built-in scene and ../shared/data
 
 demo: ## the built-in demo
 	affinetrack demo
+
+soak: ## 100 000-frame soak: RSS and the track store stay bounded (benches/soak.py)
+	$(PY) benches/soak.py

@@ -238,7 +238,8 @@ use affinetrack::tracker::{Config, FrameSummary, Tracker, AFFINE};
 const SIZES: [usize; 4] = [100, 300, 1000, 3000];
 /// Frames of the closed motion cycle (pre-rendered).
 const CYCLE: usize = 24;
-/// Frames stepped before a tracker is benchmarked (it reaches AFFINE mode at ~frame 5).
+/// Frames stepped before a tracker is benchmarked (AFFINE mode starts after
+/// `history_frames` + 1 of them).
 const WARMUP_FRAMES: usize = 12;
 /// Per-frame probability that a corner is not detected / fraction of spurious corners.
 const DROPOUT: f64 = 0.04;
@@ -571,9 +572,10 @@ impl Runner {
                 [0.0, 0.0],
             )
             .expect("step succeeds");
+        let off = u64::from(!self.in_expected_mode());
         let c = &mut self.counts;
         c.frames += 1;
-        c.off_mode += u64::from(!((self.tracker.mode == AFFINE) == self.variant.expects_affine()));
+        c.off_mode += off;
         c.detected += out.n_detected as u64;
         c.matched += out.n_matched as u64;
         c.forced += out.n_forced as u64;
@@ -823,8 +825,9 @@ fn budget_summary() {
     );
 }
 
-/// `AFFINETRACK_PROFILE=variant:n:frames` (e.g. `affine:300:2000`): step one tracker for
-/// `frames` frames after warm-up and print the mean time, nothing else (for callgrind).
+/// `AFFINETRACK_PROFILE=variant:n:frames[:phases]` (e.g. `affine:300:2000`): step one
+/// tracker for `frames` frames after warm-up and print the mean time and workload, nothing
+/// else (for callgrind); `:phases` adds the median and least time per cycle phase.
 fn profile_run(spec: &str) {
     let parts: Vec<&str> = spec.split(':').collect();
     let v = VARIANTS
@@ -838,13 +841,27 @@ fn profile_run(spec: &str) {
         .filter(|n| SIZES.contains(n))
         .unwrap_or(300);
     let frames: usize = parts.get(2).and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let phases = parts.get(3) == Some(&"phases");
     let sc = scene(n);
     let mut r = Runner::new(sc, v);
+    let mut per_phase: Vec<Vec<f64>> = vec![Vec::new(); CYCLE];
     let t0 = Instant::now();
     for _ in 0..frames {
+        let phase = r.k % CYCLE;
+        let t = Instant::now();
         black_box(r.step());
+        if phases {
+            per_phase[phase].push(t.elapsed().as_secs_f64() * 1e3);
+        }
     }
     let dt = t0.elapsed().as_secs_f64() / frames as f64;
+    if phases {
+        println!("phase  median ms  min ms  (over {} cycles)", frames / CYCLE);
+        for (k, t) in per_phase.iter_mut().enumerate() {
+            let lo = t.iter().copied().fold(f64::INFINITY, f64::min);
+            println!("{k:>5}  {:>9.3}  {:>6.3}", median(t), lo);
+        }
+    }
     r.check_mode("at the end");
     let c = r.counts;
     let f = c.frames.max(1) as f64;

@@ -19,9 +19,10 @@ timed by wrapping `affinetrack.harris.detect_corners`), core (`CoreTracker.step`
 step plus its binding, timed by a proxy of the tracker's private `_core`) and Python glue
 (the rest: frame validation, corner checks, FrameResult). A second run feeds the corners
 of the first through `Tracker.step(frame, corners=...)`: the step without detection.
-Each configuration runs `--repeats` times (configurations interleaved, so machine load
-hits all alike); the first `--warmup` frames of a run are not counted; the tables give
-medians over the remaining frames of all repeats. A Harris stage table times the OpenCV
+Each configuration runs `--repeats` times; within a run all configurations are stepped
+frame by frame in lockstep, so a burst of machine load hits all alike; the first
+`--warmup` frames of a run are not counted; the tables give medians over the remaining
+frames of all repeats. A Harris stage table times the OpenCV
 calls `harris._response_into` and `detect_corners` make, one by one, on whole frames.
 
 Prints the tables and writes them with the machine (CPU model, cores, load, versions,
@@ -39,6 +40,7 @@ import math
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -158,33 +160,37 @@ def median(xs: list[float]) -> float:
 
 
 # ------------------------------------------------------------------------------ timing
-def run_once(cfg: Config, frames: list[np.ndarray], roi: Any, warmup: int) -> None:
-    """One pass over the frames with detection, then one with the recorded corners."""
-    tracker = Tracker(roi=roi if cfg.fovea else None, **cfg.kwargs())
-    core = _TimedCore(tracker._core)  # bench-only instrumentation of a private attribute
-    tracker._core = core
-    corners: list[np.ndarray] = []
+def run_lockstep(cfgs: list[Config], frames: dict, rois: dict, n_frames: int, warmup: int):
+    """One run of every configuration, frame by frame in lockstep (frame k of every
+    configuration before frame k + 1 of any), so a burst of machine load hits all alike.
+    Each configuration has two trackers: one detecting its own corners, and one fed those
+    corners through `Tracker.step(frame, corners=...)`."""
+    runs = []
+    for cfg in cfgs:
+        roi = rois[cfg.size] if cfg.fovea else None
+        tracker = Tracker(roi=roi, **cfg.kwargs())
+        core = _TimedCore(tracker._core)  # bench-only instrumentation of a private attribute
+        tracker._core = core
+        runs.append((cfg, tracker, core, Tracker(roi=roi, **cfg.kwargs())))
     with _TimedDetect() as det:
-        for k, frame in enumerate(frames):
-            t0 = time.perf_counter()
-            res = tracker.step(frame)
-            total = time.perf_counter() - t0
-            corners.append(res.corners)
-            if k < warmup:
-                continue
-            cfg.total.append(total * 1e3)
-            cfg.det.append(det.last * 1e3)
-            cfg.core.append(core.last * 1e3)
-            cfg.glue.append((total - det.last - core.last) * 1e3)
-            cfg.n.append(res.n_detected)
-            cfg.affine.append(res.mode == "affine")
-    # the same corners again, without detection: core + glue only
-    tracker = Tracker(roi=roi if cfg.fovea else None, **cfg.kwargs())
-    for k, (frame, pts) in enumerate(zip(frames, corners, strict=True)):
-        t0 = time.perf_counter()
-        tracker.step(frame, corners=pts)
-        if k >= warmup:
-            cfg.nodet.append((time.perf_counter() - t0) * 1e3)
+        for k in range(n_frames):
+            for cfg, tracker, core, fed in runs:
+                frame = frames[cfg.size][k]
+                t0 = time.perf_counter()
+                res = tracker.step(frame)
+                total = time.perf_counter() - t0
+                t1 = time.perf_counter()
+                fed.step(frame, corners=res.corners)
+                nodet = time.perf_counter() - t1
+                if k < warmup:
+                    continue
+                cfg.total.append(total * 1e3)
+                cfg.det.append(det.last * 1e3)
+                cfg.core.append(core.last * 1e3)
+                cfg.glue.append((total - det.last - core.last) * 1e3)
+                cfg.nodet.append(nodet * 1e3)
+                cfg.n.append(res.n_detected)
+                cfg.affine.append(res.mode == "affine")
 
 
 def harris_stages(frame: np.ndarray, runs: int) -> list[tuple[str, float]]:
@@ -269,7 +275,15 @@ def machine() -> dict[str, str]:
         load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
     except OSError:
         load = "n/a"
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
+            capture_output=True, text=True, timeout=10, check=True,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
     return {
+        "commit": commit,
         "cpu": cpu,
         "cores": str(os.cpu_count()),
         "load average at start (1, 5, 15 min)": load,
@@ -347,14 +361,14 @@ def plot(cfgs: list[Config], path: Path) -> None:
         for j, names in labels.items():
             ax1.annotate(
                 ", ".join(names), (x[j], median(group[j].total)), textcoords="offset points",
-                xytext=(0, 7), ha="center", fontsize=7.5,
+                xytext=(0, 7 if i == 0 else -13), ha="center", fontsize=7.5,
             )  # fmt: skip
         handles.append(
             Line2D([], [], color="black", marker=styles[i][0], ls=styles[i][1],
                    label=f"{size[0]}x{size[1]}, whole frame")
         )  # fmt: skip
-    ax1.legend(handles=handles, fontsize=8, loc="center right", title="labels: max_corners",
-               title_fontsize=7.5)  # fmt: skip
+    ax1.legend(handles=handles, fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 0.12),
+               title="point labels: max_corners", title_fontsize=7.5)  # fmt: skip
     ax1.set_xlabel("corners detected per frame (whole frame, harris_rel_threshold=0.001)")
     ax1.set_title("frame time vs corners")
     ticks = [100, 200, 300, 500, 1000, 2000, 3000]
@@ -390,6 +404,8 @@ def plot(cfgs: list[Config], path: Path) -> None:
             ax.set_xticklabels([str(t) for t in ticks])
         else:
             ax.set_xticklabels([f"{w}x{h}\n{w * h / 1e6:.2f} MP" for w, h in SIZES], fontsize=8)
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, max(hi, BUDGET_MS) * 2.5)
         ax.axhline(BUDGET_MS, color="tab:green", lw=2, ls=":")
         ax.annotate(
             "40 ms = 25 Hz budget", (0.01, BUDGET_MS), xycoords=("axes fraction", "data"),
@@ -424,8 +440,7 @@ def measure(args: argparse.Namespace, cfgs: list[Config]):
           f"{time.perf_counter() - t_start:.1f} s", flush=True)  # fmt: skip
 
     for rep in range(args.repeats):
-        for cfg in cfgs:
-            run_once(cfg, frames[cfg.size], rois[cfg.size], args.warmup)
+        run_lockstep(cfgs, frames, rois, args.frames, args.warmup)
         print(f"repeat {rep + 1}/{args.repeats} done", flush=True)
 
     runs = 8 if args.quick else 25
@@ -457,15 +472,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=40, help="frames per run (default 40)")
     ap.add_argument("--warmup", type=int, default=8, help="frames not timed per run")
-    ap.add_argument("--repeats", type=int, default=3, help="runs per configuration")
+    ap.add_argument("--repeats", type=int, default=5, help="runs per configuration")
     ap.add_argument("--quick", action="store_true", help="20 frames, 1 repeat, fewer configs")
     ap.add_argument("--markdown", type=Path, default=ROOT / "docs" / "scaling.md")
     ap.add_argument("--png", type=Path, default=ROOT / "docs" / "scaling.png")
     ap.add_argument("--no-write", action="store_true", help="print only")
     ap.add_argument("--save-json", type=Path, help="also save the raw per-frame samples")
-    ap.add_argument(
-        "--load-json", type=Path, help="re-print and re-plot saved samples, no timing"
-    )
+    ap.add_argument("--load-json", type=Path, help="re-print and re-plot saved samples, no timing")
     args = ap.parse_args()
     if args.quick:
         args.frames, args.repeats, args.warmup = 20, 1, 6
@@ -490,8 +503,9 @@ def main() -> None:
     t_corners, t_sizes = tables(cfgs)
     samples = args.repeats * (args.frames - args.warmup)
     note = (
-        f"Medians over {samples} frames per row ({args.repeats} interleaved runs of "
-        f"{args.frames} frames, the first {args.warmup} of each not counted). 'step' is the "
+        f"Medians over {samples} frames per row ({args.repeats} runs of {args.frames} "
+        f"frames, all rows stepped in lockstep, the first {args.warmup} frames of each run "
+        "not counted). 'step' is the "
         "whole `Tracker.step(frame)`; Harris + core + glue = step per frame (medians need "
         "not add up exactly); 'step w/o Harris' is `Tracker.step(frame, corners=...)` "
         "with the same corners; per corner = core / n; budget = step / 40 ms; affine = "
@@ -519,6 +533,15 @@ def main() -> None:
     if args.no_write:
         return
     mach = "\n".join(f"- {k}: {v}" for k, v in info.items())
+    most = {}
+    for c in cfgs:
+        if c.sweep == "corners" and c.n:
+            most[c.size] = max(most.get(c.size, 0.0), statistics.fmean(c.n))
+    capped = (
+        "The scene holds at most "
+        + " and ".join(f"{n:.0f} Harris corners at {w}x{h}" for (w, h), n in most.items())
+        + " (max_corners=3000, harris_rel_threshold=0.001), so the largest budgets detect fewer."
+    )
     md = f"""# Scaling of `Tracker.step` (Python front, Harris included)
 
 Written by `benches/scaling.py` (see docs/benchmarks.md); do not edit by hand. The
@@ -529,8 +552,7 @@ Machine:
 
 Scene: `affinetrack.synthetic.Scene(width, height)` with its defaults (occluder,
 textured background, noise). "fovea": roi = the object's box in frame 0, the fovea then
-follows the gaze (as `affinetrack demo`); "whole frame": roi=None. The scene holds about
-650 Harris corners at 640x480 and 1250 at 1920x1080, so max_corners=3000 detects fewer.
+follows the gaze (as `affinetrack demo`); "whole frame": roi=None. {capped}
 
 {text_corners}
 

@@ -345,7 +345,10 @@ pub fn prediction_cov(
 /// s = (s_r, 0 if r = 2),    cov = info_r⁻¹ embedded in 3 × 3 (γ row/col 0 if r = 2)
 /// ```
 /// `info` must be symmetric (only its lower triangle is read). `None` when the
-/// block is not positive definite, the result is not finite, or rank ∉ {2, 3}.
+/// block is not positive definite, numerically singular (`‖info_r‖∞ ‖info_r⁻¹‖∞ >
+/// 1 / MIN_RCOND`: there rounding alone decides whether the Cholesky factorisation
+/// succeeds, e.g. for the rank-2 sum of two equal bases), the result is not finite, or
+/// rank ∉ {2, 3}.
 pub fn solve_structure(
     info: &Matrix3<f64>,
     vec: &Vector3<f64>,
@@ -354,13 +357,16 @@ pub fn solve_structure(
     let (s, cov) = match rank {
         3 => {
             let chol = Cholesky::new(*info)?;
-            (chol.solve(vec), chol.inverse())
+            let inv = chol.inverse();
+            well_conditioned(inf_norm(info) * inf_norm(&inv))?;
+            (chol.solve(vec), inv)
         }
         2 => {
             let block: Matrix2<f64> = info.fixed_view::<2, 2>(0, 0).into_owned();
             let chol = Cholesky::new(block)?;
-            let s2 = chol.solve(&Vector2::new(vec[0], vec[1]));
             let c2 = chol.inverse();
+            well_conditioned(inf_norm(&block) * inf_norm(&c2))?;
+            let s2 = chol.solve(&Vector2::new(vec[0], vec[1]));
             let mut cov = Matrix3::zeros();
             cov.fixed_view_mut::<2, 2>(0, 0).copy_from(&c2);
             (Vector3::new(s2[0], s2[1], 0.0), cov)
@@ -368,6 +374,18 @@ pub fn solve_structure(
         _ => return None,
     };
     (s.iter().all(|v| v.is_finite()) && cov.iter().all(|v| v.is_finite())).then_some((s, cov))
+}
+
+/// Largest absolute row sum `‖m‖∞`.
+fn inf_norm<const N: usize>(m: &nalgebra::SMatrix<f64, N, N>) -> f64 {
+    m.row_iter()
+        .map(|r| r.iter().map(|v| v.abs()).sum::<f64>())
+        .fold(0.0, f64::max)
+}
+
+/// `Some(())` when the condition number `κ∞ = ‖A‖∞ ‖A⁻¹‖∞` is at most `1 / MIN_RCOND`.
+fn well_conditioned(kappa: f64) -> Option<()> {
+    (kappa.is_finite() && kappa * MIN_RCOND <= 1.0).then_some(())
 }
 
 #[cfg(test)]

@@ -5,9 +5,13 @@
 //! ```text
 //! AffineTrackError(Exception)
 //! ├── DegenerateError     ← TrackError::Degenerate
-//! └── NumericalError      ← TrackError::Numerical
-//! ValueError              ← TrackError::InvalidInput
+//! ├── NumericalError      ← TrackError::Numerical
+//! ├── FrameError(…, ValueError)   ← InvalidInput about a frame (CoreTracker.step)
+//! └── ConfigError(…, ValueError)  ← InvalidInput about the config (CoreTracker(config))
+//! ValueError              ← any other TrackError::InvalidInput
 //! ```
+//! `FrameError` and `ConfigError` are defined once, in `affinetrack.errors` (they are also
+//! `ValueError`s); [`frame_error`] and [`config_error`] raise those classes.
 
 use std::any::Any;
 use std::panic::{catch_unwind, AssertUnwindSafe};

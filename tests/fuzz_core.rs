@@ -133,6 +133,8 @@ enum Corners {
     Collinear(usize),
     /// Uniformly random.
     Random(usize),
+    /// On the frame's edges and corners, exactly at the limits (−0.5, size − 0.5).
+    Edges,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -209,7 +211,8 @@ fn corners() -> impl Strategy<Value = Corners> {
         1 => Just(Corners::One),
         1 => (2usize..12).prop_map(Corners::Duplicates),
         1 => (2usize..20).prop_map(Corners::Collinear),
-        1 => (1usize..60).prop_map(Corners::Random),
+        1 => (1usize..400).prop_map(Corners::Random),
+        1 => Just(Corners::Edges),
     ]
 }
 
@@ -249,10 +252,66 @@ fn frame_spec() -> impl Strategy<Value = FrameSpec> {
     )
 }
 
+/// Log-uniform in [lo, hi].
+fn log_range(lo: f64, hi: f64) -> impl Strategy<Value = f64> {
+    (lo.ln()..=hi.ln()).prop_map(f64::exp)
+}
+
+/// Anywhere in the ranges `Config::validate` (and TrackerConfig) accept.
+fn wide_config() -> impl Strategy<Value = Config> {
+    let a = (
+        prop_oneof![Just(3usize), Just(9), Just(15), Just(31)],
+        prop_oneof![log_range(1e-3, 0.999), Just(0.999_999)],
+        log_range(1e-2, 50.0),
+        log_range(1e-2, 100.0),
+        log_range(1e-3, 1e6),
+        log_range(1e-3, 1e4),
+        log_range(1e-3, 1e4),
+        prop_oneof![0u32..3, Just(10_000)],
+        prop_oneof![0u32..3, Just(10_000)],
+    );
+    let b = (
+        prop_oneof![2usize..4, Just(100)],
+        4usize..6,
+        0usize..3,
+        4usize..6,
+        prop_oneof![Just(1.0), log_range(1.0, 1e6)],
+        log_range(1e-3, 1e4),
+        log_range(1e-3, 1e6),
+        log_range(1e-3, 1e4),
+        any::<bool>(),
+    );
+    (a, b).prop_map(|(a, b)| Config {
+        patch_size: a.0,
+        min_correlation: a.1,
+        measurement_sigma: a.2,
+        process_noise: a.3,
+        gate_chi2: a.4,
+        init_search_radius: a.5,
+        max_search_radius: a.6,
+        max_missed: a.7,
+        max_missed_structured: a.8,
+        history_frames: b.0,
+        min_affine_corners: b.1,
+        basis_corners: b.1 + b.2,
+        min_basis_corners: b.3,
+        degenerate_ratio: b.4,
+        max_affine_residual: b.5,
+        structure_gate_chi2: b.6,
+        max_force_radius: b.7,
+        apply_structure: b.8,
+    })
+}
+
 fn config() -> impl Strategy<Value = Config> {
+    prop_oneof![4 => tracking_config(), 1 => wide_config()]
+}
+
+/// The part of the ranges where tracking works: most cases reach AFFINE mode.
+fn tracking_config() -> impl Strategy<Value = Config> {
     let a = (
         prop_oneof![Just(3usize), Just(5), Just(7), Just(9), Just(11)],
-        0.3f64..=1.0,
+        0.3f64..1.0,
         0.2f64..4.0,
         0.1f64..5.0,
         1.0f64..30.0,
@@ -297,22 +356,31 @@ fn config() -> impl Strategy<Value = Config> {
 fn scenario() -> impl Strategy<Value = Scenario> {
     (
         config(),
-        13usize..80,
-        13usize..64,
+        prop_oneof![4 => 13usize..80, 1 => 80usize..200],
+        prop_oneof![4 => 13usize..64, 1 => 64usize..160],
         any::<u64>(),
         prop_oneof![1 => 0usize..8, 6 => 8usize..80],
         prop_oneof![
             3 => Just(None),
-            1 => prop_oneof![Just(1.0f32 / 255.0), Just(1.0), Just(-3.0), Just(1e6), Just(1e30)].prop_map(Some),
+            1 => prop_oneof![
+                Just(1.0f32 / 255.0),
+                Just(1.0),
+                Just(-3.0),
+                Just(1e6),
+                Just(1e30),
+                Just(-1e30),
+                Just(1e-38),
+            ]
+            .prop_map(Some),
         ],
         0usize..60,
         prop::collection::vec(frame_spec(), 1..60),
     )
         .prop_map(
             |(cfg, w, h, seed, n_points, float_scale, restore_at, frames)| Scenario {
+                w: w.max(cfg.patch_size + 2),
+                h: h.max(cfg.patch_size + 2),
                 cfg,
-                w,
-                h,
                 seed,
                 n_points,
                 float_scale,
@@ -464,6 +532,20 @@ impl Stream {
                     .collect()
             }
             Corners::Random(n) => (0..n as u64).map(|i| rand_pt(i, 26)).collect(),
+            Corners::Edges => {
+                let (x1, y1) = (w as f64 - 0.5, h as f64 - 0.5);
+                let mid = [(w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0];
+                vec![
+                    [-0.5, -0.5],
+                    [x1, -0.5],
+                    [-0.5, y1],
+                    [x1, y1],
+                    [mid[0], -0.5],
+                    [-0.5, mid[1]],
+                    [x1, mid[1]],
+                    [mid[0], y1],
+                ]
+            }
         };
         corners.retain(inside);
         let ego = match f.ego {
@@ -588,7 +670,8 @@ fn check_invariants(t: &Tracker, s: &FrameSummary, m: usize, bound: usize) -> Re
     if !(finite(&s.gaze) && finite(&s.com) && s.h.iter().all(|r| finite(r))) {
         return Err(format!("non-finite gaze / com / h: {s:?}"));
     }
-    if !(s.rms_error.is_nan() || s.rms_error >= 0.0) || !(s.gaze_speed >= 0.0) {
+    if !(s.rms_error.is_nan() || s.rms_error >= 0.0) || s.gaze_speed.is_nan() || s.gaze_speed < 0.0
+    {
         return Err(format!("bad rms_error / gaze_speed: {s:?}"));
     }
     if !(s.rank == 2 || s.rank == 3) || s.mode > 1 {
@@ -598,7 +681,12 @@ fn check_invariants(t: &Tracker, s: &FrameSummary, m: usize, bound: usize) -> Re
 }
 
 /// A bad call; it must fail with InvalidInput and change nothing.
-fn probe_bad_input(t: &mut Tracker, bad: BadInput, r: &Rendered, float: bool) -> Result<(), String> {
+fn probe_bad_input(
+    t: &mut Tracker,
+    bad: BadInput,
+    r: &Rendered,
+    float: bool,
+) -> Result<(), String> {
     let before = format!("{:?}", t.snapshot());
     let mut corners = r.corners.clone();
     let mut ego = r.ego;

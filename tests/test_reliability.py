@@ -19,11 +19,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from affinetrack import synthetic
+from affinetrack import reference, synthetic
 from affinetrack.config import TrackerConfig
 from affinetrack.errors import (
     AffineTrackError,
@@ -375,7 +375,9 @@ def test_a_rejected_frame_leaves_the_tracker_as_it_was(backend, scene, scene_fra
     for k, f in enumerate(frames):
         if k in (0, n // 2):  # before the first frame and mid-run (AFFINE mode for rust)
             before = tr.save_state()
-            for _, call in BAD_CALLS:
+            for name, call in BAD_CALLS:
+                if name == "other size" and k == 0:
+                    continue  # any size is fine before the first frame
                 kwargs = dict(call)
                 frame = kwargs.pop("frame", f)
                 with pytest.raises((TypeError, ValueError)):
@@ -404,7 +406,7 @@ BAD_CONFIG = {
     "method": ["klt", 1, None],
     "max_corners": [0, -5, 100_001, 2.5, "300", True],
     "patch_size": [1, 2, 8, 33, 9.0, None],
-    "min_correlation": [0.0, -0.1, 1.01, math.nan, "0.8", False],
+    "min_correlation": [0.0, -0.1, 1.0, 1.01, math.nan, "0.8", False],
     "measurement_sigma": [0.0, -1.0, 51.0, math.inf],
     "process_noise": [0.0, 101.0, math.nan],
     "fovea_margin": [-1, 10_001, 1.5],
@@ -446,7 +448,7 @@ def test_bad_config_value_raises_config_error_naming_it(name, value):
 
 def test_config_edges_unknown_keys_and_the_core_config():
     TrackerConfig(patch_size=3, history_frames=2, min_affine_corners=4, basis_corners=4)
-    TrackerConfig(min_correlation=1.0, harris_rel_threshold=0.0, degenerate_ratio=1.0)
+    TrackerConfig(min_correlation=0.999, harris_rel_threshold=0.0, degenerate_ratio=1.0)
     with pytest.raises(ConfigError, match="unknown tracker parameter"):
         Tracker(max_corner=10)
     with pytest.raises(ConfigError, match="backend"):
@@ -640,12 +642,15 @@ def test_scene_cut(scene, scene_frames):
 
 
 def test_object_jumps_100_px(tex):
-    xs = [100 + k + (100 if k >= 12 else 0) for k in range(30)]
+    cfg = TrackerConfig()
+    n = 12 + lifetime(cfg) + 2
+    xs = [100 + k + (100 if k >= 12 else 0) for k in range(n)]
     res = run([window(tex, x, 100) for x in xs])
     old = set(res[11].ids.tolist())
     jump = res[12]
     assert jump.n_new > 0.8 * jump.n_detected, "nothing near the predictions"
     assert res[14].n_matched > 0.8 * res[14].n_detected, "tracking resumes at once"
+    # the lost tracks are predicted for at most max_missed_structured frames, then dropped
     survivors = old & set(res[-1].ids.tolist())
     assert len(survivors) < 0.2 * len(old)
 
@@ -753,7 +758,7 @@ def configs(draw):
         method=draw(st.sampled_from(["affine", "kalman"])),
         max_corners=draw(st.integers(1, 80)),
         patch_size=draw(st.sampled_from([3, 5, 7, 9, 11])),
-        min_correlation=draw(st.floats(0.3, 1.0)),
+        min_correlation=draw(st.floats(0.3, 1.0, exclude_max=True)),
         measurement_sigma=draw(st.floats(0.2, 5.0)),
         process_noise=draw(st.floats(0.05, 5.0)),
         gate_chi2=draw(st.floats(0.5, 40.0)),
@@ -830,7 +835,11 @@ def test_property_random_configs_corners_and_ego_motion(stream, backend):
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(stream=streams())
 def test_property_both_backends_agree(stream):
+    """Same ids, states and modes. Thresholds within rounding of a score are knife-edges
+    (identical patches correlate to 1 - a few ulps, differently summed in NumPy and Rust),
+    so min_correlation stays clear of 1 here."""
     cfg, frames, corners, egos = stream
+    assume(cfg.min_correlation <= 0.999)
     kw = dataclasses.asdict(cfg)
     a = run(frames, "rust", corners=corners, ego=egos, **kw)
     b = run(frames, "reference", corners=corners, ego=egos, **kw)
@@ -842,7 +851,7 @@ def test_property_both_backends_agree(stream):
 
 
 # ------------------------------------------------------------------ the core pieces
-finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False, allow_subnormal=False)
 PIECE_ERRORS = (ValueError, DegenerateError, NumericalError)
 
 
@@ -926,26 +935,46 @@ def test_property_factorize_and_basis(data):
     assert_spd(c, "prediction cov")
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.data())
 def test_property_solve_structure(data):
     rank = data.draw(st.sampled_from([2, 3]))
     vec = data.draw(hnp.arrays(np.float64, 3, elements=finite))
-    if data.draw(st.booleans()):
+    kind = data.draw(st.sampled_from(["spd", "symmetric", "singular", "tiny"]))
+    if kind == "spd":
         info = spd(data.draw, 3)
-    else:
+    elif kind == "symmetric":
         a = data.draw(hnp.arrays(np.float64, (3, 3), elements=st.floats(-10, 10)))
         info = 0.5 * (a + a.T)
+    else:  # rank-1 or rank-2 B^T B sums, as two equal bases give; or denormal-sized
+        b = data.draw(hnp.arrays(np.float64, (2, 3), elements=st.floats(-10, 10)))
+        info = b.T @ b * data.draw(st.sampled_from([1.0, 2.0, 1e-280]))
     out = core.solve_structure(info, vec, rank)
+    ref = reference.solve_structure(info, vec, rank)
+    assert (out is None) == (ref is None), "the Rust core and the reference must agree"
     if out is None:
-        with pytest.raises(np.linalg.LinAlgError):
-            np.linalg.cholesky(info[:rank, :rank])
         return
     s, cov = out
+    block = info[:rank, :rank]
     assert_spd(cov[:rank, :rank], "structure cov")
-    np.testing.assert_allclose(info[:rank, :rank] @ s[:rank], vec[:rank], rtol=1e-6, atol=1e-6)
+    resid = np.abs(block @ s[:rank] - vec[:rank]).max()
+    assert resid <= 1e-9 * (np.abs(block).max() * np.abs(s).max() + np.abs(vec).max()), resid
+    # forward error ~ cond * eps: both solve the same equations, up to that
+    rtol = 1e-9 + 1e-13 * np.linalg.cond(block)
+    np.testing.assert_allclose(s, ref[0], rtol=rtol, atol=rtol * np.abs(ref[0]).max())
     if rank == 2:
         assert s[2] == 0 and not cov[2].any()
+
+
+def test_singular_structure_equations_are_refused_by_both_implementations():
+    """Two equal bases give info = 2 B^T B of rank 2: whether Cholesky 'succeeds' is up to
+    rounding (nalgebra did, LAPACK did not); both now refuse it as numerically singular."""
+    for info in (np.full((3, 3), 2.0), np.full((3, 3), 5e-284), np.diag([1.0, 1.0, 0.0])):
+        for rank in (2, 3):
+            if rank == 2 and np.linalg.matrix_rank(info[:2, :2]) == 2:
+                continue
+            assert core.solve_structure(info, np.array([0.0, 1.0, 1.0]), rank) is None
+            assert reference.solve_structure(info, np.array([0.0, 1.0, 1.0]), rank) is None
 
 
 @settings(max_examples=200, deadline=None)
@@ -1023,8 +1052,8 @@ def test_two_trackers_in_two_threads_match_serial_runs(scene, scene_frames):
             errors.append(exc)
 
     threads = [
-        threading.Thread(target=worker, args=(0, scene_frames)),
-        threading.Thread(target=worker, args=(1, other)),
+        threading.Thread(target=worker, args=(0, scene_frames), daemon=True),
+        threading.Thread(target=worker, args=(1, other), daemon=True),
     ]
     t0 = time.perf_counter()
     for t in threads:
@@ -1047,7 +1076,8 @@ def test_core_step_releases_the_gil(scene_frames):
     frame = np.ascontiguousarray(np.tile(scene_frames[0], (8, 8)))  # 1280 x 960
     rng = np.random.default_rng(0)
     pts = rng.random((3000, 2)) * [frame.shape[1] - 1, frame.shape[0] - 1]
-    moved = [pts + rng.normal(0, 0.5, pts.shape) for _ in range(5)]
+    hi = [frame.shape[1] - 1, frame.shape[0] - 1]
+    moved = [np.clip(pts + rng.normal(0, 0.5, pts.shape), 0, hi) for _ in range(5)]
     ct = core.CoreTracker({**CORE_CFG, "max_search_radius": 40.0})
     ct.step(frame, pts)
     ticks: list[float] = []
@@ -1062,16 +1092,48 @@ def test_core_step_releases_the_gil(scene_frames):
     old = sys.getswitchinterval()
     sys.setswitchinterval(1.0)
     try:
-        th = threading.Thread(target=ticker)
+        th = threading.Thread(target=ticker, daemon=True)
         th.start()
         time.sleep(0.05)
         for p in moved:
             t0 = time.perf_counter()
             ct.step(frame, p)
             spans.append((t0, time.perf_counter()))
-        done.set()
-        th.join(timeout=10)
     finally:
+        done.set()
         sys.setswitchinterval(old)
+    th.join(timeout=10)
     inside = sum(1 for t in ticks for a, b in spans if a < t < b)
     assert inside > 20, f"only {inside} ticks inside CoreTracker.step: is the GIL held?"
+
+
+@pytest.mark.timeout(120)
+def test_one_tracker_shared_by_two_threads_refuses_overlapping_steps():
+    """A tracker is sequential: a step that overlaps another on the same CoreTracker is
+    refused with RuntimeError (never a data race), and the tracker stays usable."""
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 256, (960, 1280)).astype(np.uint8)
+    pts = rng.random((3000, 2)) * [1279, 959]
+    ct = core.CoreTracker(CORE_CFG)
+    ct.step(frame, pts)
+    errors: list[Exception] = []
+    done: list[int] = []
+
+    def worker():
+        for _ in range(10):
+            try:
+                ct.step(frame, pts)
+                done.append(1)
+            except Exception as exc:  # noqa: BLE001 - checked below
+                errors.append(exc)
+
+    threads = [threading.Thread(target=worker, daemon=True) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=100)
+    assert not any(t.is_alive() for t in threads)
+    assert all(isinstance(e, RuntimeError) and "borrowed" in str(e) for e in errors), errors
+    assert len(done) + len(errors) == 20 and done
+    r = ct.step(frame, pts)
+    assert r["n_matched"] == 3000 and len(ct) == 3000

@@ -48,7 +48,8 @@ class TrackerConfig:
             (Reid–Murray Kalman matching only; the structure is still fitted, never applied).
         max_corners: Harris budget N, the strongest corners kept per frame.
         patch_size: side of the square correlation template (odd, px).
-        min_correlation: least normalised cross-correlation that counts as a match.
+        min_correlation: least normalised cross-correlation that counts as a match, in
+            (0, 1) (identical patches correlate to 1 only up to rounding).
         measurement_sigma: corner localisation std (px); R = sigma^2 I.
         process_noise: white-acceleration std of the constant-velocity filter (px/frame^2).
         fovea_margin: detection extends this far beyond the fovea (px).
@@ -104,7 +105,8 @@ class TrackerConfig:
         _check_int("patch_size", self.patch_size, 3, 31)
         if self.patch_size % 2 == 0:
             raise ConfigError(f"patch_size must be odd; got {self.patch_size}")
-        _check_float("min_correlation", self.min_correlation, 0.0, 1.0, open_lo=True)
+        # open at 1: the NCC of identical patches is 1 only up to rounding
+        _check_float("min_correlation", self.min_correlation, 0.0, 1.0, open_lo=True, open_hi=True)
         _check_float("measurement_sigma", self.measurement_sigma, 0.0, 50.0, open_lo=True)
         _check_float("process_noise", self.process_noise, 0.0, 100.0, open_lo=True)
         _check_int("fovea_margin", self.fovea_margin, 0, 10_000)

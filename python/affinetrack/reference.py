@@ -155,13 +155,17 @@ def prediction_cov(fit, s, s_cov, r, rank) -> np.ndarray:
 
 
 def solve_structure(info: np.ndarray, vec: np.ndarray, rank: int):
-    """s = info^-1 vec on the active r x r block (Cholesky); None if not positive definite."""
+    """s = info^-1 vec on the active r x r block (Cholesky); None if not positive definite
+    or numerically singular (|info_r|_inf |info_r^-1|_inf > 1e12, as the Rust core)."""
     try:
         c = np.linalg.cholesky(info[:rank, :rank])
     except np.linalg.LinAlgError:
         return None
     inv_c = np.linalg.inv(c)
     cov_r = inv_c.T @ inv_c
+    kappa = np.abs(info[:rank, :rank]).sum(axis=1).max() * np.abs(cov_r).sum(axis=1).max()
+    if not kappa * 1e-12 <= 1.0:
+        return None
     s = np.zeros(3)
     cov = np.zeros((3, 3))
     s[:rank] = cov_r @ vec[:rank]
