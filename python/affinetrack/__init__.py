@@ -13,7 +13,7 @@ __version__ = "0.1.0"
 
 # `frames` is both a submodule and its main function: bind the function eagerly so that a
 # later `import affinetrack.frames` (already in sys.modules) cannot shadow it.
-from affinetrack.frames import frames  # noqa: E402
+from affinetrack.frames import frames  # noqa: E402, F401
 
 _LAZY = {
     "detect_corners": ("affinetrack.harris", "detect_corners"),
