@@ -517,8 +517,9 @@ def test_hopkins_rank_3_model_of_a_rotating_object():
     """2R3RTC group 2 (a rotating rigid object) over frames 0–7 has singular values
     2112, 351, 12.5, 5.0: σ₃/σ₄ = 2.5 (rank 2 under the earlier default ratio 3,
     rank 3 under the current 2; see the test below). Forced to rank 3
-    (degenerate_ratio = 1) its model keeps 93 % of the 50 and 95 % of the group's other points over frames 8–28 and rejects 80 % of the
-    other motions' points (required ≥ 90 %, ≥ 90 %, ≥ 75 %). The whole 29-frame
+    (degenerate_ratio = 1) its model keeps 93 % of the 50 and 95 % of the group's other
+    points over frames 8–28 and rejects 80 % of the other motions' points (required
+    ≥ 90 %, ≥ 90 %, ≥ 75 %). The whole 29-frame
     factorisation of the group is rank 3 at the default ratio."""
     rank, kept_basis, kept_rest, rejected = _hopkins_gate("2R3RTC", 2, degenerate_ratio=1.0)
     assert rank == 3
@@ -635,8 +636,8 @@ def test_oxford_affine_structure_against_vgg_truth(folder):
 def test_oxford_merton_default_rank_call_and_affine_refusal():
     """Merton I at the default degenerate_ratio (2): σ₄ = 125 (perspective) is 59 % of
     σ₃ = 212 (σ₃/σ₄ = 1.7 < 2), so the call is rank 2 although the scene is not planar
-    (its 3-D points have a thickness of 1.7 units on a 4.0-unit spread). The rank-2 residual_rms is 6.5 px, far
-    above max_affine_residual = 1.5 px, so the tracker would stay in KALMAN mode here —
+    (its 3-D points have a thickness of 1.7 units on a 4.0-unit spread). The rank-2
+    residual_rms is 6.5 px, far above max_affine_residual = 1.5 px, so the tracker would stay in KALMAN mode here —
     the mislabel does not reach the tracker, but "rank 2" does not mean "planar"."""
     w, _, _, _ = _oxford("oxford_merton1")
     fz = core.factorize(w, CFG.degenerate_ratio)
