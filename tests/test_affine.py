@@ -637,7 +637,8 @@ def test_oxford_merton_default_rank_call_and_affine_refusal():
     """Merton I at the default degenerate_ratio (2): σ₄ = 125 (perspective) is 59 % of
     σ₃ = 212 (σ₃/σ₄ = 1.7 < 2), so the call is rank 2 although the scene is not planar
     (its 3-D points have a thickness of 1.7 units on a 4.0-unit spread). The rank-2
-    residual_rms is 6.5 px, far above max_affine_residual = 1.5 px, so the tracker would stay in KALMAN mode here —
+    residual_rms is 6.5 px, far above max_affine_residual = 1.5 px, so the tracker
+    would stay in KALMAN mode here —
     the mislabel does not reach the tracker, but "rank 2" does not mean "planar"."""
     w, _, _, _ = _oxford("oxford_merton1")
     fz = core.factorize(w, CFG.degenerate_ratio)
