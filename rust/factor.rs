@@ -167,17 +167,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// Small deterministic generator for test data.
-    struct Lcg(u64);
-    impl Lcg {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64) / ((1u64 << 53) as f64) * 2.0 - 1.0
-        }
-    }
+    use crate::test_rng::Lcg;
 
     /// W = A X + t for F random affine cameras (2×3 A, 2-vector t) and P points X.
     fn affine_scene(frames: usize, points: &[[f64; 3]], rng: &mut Lcg) -> Vec<f64> {

@@ -15,6 +15,8 @@ pub mod pieces_py;
 pub mod py_errors;
 pub mod state;
 pub mod state_py;
+#[cfg(test)]
+mod test_rng;
 
 pub mod tracker;
 pub mod tracker_py;
