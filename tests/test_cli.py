@@ -347,8 +347,12 @@ def test_no_command_and_help(capsys):
 
 
 def test_python_dash_m(tmp_path):
-    env_path = str(Path(__file__).resolve().parents[1] / "python")
     import os
+
+    import affinetrack
+
+    # the child runs the very package under test (installed or in place)
+    env_path = str(Path(affinetrack.__file__).resolve().parents[1])
 
     env = dict(os.environ, PYTHONPATH=env_path + os.pathsep + os.environ.get("PYTHONPATH", ""))
     p = subprocess.run(

@@ -9,6 +9,7 @@ two carry between frames, not only of their outputs.
 from __future__ import annotations
 
 import copy
+import os
 import pickle
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import affinetrack
 from affinetrack import synthetic
 from affinetrack.config import TrackerConfig
 from affinetrack.errors import ConfigError
@@ -27,7 +29,6 @@ from affinetrack.tracker import Tracker
 core = pytest.importorskip("affinetrack._core", reason="Rust extension not built")
 
 BACKENDS = ("rust", "reference")
-PYTHON = Path(__file__).resolve().parents[1] / "python"
 
 
 @pytest.fixture(scope="module")
@@ -95,7 +96,8 @@ def test_pickle_restores_in_a_fresh_process(scene, frames, tmp_path):
         "out = [tr.step(f) for f in np.load(d + '/frames.npy')]\n"
         "np.savez(d + '/out.npz', *[np.c_[r.ids, r.state, r.xy] for r in out])\n"
     )
-    env = {"PYTHONPATH": str(PYTHON), "PATH": "/usr/bin:/bin"}
+    # the child imports the very package under test (installed or in place)
+    env = dict(os.environ, PYTHONPATH=str(Path(affinetrack.__file__).resolve().parents[1]))
     subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=True, env=env)
     got = np.load(tmp_path / "out.npz")
     for k, r in enumerate(want):
