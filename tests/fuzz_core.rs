@@ -281,26 +281,7 @@ fn wide_config() -> impl Strategy<Value = Config> {
         log_range(1e-3, 1e4),
         any::<bool>(),
     );
-    (a, b).prop_map(|(a, b)| Config {
-        patch_size: a.0,
-        min_correlation: a.1,
-        measurement_sigma: a.2,
-        process_noise: a.3,
-        gate_chi2: a.4,
-        init_search_radius: a.5,
-        max_search_radius: a.6,
-        max_missed: a.7,
-        max_missed_structured: a.8,
-        history_frames: b.0,
-        min_affine_corners: b.1,
-        basis_corners: b.1 + b.2,
-        min_basis_corners: b.3,
-        degenerate_ratio: b.4,
-        max_affine_residual: b.5,
-        structure_gate_chi2: b.6,
-        max_force_radius: b.7,
-        apply_structure: b.8,
-    })
+    (a, b).prop_map(|(a, b)| assemble(a, b))
 }
 
 fn config() -> impl Strategy<Value = Config> {
@@ -331,26 +312,7 @@ fn tracking_config() -> impl Strategy<Value = Config> {
         1.0f64..40.0,
         any::<bool>(),
     );
-    (a, b).prop_map(|(a, b)| Config {
-        patch_size: a.0,
-        min_correlation: a.1,
-        measurement_sigma: a.2,
-        process_noise: a.3,
-        gate_chi2: a.4,
-        init_search_radius: a.5,
-        max_search_radius: a.6,
-        max_missed: a.7,
-        max_missed_structured: a.8,
-        history_frames: b.0,
-        min_affine_corners: b.1,
-        basis_corners: b.1 + b.2,
-        min_basis_corners: b.3,
-        degenerate_ratio: b.4,
-        max_affine_residual: b.5,
-        structure_gate_chi2: b.6,
-        max_force_radius: b.7,
-        apply_structure: b.8,
-    })
+    (a, b).prop_map(|(a, b)| assemble(a, b))
 }
 
 fn scenario() -> impl Strategy<Value = Scenario> {
@@ -850,4 +812,30 @@ fn long_stream_stays_bounded() {
             .collect(),
     };
     run_scenario(&sc).unwrap_or_else(|e| panic!("{e}"));
+}
+
+/// The Config a strategy's two tuples describe (basis_corners = min_affine_corners + extra).
+type ConfigA = (usize, f64, f64, f64, f64, f64, f64, u32, u32);
+type ConfigB = (usize, usize, usize, usize, f64, f64, f64, f64, bool);
+fn assemble(a: ConfigA, b: ConfigB) -> Config {
+    Config {
+        patch_size: a.0,
+        min_correlation: a.1,
+        measurement_sigma: a.2,
+        process_noise: a.3,
+        gate_chi2: a.4,
+        init_search_radius: a.5,
+        max_search_radius: a.6,
+        max_missed: a.7,
+        max_missed_structured: a.8,
+        history_frames: b.0,
+        min_affine_corners: b.1,
+        basis_corners: b.1 + b.2,
+        min_basis_corners: b.3,
+        degenerate_ratio: b.4,
+        max_affine_residual: b.5,
+        structure_gate_chi2: b.6,
+        max_force_radius: b.7,
+        apply_structure: b.8,
+    }
 }
