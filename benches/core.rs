@@ -9,7 +9,7 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, BatchSize, Criterion, Throughput};
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
-use numpy::ndarray::Array2;
+use ndarray::Array2;
 
 use affinetrack::factor::factorize;
 use affinetrack::grid::Grid;
@@ -66,7 +66,8 @@ fn bench_kalman(c: &mut Criterion) {
         b.iter(|| {
             let mut acc = 0.0;
             for ((x, p), z) in states.iter().zip(&zs) {
-                acc += kalman::mahalanobis2(black_box(p), r, black_box(x), *z).unwrap_or(0.0);
+                acc += affinetrack::track::gate::mahalanobis2(black_box(p), r, black_box(x), *z)
+                    .unwrap_or(0.0);
             }
             black_box(acc)
         })
@@ -232,7 +233,8 @@ use std::time::{Duration, Instant, SystemTime};
 
 use criterion::BenchmarkId;
 
-use affinetrack::tracker::{Config, FrameSummary, Tracker, AFFINE};
+use affinetrack::config::Config;
+use affinetrack::track::{FrameSummary, Mode, Tracker};
 
 /// Nominal corner counts.
 const SIZES: [usize; 4] = [100, 300, 1000, 3000];
@@ -538,7 +540,7 @@ impl Runner {
     }
 
     fn in_expected_mode(&self) -> bool {
-        (self.tracker.mode == AFFINE) == self.variant.expects_affine()
+        (self.tracker.state.mode == Mode::Affine) == self.variant.expects_affine()
     }
 
     fn check_mode(&self, when: &str) {
@@ -553,7 +555,7 @@ impl Runner {
                 } else {
                     "KALMAN"
                 },
-                self.tracker.mode
+                self.tracker.state.mode as u8
             );
         }
     }

@@ -1,36 +1,27 @@
-//! affinetrack's Rust core: per-corner Kalman filters, patch correlation,
-//! Tomasi–Kanade factorisation, basis and structure least squares, and a spatial
-//! index of corners, with pyo3 bindings in the `affinetrack._core` module.
+//! affinetrack's Rust core: per-corner Kalman filters, patch correlation, Tomasi–Kanade
+//! factorisation, basis and structure least squares (Manku et al. 1997).
 //!
-//! The numeric modules are plain Rust (no Python types) so they can be tested and
-//! benchmarked without an interpreter; `pieces_py` binds them.
+//! - [`core`]: the numeric pieces, plain Rust (no pyo3, no numpy).
+//! - [`track`]: the per-frame tracker, one stage per module over one persistent state.
+//! - [`config`], [`error`]: the parameters and the one error type.
+//! - `py` (feature `python`): the bindings of the `affinetrack._core` extension module.
+//!
+//! `cargo test` and `cargo bench` build the core without Python; maturin builds the
+//! extension with `--features python,extension-module` (pyproject.toml).
 
+pub mod config;
+pub mod core;
 pub mod error;
-pub mod factor;
-pub mod grid;
-pub mod kalman;
-pub mod lstsq;
-pub mod patch;
-pub mod pieces_py;
-pub mod py_errors;
-pub mod state;
-pub mod state_py;
-#[cfg(test)]
-mod test_rng;
+pub mod track;
 
-pub mod tracker;
-pub mod tracker_py;
+#[cfg(feature = "python")]
+mod py;
 
-use pyo3::prelude::*;
+pub use crate::core::{assign, factor, grid, kalman, lstsq, patch};
 
 /// The extension module `affinetrack._core`.
-#[pymodule]
-fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    // Exceptions and the per-piece functions (kalman, patch, factor, lstsq).
-    pieces_py::register_pieces(m)?;
-
-    // ─── tracker: register the CoreTracker class here ─────────────────────────
-    tracker_py::register(m)?;
-
-    Ok(())
+#[cfg(feature = "python")]
+#[pyo3::pymodule]
+fn _core(m: &pyo3::Bound<'_, pyo3::types::PyModule>) -> pyo3::PyResult<()> {
+    py::register(m)
 }

@@ -13,15 +13,14 @@
 
 use std::cell::Cell;
 
-use numpy::ndarray::Array2;
+use ndarray::Array2;
 use proptest::prelude::*;
 use proptest::test_runner::{Config as ProptestConfig, TestCaseError, TestRunner};
 
+use affinetrack::config::Config;
 use affinetrack::error::TrackError;
 use affinetrack::patch::GreyView;
-use affinetrack::tracker::{
-    Config, FrameSummary, Tracker, FORCED, MATCHED, MAX_EGO_MOTION, NEW, PREDICTED,
-};
+use affinetrack::track::{FrameSummary, Mode, TrackState, Tracker, MAX_EGO_MOTION};
 
 // ─── deterministic scene generation ──────────────────────────────────────────
 
@@ -154,6 +153,13 @@ enum BadInput {
     NanPixel,
     NanEgo,
     HugeEgo,
+}
+
+impl BadInput {
+    /// The frame itself is at fault (InvalidFrame), not the corners or ego-motion.
+    fn is_frame(self) -> bool {
+        matches!(self, BadInput::WrongSize | BadInput::NanPixel)
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -566,48 +572,27 @@ fn tally(s: &FrameSummary, was_affine: bool, now_affine: bool) {
 // ─── invariants ──────────────────────────────────────────────────────────────
 
 fn check_invariants(t: &Tracker, s: &FrameSummary, m: usize, bound: usize) -> Result<(), String> {
-    let st = &t.store;
+    let st = &t.state.store;
     let n = st.len();
-    let side2 = t.cfg.patch_size * t.cfg.patch_size;
-    let f = t.cfg.history_frames;
-    let lens = [
-        st.x.len(),
-        st.p.len(),
-        st.has_filter.len(),
-        st.pos.len(),
-        st.hits.len(),
-        st.seen.len(),
-        st.missed.len(),
-        st.s_known.len(),
-        st.s.len(),
-        st.s_cov.len(),
-        st.info.len(),
-        st.ivec.len(),
-        st.s_count.len(),
-        st.state.len(),
-        st.out.len(),
-    ];
-    if lens.iter().any(|&l| l != n) || st.tmpl.len() != n * side2 || st.hist.len() != n * f {
-        return Err(format!(
-            "store columns out of step: n = {n}, {lens:?}, tmpl {}, hist {}",
-            st.tmpl.len(),
-            st.hist.len()
-        ));
+    // every column in step with the ids (the store's own check, table-generated)
+    if let Err(e) = st.check_lengths(t.state.dims()) {
+        return Err(format!("store columns out of step: n = {n}: {e}"));
     }
-    if st.id.windows(2).any(|w| w[0] >= w[1]) || st.id.iter().any(|&i| i < 0 || i >= t.next_id) {
+    if st.id.windows(2).any(|w| w[0] >= w[1])
+        || st.id.iter().any(|&i| i < 0 || i >= t.state.next_id)
+    {
         return Err(format!(
             "ids not strictly increasing in [0, next_id): {:?}",
             st.id
         ));
     }
-    let count = |code: u8| st.state.iter().filter(|&&c| c == code).count();
+    let count = |code: TrackState| st.state.iter().filter(|&&c| c == code).count();
     if s.n_tracks != n
-        || s.n_matched != count(MATCHED)
-        || s.n_predicted != count(PREDICTED)
-        || s.n_new != count(NEW)
-        || s.n_forced != count(FORCED)
+        || s.n_matched != count(TrackState::Matched)
+        || s.n_predicted != count(TrackState::Predicted)
+        || s.n_new != count(TrackState::New)
+        || s.n_forced != count(TrackState::Forced)
         || s.n_detected != m
-        || st.state.iter().any(|&c| c > PREDICTED)
     {
         return Err(format!("counts do not match the states: {s:?}"));
     }
@@ -636,13 +621,14 @@ fn check_invariants(t: &Tracker, s: &FrameSummary, m: usize, bound: usize) -> Re
     {
         return Err(format!("bad rms_error / gaze_speed: {s:?}"));
     }
-    if !(s.rank == 2 || s.rank == 3) || s.mode > 1 {
+    if !(s.rank == 2 || s.rank == 3) {
         return Err(format!("bad mode / rank: {s:?}"));
     }
     Ok(())
 }
 
-/// A bad call; it must fail with InvalidInput and change nothing.
+/// A bad call; it must fail with InvalidFrame (a bad frame) or InvalidInput (bad corners
+/// or ego-motion) and change nothing.
 fn probe_bad_input(
     t: &mut Tracker,
     bad: BadInput,
@@ -665,7 +651,7 @@ fn probe_bad_input(
             t.step(&r.view(float), &corners, ego)
         }
         BadInput::WrongSize => {
-            if t.frame_dim.is_none() {
+            if t.state.frame_dim.is_none() {
                 return Ok(()); // any size is fine before the first frame
             }
             t.step(&GreyView::U8(wrong.view()), &corners, ego)
@@ -685,7 +671,8 @@ fn probe_bad_input(
     };
     REACHED.with(|c| bump(&c.bad_probes, 1));
     match result {
-        Err(TrackError::InvalidInput(_)) => {}
+        Err(TrackError::InvalidInput(_)) if !bad.is_frame() => {}
+        Err(TrackError::InvalidFrame(_)) if bad.is_frame() => {}
         other => return Err(format!("{bad:?} was not rejected: {other:?}")),
     }
     if format!("{:?}", t.snapshot()) != before {
@@ -713,7 +700,7 @@ fn run_scenario(sc: &Scenario) -> Result<(), String> {
             );
         }
         let view = r.view(float);
-        let was_affine = t.mode == 1;
+        let was_affine = t.state.mode == Mode::Affine;
         let s = t
             .step(&view, &r.corners, r.ego)
             .map_err(|e| format!("frame {k}: step failed: {e}"))?;
@@ -721,7 +708,7 @@ fn run_scenario(sc: &Scenario) -> Result<(), String> {
         let start = recent.len().saturating_sub(lifetime);
         let bound: usize = recent[start..].iter().sum();
         check_invariants(&t, &s, r.corners.len(), bound).map_err(|e| format!("frame {k}: {e}"))?;
-        tally(&s, was_affine, t.mode == 1);
+        tally(&s, was_affine, t.state.mode == Mode::Affine);
         if let Some(b) = restored.as_mut() {
             let s2 = b
                 .step(&view, &r.corners, r.ego)

@@ -167,7 +167,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    use crate::test_rng::Lcg;
+    use crate::core::test_rng::Lcg;
 
     /// W = A X + t for F random affine cameras (2×3 A, 2-vector t) and P points X.
     fn affine_scene(frames: usize, points: &[[f64; 3]], rng: &mut Lcg) -> Vec<f64> {

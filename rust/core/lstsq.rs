@@ -394,7 +394,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    use crate::test_rng::Lcg;
+    use crate::core::test_rng::Lcg;
 
     fn scene(
         n: usize,

@@ -8,163 +8,23 @@
 //! exact shape (any memory order); frames may be uint8 or float32 of any strides
 //! and are read in place, not copied.
 
-use nalgebra::{Matrix2, Matrix3, Matrix4, Vector3, Vector4};
-use numpy::{
-    PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
-};
+use nalgebra::{Matrix2, Vector3};
+use numpy::{PyArray1, PyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::lstsq::BasisFit;
-use crate::patch::GreyView;
-pub use crate::py_errors::guard;
-use crate::py_errors::register_exceptions;
-use crate::{factor, kalman, lstsq, patch};
+use crate::core::lstsq::BasisFit;
+use crate::core::{factor, kalman, lstsq, patch};
+use crate::py::convert::{
+    self, array1, array2, at, describe, f64_array, finite, mat3, mat4, matrix_to_numpy, shape_str,
+    state_to_numpy, vec2, vec4, FrameFault, StateOut,
+};
+use crate::py::errors::guard;
+use crate::track::gate;
 
 /// Largest patch half-size accepted from Python (side 2049).
 const MAX_HALF: usize = 1024;
-
-// ─── conversion: Python → owned Rust data ────────────────────────────────────
-
-/// A NumPy-style shape string: `(3,)`, `(4, 4)`, `()`.
-fn shape_str(shape: &[usize]) -> String {
-    match shape {
-        [one] => format!("({one},)"),
-        _ => format!(
-            "({})",
-            shape
-                .iter()
-                .map(|s| s.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    }
-}
-
-/// What the caller passed: `float32 with shape (3,)` for arrays, else the type name.
-fn describe(obj: &Bound<'_, PyAny>) -> String {
-    match obj.cast::<PyUntypedArray>() {
-        Ok(arr) => format!("{} with shape {}", arr.dtype(), shape_str(arr.shape())),
-        Err(_) => match obj.get_type().name() {
-            Ok(name) => name.to_string(),
-            Err(_) => "an object of unknown type".into(),
-        },
-    }
-}
-
-/// Copy a float64 array of the expected shape (`None` = any length on that axis)
-/// into a row-major `Vec`, checking every entry is finite. `shape_desc` is the
-/// shape for the message, e.g. `(2F, P)`. Returns the data and the shape.
-fn f64_array(
-    obj: &Bound<'_, PyAny>,
-    name: &str,
-    want: &[Option<usize>],
-    shape_desc: &str,
-) -> PyResult<(Vec<f64>, Vec<usize>)> {
-    let bad = || {
-        PyValueError::new_err(format!(
-            "{name} must be a {}-D float64 array of shape {shape_desc}; got {}",
-            want.len(),
-            describe(obj)
-        ))
-    };
-    let arr = obj.cast::<PyArrayDyn<f64>>().map_err(|_| bad())?;
-    let shape = arr.shape().to_vec();
-    let fits = shape.len() == want.len()
-        && shape
-            .iter()
-            .zip(want)
-            .all(|(&s, w)| w.is_none_or(|w| w == s));
-    if !fits {
-        return Err(bad());
-    }
-    let ro = arr
-        .try_readonly()
-        .map_err(|e| PyValueError::new_err(format!("{name} cannot be read: {e}")))?;
-    // Logical (row-major) order whatever the strides.
-    let data: Vec<f64> = ro.as_array().iter().copied().collect();
-    if data.iter().any(|v| !v.is_finite()) {
-        return Err(PyValueError::new_err(format!(
-            "{name} must contain only finite values"
-        )));
-    }
-    Ok((data, shape))
-}
-
-/// A finite float scalar, with a message naming it.
-fn finite(v: f64, name: &str) -> PyResult<f64> {
-    if v.is_finite() {
-        Ok(v)
-    } else {
-        Err(PyValueError::new_err(format!(
-            "{name} must be finite; got {v}"
-        )))
-    }
-}
-
-fn at(v: &[f64], i: usize) -> f64 {
-    v.get(i).copied().unwrap_or(0.0)
-}
-
-fn vec2(v: &[f64]) -> [f64; 2] {
-    [at(v, 0), at(v, 1)]
-}
-
-fn vec4(v: &[f64]) -> Vector4<f64> {
-    Vector4::from_fn(|i, _| at(v, i))
-}
-
-fn mat4(v: &[f64]) -> Matrix4<f64> {
-    Matrix4::from_fn(|i, j| at(v, 4 * i + j))
-}
-
-fn mat3(v: &[f64]) -> Matrix3<f64> {
-    Matrix3::from_fn(|i, j| at(v, 3 * i + j))
-}
-
-// ─── conversion: Rust → NumPy ────────────────────────────────────────────────
-
-fn array1<'py>(py: Python<'py>, v: Vec<f64>) -> Bound<'py, PyArray1<f64>> {
-    PyArray1::from_vec(py, v)
-}
-
-/// A row-major `Vec` as a (rows, cols) array.
-fn array2<'py>(
-    py: Python<'py>,
-    v: Vec<f64>,
-    rows: usize,
-    cols: usize,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    PyArray1::from_vec(py, v).reshape([rows, cols])
-}
-
-/// A nalgebra matrix (column-major storage) as a NumPy array in row order.
-fn matrix_to_numpy<'py, const R: usize, const C: usize>(
-    py: Python<'py>,
-    m: &nalgebra::SMatrix<f64, R, C>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let mut v = Vec::with_capacity(R * C);
-    for i in 0..R {
-        for j in 0..C {
-            v.push(m[(i, j)]);
-        }
-    }
-    array2(py, v, R, C)
-}
-
-type StateOut<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
-
-fn state_to_numpy<'py>(
-    py: Python<'py>,
-    x: &Vector4<f64>,
-    p: &Matrix4<f64>,
-) -> PyResult<StateOut<'py>> {
-    Ok((
-        array1(py, x.iter().copied().collect()),
-        matrix_to_numpy(py, p)?,
-    ))
-}
 
 // ─── kalman ──────────────────────────────────────────────────────────────────
 
@@ -279,7 +139,7 @@ fn kalman_mahalanobis2(
         let (pv, _) = f64_array(p, "P", &[Some(4), Some(4)], "(4, 4)")?;
         let z = vec2(&f64_array(z, "z", &[Some(2)], "(2,)")?.0);
         let r = finite(r, "r")?;
-        Ok(kalman::mahalanobis2(&mat4(&pv), r, &vec4(&xv), z))
+        Ok(gate::mahalanobis2(&mat4(&pv), r, &vec4(&xv), z))
     })
 }
 
@@ -307,26 +167,16 @@ fn extract_patch<'py>(
             )));
         }
         let side = 2 * half + 1;
-        let bad = || {
-            PyValueError::new_err(format!(
+        let grey = convert::frame(frame).map_err(|fault| match fault {
+            FrameFault::Borrow(e) => e,
+            FrameFault::Type | FrameFault::Shape => PyValueError::new_err(format!(
                 "frame must be a 2-D uint8 or float32 array of shape (H, W); got {}",
                 describe(frame)
-            ))
-        };
-        let borrow_err =
-            |e: numpy::BorrowError| PyValueError::new_err(format!("frame cannot be read: {e}"));
+            )),
+        })?;
         let mut out = vec![0.0; side * side];
-        let ok = if let Ok(a) = frame.cast::<numpy::PyArray2<u8>>() {
-            let ro = a.try_readonly().map_err(borrow_err)?;
-            let view = GreyView::U8(ro.as_array());
-            py.detach(|| patch::extract_normalised(&view, x, y, half, &mut out))
-        } else if let Ok(a) = frame.cast::<numpy::PyArray2<f32>>() {
-            let ro = a.try_readonly().map_err(borrow_err)?;
-            let view = GreyView::F32(ro.as_array());
-            py.detach(|| patch::extract_normalised(&view, x, y, half, &mut out))
-        } else {
-            return Err(bad());
-        };
+        let view = grey.view();
+        let ok = py.detach(|| patch::extract_normalised(&view, x, y, half, &mut out));
         Ok(ok.then(|| array1(py, out)))
     })
 }
@@ -515,9 +365,8 @@ fn test_panic() -> PyResult<()> {
     guard(|| -> PyResult<()> { panic!("deliberate panic from _test_panic") })
 }
 
-/// Register the exception classes and the piece functions on `_core`.
-pub fn register_pieces(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    register_exceptions(m)?;
+/// Register the piece functions on `_core`.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kalman_predict, m)?)?;
     m.add_function(wrap_pyfunction!(kalman_update, m)?)?;
     m.add_function(wrap_pyfunction!(process_noise, m)?)?;

@@ -83,20 +83,6 @@ pub fn innovation_cov(p: &Matrix4<f64>, r: f64) -> Matrix2<f64> {
     p.fixed_view::<2, 2>(0, 0).into_owned() + Matrix2::identity() * r
 }
 
-/// Squared Mahalanobis distance of a measurement from the prediction,
-/// `d² = dᵀ S⁻¹ d` with `d = z − H x` and `S = H P Hᵀ + r I₂`, solved by a 2×2
-/// Cholesky factorisation of S. `None` if S is not positive definite (so not
-/// safely invertible) or the result is not finite.
-pub fn mahalanobis2(p: &Matrix4<f64>, r: f64, x: &Vector4<f64>, z: [f64; 2]) -> Option<f64> {
-    let s = innovation_cov(p, r);
-    // d = z − H x
-    let d = Vector2::new(z[0] - x[0], z[1] - x[1]);
-    let chol = Cholesky::new(s)?;
-    // d² = dᵀ S⁻¹ d
-    let d2 = d.dot(&chol.solve(&d));
-    d2.is_finite().then_some(d2)
-}
-
 /// Measurement update, in place (the standard equations in Joseph form, as
 /// filterpy's `KalmanFilter.update` computes them):
 ///
@@ -309,16 +295,6 @@ mod tests {
     }
 
     #[test]
-    fn mahalanobis_by_hand() {
-        let p = Matrix4::from_diagonal(&Vector4::new(3.0, 1.0, 1.0, 1.0));
-        let x = Vector4::zeros();
-        // S = diag(4, 2): d² = 4²/4 + 2²/2 = 6
-        let d2 = mahalanobis2(&p, 1.0, &x, [4.0, 2.0]).unwrap();
-        assert!(close(d2, 6.0, 1e-15));
-        assert!(mahalanobis2(&(-p), 1.0, &x, [1.0, 1.0]).is_none());
-    }
-
-    #[test]
     fn init_from_two_by_hand() {
         let (x, p) = init_from_two([1.0, 2.0], [4.0, 6.0], [0.5, -1.0], 2.0);
         assert_eq!(x, Vector4::new(4.0, 6.0, 3.5, 3.0));
@@ -358,7 +334,7 @@ mod tests {
                     z = [z[0] + dz[0], z[1] + dz[1]];
                     update(&mut x, &mut p, z, r).unwrap();
                     prop_assert!(is_spd(&p), "P not SPD after update: {}", p);
-                    prop_assert!(mahalanobis2(&p, r, &x, z).is_some());
+                    prop_assert!(Cholesky::new(innovation_cov(&p, r)).is_some());
                 }
             }
         }

@@ -5,7 +5,7 @@
 //! Euclidean norm. The NCC of two such patches is then a plain dot product, equal
 //! to OpenCV's `matchTemplate(..., TM_CCOEFF_NORMED)` at the aligned position.
 
-use numpy::ndarray::{s, ArrayView2};
+use ndarray::{s, ArrayView2};
 
 /// A borrowed grey frame: rows are y, columns are x, any strides (C order,
 /// Fortran order, non-contiguous views and negative strides all work, without a
@@ -176,7 +176,7 @@ pub fn ncc(a: &[f64], b: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use numpy::ndarray::{Array2, ShapeBuilder};
+    use ndarray::{Array2, ShapeBuilder};
 
     /// The obvious formula: crop (with clamping), then the zero-mean NCC.
     fn direct_ncc(img: &Array2<f64>, ax: i64, ay: i64, bx: i64, by: i64, half: i64) -> f64 {
@@ -296,7 +296,7 @@ mod tests {
         assert_eq!(a, b);
         // A strided, reversed view: element (r, c) of the view is img[(2r, 19 − c)].
         let big = pseudo_image(60, 20, 5);
-        let view = big.slice(numpy::ndarray::s![..;2, ..;-1]);
+        let view = big.slice(ndarray::s![..;2, ..;-1]);
         let owned = view.to_owned();
         assert!(extract_normalised(&GreyView::U8(view), 4.0, 4.0, 3, &mut a));
         assert!(extract_normalised(

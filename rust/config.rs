@@ -1,0 +1,95 @@
+//! The parameters the tracker core reads, with their defaults and validation (meanings:
+//! `affinetrack.config.TrackerConfig`, docs/algorithm.md).
+
+use crate::error::TrackError;
+
+/// The parameters the core reads (see `affinetrack.config.TrackerConfig` for meanings).
+#[derive(Clone, Debug)]
+pub struct Config {
+    pub patch_size: usize,
+    pub min_correlation: f64,
+    pub measurement_sigma: f64,
+    pub process_noise: f64,
+    pub gate_chi2: f64,
+    pub init_search_radius: f64,
+    pub max_search_radius: f64,
+    pub max_missed: u32,
+    pub max_missed_structured: u32,
+    pub history_frames: usize,
+    pub min_affine_corners: usize,
+    pub basis_corners: usize,
+    pub min_basis_corners: usize,
+    pub degenerate_ratio: f64,
+    pub max_affine_residual: f64,
+    pub structure_gate_chi2: f64,
+    pub max_force_radius: f64,
+    pub apply_structure: bool,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            patch_size: 9,
+            min_correlation: 0.8,
+            measurement_sigma: 1.5,
+            process_noise: 1.0,
+            gate_chi2: 9.21,
+            init_search_radius: 10.0,
+            max_search_radius: 25.0,
+            max_missed: 5,
+            max_missed_structured: 25,
+            history_frames: 6,
+            min_affine_corners: 8,
+            basis_corners: 50,
+            min_basis_corners: 6,
+            degenerate_ratio: 2.0,
+            max_affine_residual: 1.5,
+            structure_gate_chi2: 9.21,
+            max_force_radius: 20.0,
+            apply_structure: true,
+        }
+    }
+}
+
+impl Config {
+    /// Reject values the algorithm cannot run with (the Python front checks ranges too).
+    pub fn validate(&self) -> Result<(), TrackError> {
+        let bad = |name: &str, why: &str| Err(TrackError::InvalidConfig(format!("{name} {why}")));
+        if self.patch_size < 3 || self.patch_size % 2 == 0 || self.patch_size > 31 {
+            return bad("patch_size", "must be odd and in [3, 31]");
+        }
+        let positive = [
+            ("min_correlation", self.min_correlation),
+            ("measurement_sigma", self.measurement_sigma),
+            ("process_noise", self.process_noise),
+            ("gate_chi2", self.gate_chi2),
+            ("init_search_radius", self.init_search_radius),
+            ("max_search_radius", self.max_search_radius),
+            ("max_affine_residual", self.max_affine_residual),
+            ("structure_gate_chi2", self.structure_gate_chi2),
+            ("max_force_radius", self.max_force_radius),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(name, "must be a finite number > 0");
+            }
+        }
+        if self.min_correlation >= 1.0 {
+            // the NCC of identical patches is 1 only up to rounding: 1 would match at random
+            return bad("min_correlation", "must be < 1 (e.g. 0.999)");
+        }
+        if !(self.degenerate_ratio.is_finite() && self.degenerate_ratio >= 1.0) {
+            return bad("degenerate_ratio", "must be a finite number >= 1");
+        }
+        if self.history_frames < 2 || self.history_frames > 100 {
+            return bad("history_frames", "must be in [2, 100]");
+        }
+        if self.min_affine_corners < 4 || self.min_basis_corners < 4 {
+            return bad("min_affine_corners/min_basis_corners", "must be >= 4");
+        }
+        if self.basis_corners < self.min_affine_corners {
+            return bad("basis_corners", "must be >= min_affine_corners");
+        }
+        Ok(())
+    }
+}

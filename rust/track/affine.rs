@@ -1,0 +1,179 @@
+//! SPEC steps 5–6 in AFFINE mode: fit the basis h over the basis set (the Kalman-matched
+//! corners with known structure and the longest structure history), drop the basis set's
+//! outliers and re-fit; then test every candidate under the final fit and, when the
+//! structure is applied, unmatch the outliers. Without a fit, fall back to KALMAN mode.
+
+use nalgebra::Vector2;
+
+use crate::core::lstsq::{self, BasisFit};
+use crate::track::gate::Gate;
+use crate::track::scratch::{AffineScratch, Scratch};
+use crate::track::state::{Mode, TrackerState};
+
+/// What the affine stage found this frame.
+#[derive(Debug, Default)]
+pub struct AffineOutcome {
+    /// The final basis fit (None: KALMAN mode, or the fit failed).
+    pub fit: Option<BasisFit>,
+    /// RMS px error of the structure prediction over the candidates that passed.
+    pub rms_error: f64,
+    pub n_rejected: usize,
+}
+
+/// The affine stage; `sc.affine.rejected[i]` = the corner track i was unmatched from.
+pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> AffineOutcome {
+    let n = st.store.len();
+    let mut out = AffineOutcome {
+        rms_error: f64::NAN,
+        ..AffineOutcome::default()
+    };
+    sc.affine.rejected.clear();
+    sc.affine.rejected.resize(n, -1);
+    if st.mode != Mode::Affine {
+        return out;
+    }
+    select(st, &mut sc.affine, &sc.assign.track);
+    let assign = &sc.assign.track;
+    let a = &mut sc.affine;
+    let fit2 = match fit(st, a, assign, corners, false) {
+        None => None,
+        Some(fit1) => {
+            // drop the basis set's outliers under fit1, re-fit
+            outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
+            fit(st, a, assign, corners, true)
+        }
+    };
+    let Some(fit2) = fit2 else {
+        st.mode = Mode::Kalman;
+        st.store.clear_structure();
+        return out;
+    };
+    // final test of every candidate under fit2
+    outliers(
+        st,
+        &fit2,
+        &a.candidates,
+        assign,
+        corners,
+        &mut a.candidate_outlier,
+    );
+    out.rms_error = rms_error(st, &fit2, a, assign, corners);
+    if st.cfg.apply_structure {
+        out.n_rejected = reject(sc);
+    }
+    out.fit = Some(fit2);
+    out
+}
+
+/// Candidates (Kalman-matched, structure known, track order) and the basis set: the
+/// `basis_corners` of them with the longest structure history (ties: lower id).
+fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64]) {
+    let s = &st.store;
+    a.candidates.clear();
+    for (i, &j) in assign.iter().enumerate() {
+        if j >= 0 && s.s_known[i] {
+            a.candidates.push(i);
+        }
+    }
+    a.basis.clear();
+    a.basis.extend_from_slice(&a.candidates);
+    a.basis
+        .sort_by(|&x, &y| s.s_count[y].cmp(&s.s_count[x]).then(s.id[x].cmp(&s.id[y])));
+    a.basis.truncate(st.cfg.basis_corners);
+}
+
+/// Basis least squares over the basis set (minus its flagged outliers when
+/// `skip_outliers`); None with fewer than `min_basis_corners` or a failed solve.
+fn fit(
+    st: &TrackerState,
+    a: &mut AffineScratch,
+    assign: &[i64],
+    corners: &[[f64; 2]],
+    skip_outliers: bool,
+) -> Option<BasisFit> {
+    a.fit_s.clear();
+    a.fit_xy.clear();
+    for (k, &i) in a.basis.iter().enumerate() {
+        if skip_outliers && a.basis_outlier[k] {
+            continue;
+        }
+        let s = st.store.s[i];
+        a.fit_s.push([s[0], s[1], s[2]]);
+        a.fit_xy.push(corners[assign[i] as usize]);
+    }
+    if a.fit_s.len() < st.cfg.min_basis_corners {
+        return None;
+    }
+    a.solver.fit(&a.fit_s, &a.fit_xy, st.rank).ok()
+}
+
+/// `flags[k]` = track `idx[k]`'s match is an outlier under `fit`: dᵀ C⁻¹ d >
+/// structure_gate_chi2 with C the prediction covariance (a singular C: an outlier).
+fn outliers(
+    st: &TrackerState,
+    fit: &BasisFit,
+    idx: &[usize],
+    assign: &[i64],
+    corners: &[[f64; 2]],
+    flags: &mut Vec<bool>,
+) {
+    let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
+    flags.clear();
+    for &i in idx {
+        let s = vec3(&st.store.s[i]);
+        let c = lstsq::prediction_cov(fit, s, &st.store.s_cov[i], r, st.rank);
+        let p = lstsq::predict(&fit.h, s);
+        let z = corners[assign[i] as usize];
+        let d = Vector2::new(z[0] - p[0], z[1] - p[1]);
+        let out = match Gate::new(&c) {
+            Some(g) => g.excludes(&d, st.cfg.structure_gate_chi2),
+            None => true,
+        };
+        flags.push(out);
+    }
+}
+
+fn rms_error(
+    st: &TrackerState,
+    fit: &BasisFit,
+    a: &AffineScratch,
+    assign: &[i64],
+    corners: &[[f64; 2]],
+) -> f64 {
+    let mut acc = 0.0;
+    let mut cnt = 0usize;
+    for (k, &i) in a.candidates.iter().enumerate() {
+        if a.candidate_outlier[k] {
+            continue;
+        }
+        let z = corners[assign[i] as usize];
+        let p = lstsq::predict(&fit.h, vec3(&st.store.s[i]));
+        acc += (z[0] - p[0]).powi(2) + (z[1] - p[1]).powi(2);
+        cnt += 1;
+    }
+    if cnt > 0 {
+        (acc / cnt as f64).sqrt()
+    } else {
+        f64::NAN
+    }
+}
+
+/// Unmatch every outlier candidate (its corner becomes free); returns how many.
+fn reject(sc: &mut Scratch) -> usize {
+    let (a, asg) = (&mut sc.affine, &mut sc.assign);
+    let mut n = 0;
+    for (k, &i) in a.candidates.iter().enumerate() {
+        if a.candidate_outlier[k] {
+            let j = asg.track[i];
+            a.rejected[i] = j;
+            asg.owner[j as usize] = -1;
+            asg.track[i] = -1;
+            n += 1;
+        }
+    }
+    n
+}
+
+pub(crate) fn vec3(s: &nalgebra::Vector3<f64>) -> [f64; 3] {
+    [s[0], s[1], s[2]]
+}

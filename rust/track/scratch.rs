@@ -1,0 +1,73 @@
+//! Per-frame buffers, each owned by one stage (kept between frames only to avoid
+//! allocating; every stage clears what it owns before use, so they carry no state).
+
+use crate::core::assign::{Assignment, Pair};
+use crate::core::grid::Grid;
+use crate::core::lstsq::BasisSolver;
+
+/// The frame's corners, prepared once (`corners.rs`): normalised patches and a grid.
+#[derive(Debug, Default)]
+pub struct Detections {
+    /// patch_size² normalised patch per corner, contiguous (grown only).
+    pub patch: Vec<f64>,
+    /// Whether the corner's patch lies inside the frame.
+    pub valid: Vec<bool>,
+    pub x: Vec<f64>,
+    pub y: Vec<f64>,
+    pub grid: Grid,
+}
+
+/// `affine.rs`: the basis fit and the outlier test.
+#[derive(Debug, Default)]
+pub struct AffineScratch {
+    /// Kalman-matched tracks with known structure, track order.
+    pub candidates: Vec<usize>,
+    /// The basis set: the candidates with the longest structure history.
+    pub basis: Vec<usize>,
+    /// Outlier flag per basis-set entry (under the first fit).
+    pub basis_outlier: Vec<bool>,
+    /// Outlier flag per candidate (under the final fit).
+    pub candidate_outlier: Vec<bool>,
+    /// Fit inputs: structure and image position per fitted track.
+    pub fit_s: Vec<[f64; 3]>,
+    pub fit_xy: Vec<[f64; 2]>,
+    pub solver: BasisSolver,
+    /// Corner each rejected track was Kalman-matched to, or −1.
+    pub rejected: Vec<i64>,
+}
+
+/// `forced.rs`: forced-match candidates and the result.
+#[derive(Debug, Default)]
+pub struct ForcedScratch {
+    pub pairs: Vec<Pair>,
+    /// Corner forced onto each track, or −1.
+    pub to: Vec<i64>,
+}
+
+/// `init.rs`: the Tomasi–Kanade initialisation.
+#[derive(Debug, Default)]
+pub struct InitScratch {
+    /// Tracks eligible for the initialisation, then the ones used.
+    pub eligible: Vec<usize>,
+    /// Measurement matrix (2F × P, row-major), and its inlier columns.
+    pub w: Vec<f64>,
+    pub w_in: Vec<f64>,
+    pub inlier: Vec<bool>,
+}
+
+/// Every stage's buffers.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    pub det: Detections,
+    /// `predict.rs`: each track's predicted position.
+    pub pred: Vec<[f64; 2]>,
+    /// `match_.rs`: Kalman-matching candidate pairs.
+    pub match_pairs: Vec<Pair>,
+    /// `match_.rs` assigns; `affine.rs` unassigns rejected matches; `forced.rs` adds owners.
+    pub assign: Assignment,
+    pub affine: AffineScratch,
+    pub forced: ForcedScratch,
+    pub init: InitScratch,
+    /// `update.rs`: which tracks survive `drop_stale`.
+    pub keep: Vec<bool>,
+}

@@ -1,0 +1,136 @@
+//! SPEC steps 2 and 10, the track book-keeping: update every observed track (Kalman update
+//! or filter initialisation, template, counters, history), start a track from every corner
+//! no track took, and drop tracks unobserved for too long.
+
+use crate::core::kalman;
+use crate::error::TrackError;
+use crate::track::scratch::Scratch;
+use crate::track::state::{TrackState, TrackerState};
+
+/// Mark rejected tracks, update matched and forced ones, count misses.
+pub fn observe(
+    st: &mut TrackerState,
+    sc: &Scratch,
+    corners: &[[f64; 2]],
+    u: [f64; 2],
+) -> Result<(), TrackError> {
+    let n = st.store.len();
+    // a rejected track may still be forced elsewhere
+    for i in 0..n {
+        let j = sc.affine.rejected[i];
+        if j >= 0 {
+            st.store.state[i] = TrackState::Rejected;
+            st.store.out[i] = corners[j as usize];
+        }
+    }
+    for i in 0..n {
+        let (j, state) = if sc.assign.track[i] >= 0 {
+            (sc.assign.track[i], TrackState::Matched)
+        } else if sc.forced.to[i] >= 0 {
+            (sc.forced.to[i], TrackState::Forced)
+        } else {
+            continue;
+        };
+        observe_one(st, sc, i, j as usize, corners[j as usize], u)?;
+        st.store.state[i] = state;
+    }
+    for i in 0..n {
+        let s = st.store.state[i];
+        if s == TrackState::Predicted || s == TrackState::Rejected {
+            st.store.missed[i] += 1;
+            st.store.hits[i] = 0;
+        }
+    }
+    Ok(())
+}
+
+/// Track i observed at z (corner j): Kalman update (or initialise the filter from two
+/// observations), template, counters, history.
+fn observe_one(
+    st: &mut TrackerState,
+    sc: &Scratch,
+    i: usize,
+    j: usize,
+    z: [f64; 2],
+    u: [f64; 2],
+) -> Result<(), TrackError> {
+    let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
+    let side2 = st.cfg.patch_size * st.cfg.patch_size;
+    let f = st.cfg.history_frames;
+    let s = &mut st.store;
+    if s.has_filter[i] {
+        kalman::update(&mut s.x[i], &mut s.p[i], z, r)?;
+    } else {
+        let (x, p) = kalman::init_from_two(s.pos[i], z, u, r);
+        s.x[i] = x;
+        s.p[i] = p;
+        s.has_filter[i] = true;
+    }
+    s.pos[i] = z;
+    s.tmpl[i * side2..(i + 1) * side2].copy_from_slice(&sc.det.patch[j * side2..(j + 1) * side2]);
+    s.hits[i] += 1;
+    s.seen[i] += 1;
+    s.missed[i] = 0;
+    let hist = &mut s.hist[i * f..(i + 1) * f];
+    hist.copy_within(1.., 0);
+    hist[f - 1] = z;
+    s.out[i] = z;
+    Ok(())
+}
+
+/// A new track from every corner no track took; returns how many.
+pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize {
+    let dims = st.dims();
+    let mut n_new = 0;
+    for (j, &z) in corners.iter().enumerate() {
+        if sc.assign.owner[j] >= 0 {
+            continue;
+        }
+        // every other column starts at zero / false (`Cell::zero`)
+        let s = &mut st.store;
+        let i = s.grow(dims);
+        s.id[i] = st.next_id;
+        st.next_id += 1;
+        s.pos[i] = z;
+        s.tmpl[i * dims.patch..(i + 1) * dims.patch]
+            .copy_from_slice(&sc.det.patch[j * dims.patch..(j + 1) * dims.patch]);
+        s.hits[i] = 1;
+        s.seen[i] = 1;
+        s.hist[(i + 1) * dims.history - 1] = z;
+        s.state[i] = TrackState::New;
+        s.out[i] = z;
+        n_new += 1;
+    }
+    n_new
+}
+
+/// Drop tracks that have gone unobserved too long (a track without a filter at once),
+/// compacting the store in place so ids stay in creation order.
+pub fn drop_stale(st: &mut TrackerState, keep: &mut Vec<bool>) {
+    let cfg = &st.cfg;
+    let s = &mut st.store;
+    let n = s.len();
+    keep.clear();
+    for i in 0..n {
+        let limit = if s.s_known[i] {
+            cfg.max_missed_structured
+        } else {
+            cfg.max_missed
+        };
+        let drop = (!s.has_filter[i] && s.missed[i] >= 1) || s.missed[i] > limit;
+        keep.push(!drop);
+    }
+    let dims = st.dims();
+    let s = &mut st.store;
+    let mut w = 0usize;
+    for (rd, &kept) in keep.iter().enumerate() {
+        if !kept {
+            continue;
+        }
+        if w != rd {
+            s.move_row(rd, w, dims);
+        }
+        w += 1;
+    }
+    s.truncate(w, dims);
+}
