@@ -1,7 +1,7 @@
 # affinetrack developer commands. `make help` lists them.
+# The Rust core builds and tests without Python (pyo3/numpy are behind the `python`
+# feature, which maturin and build-dev switch on), so no LD_LIBRARY_PATH is needed.
 PY ?= python3
-PYLIB := $(shell $(PY) -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')
-export LD_LIBRARY_PATH := $(PYLIB):$(LD_LIBRARY_PATH)
 
 .PHONY: help build-dev test test-rust test-python lint bench compare demo soak
 
@@ -14,17 +14,18 @@ build-dev: ## build the extension in place (release) for PYTHONPATH=python work
 
 test: test-rust test-python ## the whole suite: cargo test, then pytest on the installed package
 
-test-rust: ## Rust unit and property tests
+test-rust: ## Rust unit and property tests (pure Rust: no Python needed)
 	cargo test --release --lib --tests
 
 test-python: ## Python tests (needs `pip install '.[test]'` first)
 	$(PY) -m pytest -q tests
 
-lint: ## rustfmt, clippy, ruff
+lint: ## rustfmt, clippy (core, and with the bindings), ruff
 	cargo fmt --check
 	cargo clippy --release --all-targets -- -D warnings
-	ruff check python tests benches
-	ruff format --check python tests benches
+	cargo clippy --release --lib --features python -- -D warnings
+	$(PY) -m ruff check python tests benches
+	$(PY) -m ruff format --check python tests benches
 
 bench: ## criterion benches of the core against the 25 Hz budget
 	cargo bench --bench core

@@ -29,6 +29,60 @@ pub struct Factorization {
     pub residual_rms: f64,
 }
 
+/// The checks of [`factorize`]: shape, length, ratio, finite entries.
+fn check_inputs(
+    w: &[f64],
+    rows: usize,
+    cols: usize,
+    degenerate_ratio: f64,
+) -> Result<(), TrackError> {
+    if rows < 4 || rows % 2 != 0 || cols < 4 {
+        return Err(TrackError::InvalidInput(format!(
+            "measurement matrix must be 2F × P with 2F ≥ 4 even and P ≥ 4; got {rows} × {cols}"
+        )));
+    }
+    if rows.checked_mul(cols) != Some(w.len()) {
+        return Err(TrackError::InvalidInput(format!(
+            "measurement matrix of {rows} × {cols} needs {} entries; got {}",
+            rows.saturating_mul(cols),
+            w.len()
+        )));
+    }
+    if !(degenerate_ratio.is_finite() && degenerate_ratio >= 1.0) {
+        return Err(TrackError::InvalidInput(format!(
+            "degenerate_ratio must be a finite number >= 1; got {degenerate_ratio}"
+        )));
+    }
+    if let Some(pos) = w.iter().position(|v| !v.is_finite()) {
+        return Err(TrackError::InvalidInput(format!(
+            "measurement matrix entry ({}, {}) is not finite",
+            pos / cols,
+            pos % cols
+        )));
+    }
+    Ok(())
+}
+
+/// Sign of (uᵢ, vᵢ) for the first three singular vectors: make the largest-|·| entry of uᵢ
+/// positive (first on ties).
+fn signs(u: faer::MatRef<'_, f64>) -> [f64; 3] {
+    let mut sign = [1.0f64; 3];
+    for (i, s) in sign.iter_mut().enumerate() {
+        let mut best = 0.0f64;
+        let mut best_val = 0.0f64;
+        for &val in u.col(i).iter() {
+            if val.abs() > best {
+                best = val.abs();
+                best_val = val;
+            }
+        }
+        if best_val < 0.0 {
+            *s = -1.0;
+        }
+    }
+    sign
+}
+
 /// Factorise a 2F × P measurement matrix of raw image coordinates.
 ///
 /// ```text
@@ -56,31 +110,7 @@ pub fn factorize(
     cols: usize,
     degenerate_ratio: f64,
 ) -> Result<Factorization, TrackError> {
-    if rows < 4 || rows % 2 != 0 || cols < 4 {
-        return Err(TrackError::InvalidInput(format!(
-            "measurement matrix must be 2F × P with 2F ≥ 4 even and P ≥ 4; got {rows} × {cols}"
-        )));
-    }
-    if rows.checked_mul(cols) != Some(w.len()) {
-        return Err(TrackError::InvalidInput(format!(
-            "measurement matrix of {rows} × {cols} needs {} entries; got {}",
-            rows.saturating_mul(cols),
-            w.len()
-        )));
-    }
-    if !(degenerate_ratio.is_finite() && degenerate_ratio >= 1.0) {
-        return Err(TrackError::InvalidInput(format!(
-            "degenerate_ratio must be a finite number >= 1; got {degenerate_ratio}"
-        )));
-    }
-    if let Some(pos) = w.iter().position(|v| !v.is_finite()) {
-        return Err(TrackError::InvalidInput(format!(
-            "measurement matrix entry ({}, {}) is not finite",
-            pos / cols,
-            pos % cols
-        )));
-    }
-
+    check_inputs(w, rows, cols, degenerate_ratio)?;
     // cᵢ = (1/P) Σⱼ Wᵢⱼ, summed in column order
     let centroid: Vec<f64> = w
         .chunks_exact(cols)
@@ -117,21 +147,7 @@ pub fn factorize(
         2
     };
 
-    // sign of (uᵢ, vᵢ): make the largest-|·| entry of uᵢ positive (first on ties)
-    let mut sign = [1.0f64; 3];
-    for (i, s) in sign.iter_mut().enumerate() {
-        let mut best = 0.0f64;
-        let mut best_val = 0.0f64;
-        for &val in u.col(i).iter() {
-            if val.abs() > best {
-                best = val.abs();
-                best_val = val;
-            }
-        }
-        if best_val < 0.0 {
-            *s = -1.0;
-        }
-    }
+    let sign = signs(u);
 
     let sqrt_p = (cols as f64).sqrt();
     // M = U_r Σ_r / √P

@@ -109,33 +109,10 @@ impl BasisSolver {
         xy: &[[f64; 2]],
         rank: usize,
     ) -> Result<BasisFit, TrackError> {
-        if rank != 2 && rank != 3 {
-            return Err(TrackError::InvalidInput(format!(
-                "rank must be 2 or 3; got {rank}"
-            )));
-        }
+        check_fit_inputs(structure, xy, rank)?;
         let n = structure.len();
-        if xy.len() != n {
-            return Err(TrackError::InvalidInput(format!(
-                "structure has {n} corners but xy has {}",
-                xy.len()
-            )));
-        }
         let act = active(rank);
         let k = act.len();
-        if n < k + 1 {
-            return Err(TrackError::Degenerate(format!(
-                "a rank-{rank} basis needs at least {} corners; got {n}",
-                k + 1
-            )));
-        }
-        let finite = structure.iter().all(|s| s.iter().all(|v| v.is_finite()))
-            && xy.iter().all(|p| p[0].is_finite() && p[1].is_finite());
-        if !finite {
-            return Err(TrackError::InvalidInput(
-                "structure and xy must be finite".into(),
-            ));
-        }
 
         // Buffers: grow only when N exceeds the capacity.
         if self.a.nrows() < n {
@@ -197,24 +174,8 @@ impl BasisSolver {
             h[1][u] = rhs[(c, 1)];
         }
 
-        // cov = R⁻¹ R⁻ᵀ, embedded
-        let rinv = inverse_upper(&r, k);
-        let mut cov = [[0.0f64; 4]; 4];
-        for i in 0..k {
-            for j in 0..k {
-                // Σ_l R⁻¹[i][l] R⁻¹[j][l], l ≥ max(i, j) (R⁻¹ upper triangular)
-                let v: f64 = (i.max(j)..k).map(|l| rinv[i][l] * rinv[j][l]).sum();
-                cov[act[i]][act[j]] = v;
-            }
-        }
-
-        // e = b − A h, RSS over both coordinates (direct residuals)
-        let mut rss = 0.0;
-        for (s, p) in structure.iter().zip(xy) {
-            let q = predict(&h, if rank == 3 { *s } else { [s[0], s[1], 0.0] });
-            let (ex, ey) = (p[0] - q[0], p[1] - q[1]);
-            rss += ex * ex + ey * ey;
-        }
+        let cov = covariance_from_r(&r, act);
+        let rss = residual_ss(&h, structure, xy, rank);
         let dof = 2 * (n - k);
         let fit = BasisFit {
             h,
@@ -275,6 +236,68 @@ fn inverse_upper(r: &[[f64; 4]; 4], k: usize) -> [[f64; 4]; 4] {
         }
     }
     inv
+}
+
+/// The checks of [`BasisSolver::fit`]: rank 2 or 3, as many positions as structures, at
+/// least rank + 2 corners, every value finite.
+fn check_fit_inputs(
+    structure: &[[f64; 3]],
+    xy: &[[f64; 2]],
+    rank: usize,
+) -> Result<(), TrackError> {
+    if rank != 2 && rank != 3 {
+        return Err(TrackError::InvalidInput(format!(
+            "rank must be 2 or 3; got {rank}"
+        )));
+    }
+    let n = structure.len();
+    if xy.len() != n {
+        return Err(TrackError::InvalidInput(format!(
+            "structure has {n} corners but xy has {}",
+            xy.len()
+        )));
+    }
+    let k = active(rank).len();
+    if n < k + 1 {
+        return Err(TrackError::Degenerate(format!(
+            "a rank-{rank} basis needs at least {} corners; got {n}",
+            k + 1
+        )));
+    }
+    let finite = structure.iter().all(|s| s.iter().all(|v| v.is_finite()))
+        && xy.iter().all(|p| p[0].is_finite() && p[1].is_finite());
+    if !finite {
+        return Err(TrackError::InvalidInput(
+            "structure and xy must be finite".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// cov = R⁻¹ R⁻ᵀ of the k × k upper triangle R, embedded at the active columns.
+fn covariance_from_r(r: &[[f64; 4]; 4], act: &[usize]) -> [[f64; 4]; 4] {
+    let k = act.len();
+    let rinv = inverse_upper(r, k);
+    let mut cov = [[0.0f64; 4]; 4];
+    for i in 0..k {
+        for j in 0..k {
+            // Σ_l R⁻¹[i][l] R⁻¹[j][l], l ≥ max(i, j) (R⁻¹ upper triangular)
+            let v: f64 = (i.max(j)..k).map(|l| rinv[i][l] * rinv[j][l]).sum();
+            cov[act[i]][act[j]] = v;
+        }
+    }
+    cov
+}
+
+/// e = b − A h, RSS over both coordinates (direct residuals).
+fn residual_ss(h: &[[f64; 4]; 2], structure: &[[f64; 3]], xy: &[[f64; 2]], rank: usize) -> f64 {
+    let mut rss = 0.0;
+    for (s, p) in structure.iter().zip(xy) {
+        let q = predict(h, if rank == 3 { *s } else { [s[0], s[1], 0.0] });
+        let (ex, ey) = (p[0] - q[0], p[1] - q[1]);
+        rss += ex * ex + ey * ey;
+    }
+    rss
 }
 
 /// [`BasisSolver::fit`] with a fresh solver: allocates O(N) buffers per call
