@@ -16,11 +16,10 @@ import cv2
 import numpy as np
 
 from affinetrack.errors import FrameError
+from affinetrack.grey import to_grey
 
 __all__ = ["detect_corners", "harris_response"]
 
-_DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
-_DTYPE_NAMES = "uint8, uint16, float32 or float64"
 _BORDER = cv2.BORDER_REFLECT_101  # mirror without repeating the edge pixel (scipy "mirror")
 _MAX_CACHED_FLOATS = 1 << 24  # keep per-thread scratch buffers up to 64 MB
 
@@ -80,17 +79,8 @@ _WORKSPACE = _Workspace()
 
 
 def _check_frame(frame: Any) -> np.ndarray:
-    if not isinstance(frame, np.ndarray):
-        raise TypeError(f"frame must be a 2-D numpy.ndarray, got {type(frame).__name__}")
-    if frame.dtype.type not in _DTYPES:
-        raise TypeError(f"frame dtype must be {_DTYPE_NAMES}, got {frame.dtype}")
-    if frame.ndim != 2:
-        hint = " (convert colour frames to grey first)" if frame.ndim == 3 else ""
-        raise FrameError(f"frame must be 2-D (height, width), got shape {frame.shape}{hint}")
-    if frame.size == 0:
-        raise FrameError(f"frame is empty (shape {frame.shape})")
-    if not frame.dtype.isnative:
-        frame = frame.astype(frame.dtype.newbyteorder("="))
+    """`to_grey` of a grey frame (colour is refused), finiteness left to the crop read."""
+    frame = to_grey(frame, colour=False, check_finite=False)
     item = frame.itemsize
     if frame.strides[1] != item or frame.strides[0] < frame.shape[1] * item:
         frame = np.ascontiguousarray(frame)  # Fortran order, negative or odd strides

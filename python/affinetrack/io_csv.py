@@ -65,7 +65,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from affinetrack.reference import MODE_NAMES, STATE_NAMES
+from affinetrack.codes import MODE_NAMES, STATE_NAMES
 
 __all__ = [
     "GAZE_COLUMNS",

@@ -23,8 +23,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+from affinetrack.codes import STATE_NAMES
 from affinetrack.io_csv import GAZE_DTYPE, gaze_array, read_gaze
-from affinetrack.reference import STATE_NAMES
 
 __all__ = [
     "STATE_COLOURS",

@@ -1,15 +1,15 @@
 """A tracker core's state as a dict of NumPy arrays, to save a run and resume it exactly.
 
 The Rust core has `CoreTracker.get_state()` / `set_state()`; this module gives the NumPy
-reference (`ReferenceCore`) the same layout, so a state saved by either backend can be
-loaded into either. Layout (n tracks, side2 = patch_size**2, F = history_frames), version 1:
+twin (`ReferenceCore`) the same layout, so a state saved by either backend can be loaded
+into either. Layout (n tracks), version 1:
 
     version int; config dict (the core config, `TrackerConfig.core_dict()`);
     next_id, mode, rank, frame_index int; h_valid, gaze_valid bool;
     gaze (2,), com (2,), h (2, 4) float64; frame_shape (rows, cols) or None;
-    id (n,) int64; x (n, 4); p (n, 4, 4); pos (n, 2); tmpl (n, side2); hist (n, F, 2);
-    s (n, 3); s_cov (n, 3, 3); info (n, 3, 3); ivec (n, 3); out (n, 2) float64;
-    has_filter, s_known (n,) bool; hits, seen, missed, s_count (n,) int64; state (n,) uint8.
+    one (n, *cell) array per per-track column of `affinetrack.codes.TRACK_COLUMNS`
+    (id, x, p, has_filter, pos, tmpl, hits, seen, missed, hist, s_known, s, s_cov, info,
+    ivec, s_count, state, out), in the dtype the table gives (counts as int64).
 
 `check_state` validates a state from outside (ValueError naming the key) the way the Rust
 `TrackerState::validate` does, so a restored reference core cannot fail later on it.
@@ -21,24 +21,18 @@ from typing import Any
 
 import numpy as np
 
-from affinetrack.reference import AFFINE, KALMAN, PREDICTED, ReferenceCore, _Track
+from affinetrack.codes import (
+    AFFINE,
+    KALMAN,
+    PREDICTED,
+    TRACK_COLUMNS,
+    column_dtype,
+    column_shape,
+    column_value,
+)
+from affinetrack.reference import ReferenceCore, Track
 
 STATE_VERSION = 1
-
-_FLOAT_COLUMNS = {  # key -> shape after the track axis (None: from the config)
-    "x": (4,),
-    "p": (4, 4),
-    "pos": (2,),
-    "tmpl": None,
-    "hist": None,
-    "s": (3,),
-    "s_cov": (3, 3),
-    "info": (3, 3),
-    "ivec": (3,),
-    "out": (2,),
-}
-_BOOL_COLUMNS = ("has_filter", "s_known")
-_COUNT_COLUMNS = ("hits", "seen", "missed", "s_count")
 
 
 def _bad(msg: str) -> ValueError:
@@ -109,17 +103,11 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if ids.ndim != 1:
         raise _bad(f"id must have shape [n]; got {list(ids.shape)}")
     n = ids.shape[0]
-    out["id"] = _array(state, "id", np.int64, (n,))
-    shapes = {"tmpl": (side * side,), "hist": (frames, 2)}
-    for key, tail in _FLOAT_COLUMNS.items():
-        out[key] = _array(state, key, np.float64, (n, *(tail or shapes[key])))
-    for key in _BOOL_COLUMNS:
-        out[key] = _array(state, key, np.bool_, (n,))
-    for key in _COUNT_COLUMNS:
-        out[key] = _array(state, key, np.int64, (n,))
-        if ((out[key] < 0) | (out[key] >= 2**32)).any():
+    for key, (kind, _) in TRACK_COLUMNS.items():
+        cell = column_shape(key, side, frames)
+        out[key] = _array(state, key, column_dtype(key), (n, *cell))
+        if kind == "count" and ((out[key] < 0) | (out[key] >= 2**32)).any():
             raise _bad(f"{key} must be in [0, 2^32)")
-    out["state"] = _array(state, "state", np.uint8, (n,))
     if (out["state"] > PREDICTED).any():
         raise _bad(f"track states must be in 0..={PREDICTED}")
     for key in ("gaze", "com"):
@@ -169,19 +157,18 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
 def reference_get_state(core: ReferenceCore) -> dict[str, Any]:
     """The state of a NumPy reference core, in the layout of `CoreTracker.get_state()`."""
     cfg = core.cfg
-    side2 = cfg["patch_size"] ** 2
-    f = cfg["history_frames"]
     tracks = core.tracks
     n = len(tracks)
 
-    def col(name, shape, dtype=np.float64):
-        arr = np.zeros((n, *shape), dtype=dtype)
+    def col(name):
+        cell = column_shape(name, cfg["patch_size"], cfg["history_frames"])
+        arr = np.zeros((n, *cell), dtype=column_dtype(name))
         for k, t in enumerate(tracks):
             arr[k] = getattr(t, name)
         return arr
 
     gaze_valid = core.gaze is not None
-    return {
+    state = {
         "version": STATE_VERSION,
         "config": dict(cfg),
         "next_id": int(core.next_id),
@@ -194,25 +181,9 @@ def reference_get_state(core: ReferenceCore) -> dict[str, Any]:
         "com": np.array(core.com if core.com is not None else (0.0, 0.0), dtype=np.float64),
         "h": np.array(core.h, dtype=np.float64),
         "frame_shape": None,
-        "id": np.array([t.id for t in tracks], dtype=np.int64),
-        "x": col("x", (4,)),
-        "p": col("p", (4, 4)),
-        "has_filter": col("has_filter", (), np.bool_),
-        "pos": col("pos", (2,)),
-        "tmpl": col("tmpl", (side2,)),
-        "hits": col("hits", (), np.int64),
-        "seen": col("seen", (), np.int64),
-        "missed": col("missed", (), np.int64),
-        "hist": col("hist", (f, 2)),
-        "s_known": col("s_known", (), np.bool_),
-        "s": col("s", (3,)),
-        "s_cov": col("s_cov", (3, 3)),
-        "info": col("info", (3, 3)),
-        "ivec": col("ivec", (3,)),
-        "s_count": col("s_count", (), np.int64),
-        "state": col("state", (), np.uint8),
-        "out": col("out", (2,)),
     }
+    state.update({name: col(name) for name in TRACK_COLUMNS})
+    return state
 
 
 def reference_set_state(core: ReferenceCore, state: Any) -> None:
@@ -221,27 +192,12 @@ def reference_set_state(core: ReferenceCore, state: Any) -> None:
     The state is validated first (`check_state`); on error the core is unchanged.
     """
     s = check_state(state, core.cfg)
+    cfg = core.cfg
     tracks = []
     for k in range(s["id"].shape[0]):
-        t = _Track()
-        t.id = int(s["id"][k])
-        t.x = s["x"][k].copy()
-        t.p = s["p"][k].copy()
-        t.has_filter = bool(s["has_filter"][k])
-        t.pos = s["pos"][k].copy()
-        t.tmpl = s["tmpl"][k].copy()
-        t.hits = int(s["hits"][k])
-        t.seen = int(s["seen"][k])
-        t.missed = int(s["missed"][k])
-        t.hist = s["hist"][k].copy()
-        t.s_known = bool(s["s_known"][k])
-        t.s = s["s"][k].copy()
-        t.s_cov = s["s_cov"][k].copy()
-        t.info = s["info"][k].copy()
-        t.ivec = s["ivec"][k].copy()
-        t.s_count = int(s["s_count"][k])
-        t.state = int(s["state"][k])
-        t.out = s["out"][k].copy()
+        t = Track(cfg["patch_size"], cfg["history_frames"])
+        for name in TRACK_COLUMNS:
+            setattr(t, name, column_value(name, s[name][k]))
         tracks.append(t)
     core.tracks = tracks
     core.next_id = s["next_id"]

@@ -15,12 +15,12 @@ from typing import Any
 
 import numpy as np
 
+from affinetrack.codes import MODE_NAMES, STATE_NAMES
 from affinetrack.config import TrackerConfig
 from affinetrack.errors import ConfigError, FrameError
-from affinetrack.reference import MODE_NAMES, STATE_NAMES
+from affinetrack.grey import to_grey
 
 BACKENDS = ("rust", "reference")
-_DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 #: Harris keeps corners this far (px) from the edges (`detect_corners(border=6)`), so a
 #: frame needs more than twice that in each direction.
 _HARRIS_BORDER = 6
@@ -87,44 +87,10 @@ class FrameResult:
 
 
 def as_grey(frame: Any) -> np.ndarray:
-    """Validate a frame and return it as a 2-D uint8 or float32 grey image.
-
-    Accepts (H, W) grey or (H, W, 3|4) colour (BGR/BGRA order, as OpenCV reads), dtypes
-    uint8, uint16, float32, float64 (either byte order), any memory layout, all values
-    finite (and, for floats, within the float32 range). uint8 grey is passed through
-    without a copy; anything else is converted. Raises TypeError for a non-array (list,
-    None, str, ...) or a wrong dtype (bool, complex, int32, object, ...), FrameError (a
-    ValueError) for a wrong shape (1-D, 4-D, (H, W, 2)), an empty or non-finite frame.
-    """
-    if not isinstance(frame, np.ndarray):
-        raise TypeError(
-            "frame must be a numpy array (H, W) grey or (H, W, 3|4) colour; "
-            f"got {type(frame).__name__}"
-        )
-    if frame.dtype.type not in _DTYPES:
-        raise TypeError(f"frame dtype must be uint8, uint16, float32 or float64; got {frame.dtype}")
-    if not frame.dtype.isnative:
-        frame = frame.astype(frame.dtype.newbyteorder("="))
-    if frame.ndim == 3 and frame.shape[2] in (3, 4):
-        w = np.array([0.114, 0.587, 0.299], dtype=np.float64)  # BGR -> luma
-        grey = frame[..., :3].astype(np.float64) @ w
-        frame = np.rint(grey).astype(np.uint8) if frame.dtype == np.uint8 else grey
-    elif frame.ndim != 2:
-        raise FrameError(
-            f"frame must be 2-D (H, W) grey or (H, W, 3|4) colour; got shape {frame.shape}"
-        )
-    if frame.size == 0:
-        raise FrameError(f"frame is empty (shape {frame.shape})")
-    if frame.dtype != np.uint8:
-        if not np.isfinite(frame).all():
-            raise FrameError("frame contains NaN or infinite values")
-        with np.errstate(over="ignore"):
-            frame = frame.astype(np.float32)
-        if not np.isfinite(frame).all():
-            raise FrameError(
-                "frame values exceed the float32 range (|v| > 3.4e38); scale the intensities"
-            )
-    return frame
+    """Validate a frame and return it as a 2-D uint8 or float32 grey image: `to_grey`
+    (affinetrack.grey, where the accepted layouts and the meaning of float values are
+    documented). uint8 grey is passed through without a copy."""
+    return to_grey(frame)
 
 
 def min_frame_side(config: TrackerConfig) -> int:

@@ -1,9 +1,12 @@
-"""Pure-NumPy reference of the per-frame tracking step (SPEC steps 2-10).
+"""The twin: a pure-NumPy copy of the Rust core's per-frame step (SPEC steps 2-10).
 
-This is the slow, obviously-correct twin of the Rust core (`affinetrack._core.CoreTracker`):
-same inputs (a grey frame and its detected corners), same outputs, same decisions. Tests
-run both on the same sequences and require equal ids, states and modes and positions equal
-to 1e-9. Every rule here is documented once, in docs/algorithm.md; keep the two in step.
+The twin follows the Rust core (`affinetrack._core.CoreTracker`) rule for rule, code-only
+choices included (tie-breaks, orders, fall-backs): same inputs (a grey frame and its
+detected corners), same outputs, same decisions. `tests/test_parity.py` runs both on the
+same sequences and requires equal ids, states and modes and positions equal to 1e-9. It is
+a check that the Rust code does what its NumPy transcription does, not an independent
+check of the algorithm: those are the Hopkins155 / Oxford / exact-truth tests. Every rule
+is documented once, in docs/algorithm.md; keep the two in step.
 """
 
 from __future__ import annotations
@@ -13,11 +16,17 @@ from typing import Any
 
 import numpy as np
 
-# Per-corner states, as stored in FrameResult.state and written to tracks.csv.
-NEW, MATCHED, FORCED, REJECTED, PREDICTED = 0, 1, 2, 3, 4
-STATE_NAMES = ("new", "matched", "forced", "rejected", "predicted")
-KALMAN, AFFINE = 0, 1
-MODE_NAMES = ("kalman", "affine")
+from affinetrack.codes import (
+    AFFINE,
+    FORCED,
+    KALMAN,
+    MATCHED,
+    NEW,
+    PREDICTED,
+    REJECTED,
+    TRACK_COLUMNS,
+    column_zero,
+)
 
 F_MAT = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
 
@@ -192,11 +201,15 @@ def greedy_assign(pairs: list[tuple[float, int, int]]) -> dict[int, int]:
 
 
 # --------------------------------------------------------------------------- the tracker
-class _Track:
-    __slots__ = (
-        "id", "x", "p", "has_filter", "pos", "tmpl", "hits", "seen", "missed", "hist",
-        "s_known", "s", "s_cov", "info", "ivec", "s_count", "state", "out",
-    )  # fmt: skip
+class Track:
+    """One track of the twin: one attribute per `affinetrack.codes.TRACK_COLUMNS` entry,
+    each starting at its zero (`column_zero`)."""
+
+    __slots__ = tuple(TRACK_COLUMNS)
+
+    def __init__(self, patch_size: int, history_frames: int):
+        for name in TRACK_COLUMNS:
+            setattr(self, name, column_zero(name, patch_size, history_frames))
 
 
 class ReferenceCore:
@@ -212,7 +225,7 @@ class ReferenceCore:
         self.reset()
 
     def reset(self) -> None:
-        self.tracks: list[_Track] = []
+        self.tracks: list[Track] = []
         self.next_id = 0
         self.mode = KALMAN
         self.rank = 3
@@ -232,7 +245,7 @@ class ReferenceCore:
             t.ivec = np.zeros(3)
             t.s_count = 0
 
-    def _observe(self, t: _Track, z: np.ndarray, tmpl: np.ndarray, u) -> None:
+    def _observe(self, t: Track, z: np.ndarray, tmpl: np.ndarray, u) -> None:
         r = self.cfg["measurement_sigma"] ** 2
         if t.has_filter:
             t.x, t.p = kalman_update(t.x, t.p, z, r)
@@ -247,7 +260,7 @@ class ReferenceCore:
         t.hist = np.vstack([t.hist[1:], z[None]])
         t.out = z.copy()
 
-    def _accumulate(self, t: _Track, z: np.ndarray, h: np.ndarray) -> None:
+    def _accumulate(self, t: Track, z: np.ndarray, h: np.ndarray) -> None:
         """Structure normal equations: info += B^T B / r, ivec += B^T (z - t) / r."""
         r = self.cfg["measurement_sigma"] ** 2
         b = h[:, :3].copy()
@@ -385,25 +398,15 @@ class ReferenceCore:
         for j in range(m):
             if j in taken:
                 continue
-            t = _Track()
+            # every other column starts at its zero (codes.column_zero)
+            t = Track(cfg["patch_size"], cfg["history_frames"])
             t.id = self.next_id
             self.next_id += 1
-            t.x = np.zeros(4)
-            t.p = np.zeros((4, 4))
-            t.has_filter = False
             t.pos = z_all[j].copy()
             t.tmpl = dpatch[j]
             t.hits = 1
             t.seen = 1
-            t.missed = 0
-            t.hist = np.zeros((cfg["history_frames"], 2))
             t.hist[-1] = z_all[j]
-            t.s_known = False
-            t.s = np.zeros(3)
-            t.s_cov = np.zeros((3, 3))
-            t.info = np.zeros((3, 3))
-            t.ivec = np.zeros(3)
-            t.s_count = 0
             t.state = NEW
             t.out = z_all[j].copy()
             self.tracks.append(t)

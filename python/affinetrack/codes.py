@@ -1,0 +1,100 @@
+"""Codes and layouts shared by every part of affinetrack (the Rust core, the NumPy twin,
+the tracker front, the CSV writers, the report, the state files).
+
+- Per-corner states (`FrameResult.state`, the `state` column of tracks.csv) and the two
+  modes, by code and by name; the Rust core's `TrackState` and `Mode` (rust/track/state.rs)
+  have the same codes.
+- `TRACK_COLUMNS`: the per-track fields of a core state (`CoreTracker.get_state()`), the
+  Python side of the `columns!` table in rust/track/store.rs. A new per-track field is one
+  line there and one line here; the twin's tracks and `affinetrack.state` follow from it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+# Per-corner states.
+NEW, MATCHED, FORCED, REJECTED, PREDICTED = 0, 1, 2, 3, 4
+STATE_NAMES = ("new", "matched", "forced", "rejected", "predicted")
+STATE_CODES = {name: code for code, name in enumerate(STATE_NAMES)}
+# Track modes.
+KALMAN, AFFINE = 0, 1
+MODE_NAMES = ("kalman", "affine")
+MODE_CODES = {name: code for code, name in enumerate(MODE_NAMES)}
+
+#: Per-track columns: name -> (kind, cell shape). Kinds: "float64", "int64", "bool",
+#: "uint8" (a state code) and "count" (int64 in [0, 2^32)). In a cell shape, "patch" is
+#: patch_size² and "history" is history_frames. Order = the Rust table's order.
+TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
+    "id": ("int64", ()),  # unique, ascending
+    "x": ("float64", (4,)),  # Kalman state (x, y, vx, vy)
+    "p": ("float64", (4, 4)),  # Kalman covariance
+    "has_filter": ("bool", ()),
+    "pos": ("float64", (2,)),  # last observed position
+    "tmpl": ("float64", ("patch",)),  # normalised template patch
+    "hits": ("count", ()),  # consecutive frames observed
+    "seen": ("count", ()),  # frames observed in all
+    "missed": ("count", ()),  # consecutive frames unobserved
+    "hist": ("float64", ("history", 2)),  # last positions, oldest first
+    "s_known": ("bool", ()),
+    "s": ("float64", (3,)),  # affine structure
+    "s_cov": ("float64", (3, 3)),
+    "info": ("float64", (3, 3)),  # structure normal equations
+    "ivec": ("float64", (3,)),
+    "s_count": ("count", ()),  # frames accumulated into the structure
+    "state": ("uint8", ()),  # this frame's state code
+    "out": ("float64", (2,)),  # this frame's output position
+}
+
+_DTYPES = {"float64": np.float64, "int64": np.int64, "bool": np.bool_, "uint8": np.uint8}
+
+
+def column_shape(name: str, patch_size: int, history_frames: int) -> tuple[int, ...]:
+    """The shape of one track's cell of column `name`."""
+    sizes = {"patch": patch_size * patch_size, "history": history_frames}
+    return tuple(sizes.get(d, d) for d in TRACK_COLUMNS[name][1])
+
+
+def column_dtype(name: str) -> Any:
+    """The NumPy dtype of column `name` (counts are int64)."""
+    kind = TRACK_COLUMNS[name][0]
+    return np.int64 if kind == "count" else _DTYPES[kind]
+
+
+def column_zero(name: str, patch_size: int, history_frames: int) -> Any:
+    """What a new track starts with in column `name` (the Rust `Cell::zero`)."""
+    kind = TRACK_COLUMNS[name][0]
+    shape = column_shape(name, patch_size, history_frames)
+    if kind == "float64":
+        return np.zeros(shape)
+    return False if kind == "bool" else 0
+
+
+def column_value(name: str, cell: Any) -> Any:
+    """A cell read from a state array, as a track holds it (a copy, or a Python scalar)."""
+    kind = TRACK_COLUMNS[name][0]
+    if kind == "float64":
+        return np.array(cell, dtype=np.float64)
+    return bool(cell) if kind == "bool" else int(cell)
+
+
+__all__ = [
+    "AFFINE",
+    "FORCED",
+    "KALMAN",
+    "MATCHED",
+    "MODE_CODES",
+    "MODE_NAMES",
+    "NEW",
+    "PREDICTED",
+    "REJECTED",
+    "STATE_CODES",
+    "STATE_NAMES",
+    "TRACK_COLUMNS",
+    "column_dtype",
+    "column_shape",
+    "column_value",
+    "column_zero",
+]
