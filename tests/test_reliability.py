@@ -495,11 +495,13 @@ def _non_test_code(text: str) -> str:
 
 def test_no_unwrap_or_expect_in_the_rust_core():
     offenders = []
-    for path in sorted(RUST.glob("*.rs")):
+    paths = sorted(RUST.rglob("*.rs"))  # rust/ and its core/, track/, py/ modules
+    assert any(p.parent.name == "track" for p in paths), f"no Rust sources under {RUST}"
+    for path in paths:
         for no, line in enumerate(_non_test_code(path.read_text()).splitlines(), 1):
             code = line.split("//")[0]
             if re.search(r"\.(unwrap|expect|unwrap_unchecked)\(\)|\.expect\(", code):
-                offenders.append(f"{path.name}:{no}: {line.strip()}")
+                offenders.append(f"{path.relative_to(RUST)}:{no}: {line.strip()}")
     assert not offenders, "panicking calls reachable from input:\n" + "\n".join(offenders)
 
 

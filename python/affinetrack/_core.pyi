@@ -1,4 +1,4 @@
-"""Type stubs of the Rust extension `affinetrack._core` (see rust/*_py.rs)."""
+"""Type stubs of the Rust extension `affinetrack._core` (see rust/py/)."""
 
 from typing import Any
 
