@@ -284,6 +284,34 @@ fn value_noise(x: f64, y: f64, cell: f64, seed: u64) -> f64 {
     top + sy * (bot - top)
 }
 
+/// World corners: jittered grid inside a 24 px margin, in a random order (Harris returns
+/// corners strongest first, i.e. spatially scattered).
+fn world_corners(n: usize, w: usize, h: usize) -> Vec<[f64; 2]> {
+    let margin = 24.0;
+    let (ww, wh) = (w as f64 - 2.0 * margin, h as f64 - 2.0 * margin);
+    let spacing = (ww * wh / n as f64).sqrt();
+    let cols = (ww / spacing).ceil().max(1.0) as usize;
+    let rows = n.div_ceil(cols).max((wh / spacing).ceil() as usize);
+    let (cw, ch) = (ww / cols as f64, wh / rows as f64);
+    let mut cells: Vec<usize> = (0..cols * rows).collect();
+    let mut rng = Lcg(0xC0FFEE ^ n as u64);
+    for i in (1..cells.len()).rev() {
+        let j = (((rng.next() + 1.0) / 2.0) * (i + 1) as f64) as usize;
+        cells.swap(i, j.min(i));
+    }
+    cells.truncate(n);
+    cells
+        .iter()
+        .map(|&c| {
+            let (cx, cy) = ((c % cols) as f64 + 0.5, (c / cols) as f64 + 0.5);
+            [
+                margin + (cx + 0.35 * rng.next()) * cw,
+                margin + (cy + 0.35 * rng.next()) * ch,
+            ]
+        })
+        .collect()
+}
+
 /// The similarity transform of frame k (image = c + s R(θ) (world − c) + t).
 #[derive(Clone, Copy)]
 struct Warp {
@@ -370,31 +398,7 @@ impl Scene {
             top + fy * (bot - top)
         };
 
-        // world corners: jittered grid inside a 24 px margin, in a random order (Harris
-        // returns corners strongest first, i.e. spatially scattered)
-        let margin = 24.0;
-        let (ww, wh) = (w as f64 - 2.0 * margin, h as f64 - 2.0 * margin);
-        let spacing = (ww * wh / n as f64).sqrt();
-        let cols = (ww / spacing).ceil().max(1.0) as usize;
-        let rows = n.div_ceil(cols).max((wh / spacing).ceil() as usize);
-        let (cw, ch) = (ww / cols as f64, wh / rows as f64);
-        let mut cells: Vec<usize> = (0..cols * rows).collect();
-        let mut rng = Lcg(0xC0FFEE ^ n as u64);
-        for i in (1..cells.len()).rev() {
-            let j = (((rng.next() + 1.0) / 2.0) * (i + 1) as f64) as usize;
-            cells.swap(i, j.min(i));
-        }
-        cells.truncate(n);
-        let world: Vec<[f64; 2]> = cells
-            .iter()
-            .map(|&c| {
-                let (cx, cy) = ((c % cols) as f64 + 0.5, (c / cols) as f64 + 0.5);
-                [
-                    margin + (cx + 0.35 * rng.next()) * cw,
-                    margin + (cy + 0.35 * rng.next()) * ch,
-                ]
-            })
-            .collect();
+        let world = world_corners(n, w, h);
 
         let mut frames = Vec::with_capacity(CYCLE);
         let mut corners = Vec::with_capacity(CYCLE);
@@ -680,6 +684,24 @@ fn budget_summary() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(12)
         .max(1);
+    let (runners, mut times) = time_rounds(rounds);
+    let med: Vec<f64> = times.iter_mut().map(|t| median(t)).collect();
+    let p90: Vec<f64> = times.iter().map(|t| quantile(t, 0.9)).collect();
+    print_budget_table(rounds, &med, &p90);
+    print_criterion_medians();
+    print_workload(&runners);
+    print_targets(&med);
+}
+
+/// Index of the (n, variant) row in the runners / times of `time_rounds`.
+fn row(n: usize, v: Variant) -> usize {
+    SIZES.iter().position(|&s| s == n).unwrap() * VARIANTS.len()
+        + VARIANTS.iter().position(|&x| x == v).unwrap()
+}
+
+/// One warmed-up runner per (n, variant) and its step times (ns), `rounds` interleaved
+/// rounds of the cycle.
+fn time_rounds(rounds: usize) -> (Vec<Runner>, Vec<Vec<f64>>) {
     let mut runners: Vec<Runner> = Vec::new();
     for &n in &SIZES {
         for &v in &VARIANTS {
@@ -701,14 +723,11 @@ fn budget_summary() {
             }
         }
     }
-    let med: Vec<f64> = times.iter_mut().map(|t| median(t)).collect();
-    let p90: Vec<f64> = times.iter().map(|t| quantile(t, 0.9)).collect();
-    let at = |n: usize, v: Variant| {
-        SIZES.iter().position(|&s| s == n).unwrap() * VARIANTS.len()
-            + VARIANTS.iter().position(|&x| x == v).unwrap()
-    };
-    let budget_ns = BUDGET.as_secs_f64() * 1e9;
+    (runners, times)
+}
 
+fn print_budget_table(rounds: usize, med: &[f64], p90: &[f64]) {
+    let budget_ns = BUDGET.as_secs_f64() * 1e9;
     println!();
     println!(
         "══ 25 Hz budget: Tracker::step per frame (own timing: median of {} steps per row, \
@@ -722,7 +741,7 @@ fn budget_summary() {
     for &n in &SIZES {
         let (w, h) = frame_size(n);
         for &v in &VARIANTS {
-            let k = at(n, v);
+            let k = row(n, v);
             println!(
                 "{:>5}  {:>9}  {:<13}  {:>7.3} ms  {:>7.3} ms  {:>9.0}  {:>7.2}%",
                 n,
@@ -735,8 +754,10 @@ fn budget_summary() {
             );
         }
     }
+}
 
-    // criterion's own medians, when this run wrote them
+/// criterion's own medians, when this run wrote them.
+fn print_criterion_medians() {
     let since = process_start();
     let crit: Vec<Option<f64>> = SIZES
         .iter()
@@ -761,7 +782,9 @@ fn budget_summary() {
             println!("{:>5}  {:>12}  {:>14}  {:>8}", n, cell(0), cell(1), cell(2));
         }
     }
+}
 
+fn print_workload(runners: &[Runner]) {
     println!();
     println!("workload per frame (means over the timed steps):");
     println!(
@@ -770,7 +793,7 @@ fn budget_summary() {
     );
     for &n in &SIZES {
         for &v in &VARIANTS {
-            let c = runners[at(n, v)].counts;
+            let c = runners[row(n, v)].counts;
             let f = c.frames.max(1) as f64;
             println!(
                 "{:>5}  {:<13}  {:>8.1}  {:>8.1}  {:>7.1}  {:>8.1}  {:>6.1}  {:>7.1}  {:>9}",
@@ -786,10 +809,13 @@ fn budget_summary() {
             );
         }
     }
+}
 
+fn print_targets(med: &[f64]) {
+    let budget_ns = BUDGET.as_secs_f64() * 1e9;
     println!();
     println!("targets:");
-    let a300 = med[at(300, Variant::Affine)];
+    let a300 = med[row(300, Variant::Affine)];
     println!(
         "  full affine step at 300 corners < 0.5 ms: {:.3} ms -> {}",
         a300 / 1e6,
@@ -798,7 +824,7 @@ fn budget_summary() {
     for &v in &VARIANTS {
         let per: Vec<f64> = [300, 1000, 3000]
             .iter()
-            .map(|&n| med[at(n, v)] / n as f64)
+            .map(|&n| med[row(n, v)] / n as f64)
             .collect();
         let (lo, hi) = per.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
             (lo.min(x), hi.max(x))
@@ -820,7 +846,7 @@ fn budget_summary() {
             if ratio <= 1.5 { "HOLDS" } else { "FAILS" }
         );
     }
-    let worst = med[at(3000, Variant::Affine)];
+    let worst = med[row(3000, Variant::Affine)];
     println!(
         "  affine at 3000 corners uses {:.1}% of the 40 ms frame budget",
         100.0 * worst / budget_ns
