@@ -3,13 +3,15 @@
 `to_grey(frame)` is used by the tracker (`Tracker.step`) and the Harris detector; frame
 readers and the KLT baseline call it with ``dtype=np.uint8``.
 
-Meaning of the pixel values: grey levels in the frame's own units, never rescaled.
-uint8 and uint16 are integer grey levels; float32/float64 frames are grey levels on the
-same scale as the integers they stand for (a float frame of 0-255 values tracks exactly
-like the uint8 frame; a [0, 1] float frame is *not* stretched to 0-255: the tracker's
-correlation is scale-free, so it tracks the same, but a uint8 conversion of it is dark).
-Colour frames, (H, W, 3) BGR or (H, W, 4) BGRA as OpenCV reads them, become luma
-0.114 B + 0.587 G + 0.299 R (rounded for uint8).
+Meaning of the pixel values: grey levels, uint8 0-255 and uint16 0-65535 (white = the
+largest value); float32/float64 frames are grey levels on the uint8 scale (0 = black,
+255 = white; a float frame of 0-255 values is the uint8 frame). The tracker's input
+(``dtype=None``) keeps every value as it is (no rescaling: its correlation and the Harris
+relative threshold are scale-free, so uint16 or [0, 1] float frames track like their uint8
+versions); only the uint8 conversion (``dtype=np.uint8``, for OpenCV consumers) maps
+uint16 by round(v / 257) and rounds and clips floats to 0-255 (a [0, 1] float frame comes
+out black: scale it by 255 first). Colour frames, (H, W, 3) BGR or (H, W, 4) BGRA as
+OpenCV reads them, become luma 0.114 B + 0.587 G + 0.299 R (rounded for uint8).
 """
 
 from __future__ import annotations
@@ -50,8 +52,9 @@ def to_grey(
 
     Returns, with ``dtype=None`` (the tracker's input): uint8 grey passed through without
     a copy; uint8 colour as rounded uint8 luma; anything else as float32 (same values;
-    float64 rounded to float32). With ``dtype=np.uint8`` (for OpenCV consumers): the same
-    values rounded and clipped to [0, 255], as uint8.
+    float64 rounded to float32). With ``dtype=np.uint8`` (for OpenCV consumers): uint8
+    (uint16 by round(v / 257) first, then as uint8; floats rounded and clipped to
+    [0, 255]).
 
     Raises TypeError for a non-array or a wrong dtype (bool, complex, int32, object, ...),
     FrameError (a ValueError) for a wrong shape (0-D, 1-D, 4-D, (H, W, 2), colour when
@@ -60,6 +63,11 @@ def to_grey(
     beyond the float32 range.
     """
     frame = _check_array(frame, colour)
+    if dtype is not None and np.dtype(dtype) != np.uint8:
+        raise ValueError(f"dtype must be None or numpy.uint8; got {dtype!r}")
+    if dtype is not None and frame.dtype == np.uint16:
+        # round(v / 257): 257 is odd, so (v + 128) // 257 never meets a tie
+        frame = ((frame.astype(np.uint32) + 128) // 257).astype(np.uint8)
     if colour and frame.ndim == 3 and frame.shape[2] in (3, 4):
         grey = frame[..., :3].astype(np.float64) @ np.array(LUMA_BGR, dtype=np.float64)
         frame = np.rint(grey).astype(np.uint8) if frame.dtype == np.uint8 else grey
@@ -81,10 +89,8 @@ def to_grey(
             raise FrameError(
                 "frame values exceed the float32 range (|v| > 3.4e38); scale the intensities"
             )
-    if dtype is not None and np.dtype(dtype) == np.uint8 and frame.dtype != np.uint8:
+    if dtype is not None and frame.dtype != np.uint8:
         frame = np.clip(np.rint(frame), 0, 255).astype(np.uint8)
-    elif dtype is not None and np.dtype(dtype) != np.uint8:
-        raise ValueError(f"dtype must be None or numpy.uint8; got {dtype!r}")
     return frame
 
 
