@@ -1,8 +1,8 @@
 //! Python binding of the tracker core: `affinetrack._core.CoreTracker`.
 //!
 //! validate → borrow the frame without copying → `py.detach` (GIL released) → pack the
-//! outputs as NumPy arrays (conversions in `convert.rs`). Every method body runs inside `guard`, so a panic surfaces as
-//! AffineTrackError. Errors by meaning: a bad frame raises FrameError, a bad config
+//! outputs as NumPy arrays (conversions in `convert.rs`). Every method body runs inside
+//! `guard`, so a panic surfaces as AffineTrackError. Errors by meaning: a bad frame raises FrameError, a bad config
 //! ConfigError (both ValueErrors, from `affinetrack.errors`), other bad arguments
 //! TypeError/ValueError; a rejected call leaves the tracker exactly as it was.
 

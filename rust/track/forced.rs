@@ -7,7 +7,7 @@ use crate::core::assign;
 use crate::core::lstsq::{self, BasisFit};
 use crate::track::affine::vec3;
 use crate::track::gate::Gate;
-use crate::track::match_::candidates;
+use crate::track::match_::{candidates, Search};
 use crate::track::scratch::Scratch;
 use crate::track::state::TrackerState;
 
@@ -41,21 +41,21 @@ pub fn run(
             let Some(g) = Gate::new(&c) else {
                 continue;
             };
-            let tmpl = &s.tmpl[i * side2..(i + 1) * side2];
-            let gate = Some((&g, cfg.structure_gate_chi2));
-            let (owner, pairs) = (Some(&sc.assign.owner[..]), &mut sc.forced.pairs);
-            let rad = cfg.max_force_radius;
+            let q = Search {
+                track: i,
+                tmpl: &s.tmpl[i * side2..(i + 1) * side2],
+                centre: p,
+                rad: cfg.max_force_radius,
+                gate: Some((&g, cfg.structure_gate_chi2)),
+            };
+            let owner = Some(&sc.assign.owner[..]);
             candidates(
                 &sc.det,
                 corners,
                 owner,
-                i,
-                tmpl,
-                p,
-                rad,
-                gate,
+                &q,
                 cfg.min_correlation,
-                pairs,
+                &mut sc.forced.pairs,
             );
         }
     }

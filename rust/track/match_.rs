@@ -11,51 +11,55 @@ use crate::track::gate::Gate;
 use crate::track::scratch::{Detections, Scratch};
 use crate::track::state::TrackerState;
 
-/// Push `(track, j)` for every corner `j` near `centre` (within `rad` and, with a gate,
-/// inside it) whose patch correlates with `tmpl` at least `min_correlation`. Corners
-/// owned by another track (`owner[j] >= 0`, when `owner` is given) are skipped.
-#[allow(clippy::too_many_arguments)]
+/// One track's search for candidate corners.
+pub struct Search<'a> {
+    pub track: usize,
+    /// The track's template patch.
+    pub tmpl: &'a [f64],
+    /// The predicted position and the search radius (px).
+    pub centre: [f64; 2],
+    pub rad: f64,
+    /// The prediction's gate and its χ² bound, if any.
+    pub gate: Option<(&'a Gate, f64)>,
+}
+
+/// Push `(track, j)` for every corner `j` near the search centre (within `rad` and, with a
+/// gate, inside it) whose patch correlates with the template at least `min_correlation`.
+/// Corners owned by another track (`owner[j] >= 0`, when `owner` is given) are skipped.
+/// Kalman matching and forced matching both search through here.
 pub fn candidates(
     det: &Detections,
     corners: &[[f64; 2]],
     owner: Option<&[i64]>,
-    track: usize,
-    tmpl: &[f64],
-    centre: [f64; 2],
-    rad: f64,
-    gate: Option<(&Gate, f64)>,
+    q: &Search,
     min_correlation: f64,
     pairs: &mut Vec<Pair>,
 ) {
-    let side2 = tmpl.len();
-    let (x0, y0, x1, y1) = (
-        centre[0] - rad,
-        centre[1] - rad,
-        centre[0] + rad,
-        centre[1] + rad,
-    );
-    det.grid.for_each_in_box(x0, y0, x1, y1, |j| {
-        if owner.is_some_and(|o| o[j] >= 0) {
-            return;
-        }
-        let d = Vector2::new(corners[j][0] - centre[0], corners[j][1] - centre[1]);
-        if d.dot(&d) > rad * rad || !det.valid[j] {
-            return;
-        }
-        if let Some((g, chi2)) = gate {
-            if g.excludes(&d, chi2) {
+    let side2 = q.tmpl.len();
+    let (c, rad) = (q.centre, q.rad);
+    det.grid
+        .for_each_in_box(c[0] - rad, c[1] - rad, c[0] + rad, c[1] + rad, |j| {
+            if owner.is_some_and(|o| o[j] >= 0) {
                 return;
             }
-        }
-        let sc = patch::ncc(tmpl, &det.patch[j * side2..(j + 1) * side2]);
-        if sc >= min_correlation {
-            pairs.push(Pair {
-                score: sc,
-                track: track as u32,
-                det: j as u32,
-            });
-        }
-    });
+            let d = Vector2::new(corners[j][0] - c[0], corners[j][1] - c[1]);
+            if d.dot(&d) > rad * rad || !det.valid[j] {
+                return;
+            }
+            if let Some((g, chi2)) = q.gate {
+                if g.excludes(&d, chi2) {
+                    return;
+                }
+            }
+            let sc = patch::ncc(q.tmpl, &det.patch[j * side2..(j + 1) * side2]);
+            if sc >= min_correlation {
+                pairs.push(Pair {
+                    score: sc,
+                    track: q.track as u32,
+                    det: j as u32,
+                });
+            }
+        });
 }
 
 /// Kalman-match every track; fills `sc.assign` (track → corner, corner → track).
@@ -77,20 +81,20 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) {
             } else {
                 (cfg.init_search_radius, None)
             };
-            let tmpl = &s.tmpl[i * side2..(i + 1) * side2];
-            let gate = gate.as_ref().map(|g| (g, cfg.gate_chi2));
-            let (pred, pairs) = (sc.pred[i], &mut sc.match_pairs);
+            let q = Search {
+                track: i,
+                tmpl: &s.tmpl[i * side2..(i + 1) * side2],
+                centre: sc.pred[i],
+                rad,
+                gate: gate.as_ref().map(|g| (g, cfg.gate_chi2)),
+            };
             candidates(
                 &sc.det,
                 corners,
                 None,
-                i,
-                tmpl,
-                pred,
-                rad,
-                gate,
+                &q,
                 cfg.min_correlation,
-                pairs,
+                &mut sc.match_pairs,
             );
         }
     }
