@@ -20,7 +20,7 @@ from affinetrack.evaluate import (
     load_suspect_ids,
     score,
 )
-from affinetrack.klt import run_klt
+from affinetrack.klt import klt_config, run_klt
 from affinetrack.synthetic import Scene
 
 N_FRAMES = 8
@@ -282,3 +282,67 @@ def test_cmu_hotel_reference_tracks():
     # The centroid of the points used by Tomasi-Kanade is their affine origin: fixity 0.
     centroid = truth.table[:, keep].mean(axis=1)
     assert truth.fixity(centroid)[0] < 1e-9
+
+
+@pytest.fixture(scope="module")
+def klt_frames():
+    """40 frames of the built-in scene at 640x480 (the comparison's own setting)."""
+    sc = Scene(n_frames=40)
+    return sc, [sc.frame(k) for k in range(sc.n_frames)]
+
+
+def test_fair_klt_never_holds_more_than_max_corners(klt_frames):
+    """The "fair" KLT is capped at its budget and, with qualityLevel 0.001, fills it.
+
+    Measured (Scene() 120 frames, budget 300): 287 live points per frame on average, 300 at
+    most; the uncapped lk_track.py configuration holds up to 179 there (qualityLevel 0.3)
+    and on cmu_hotel up to 372 with its 500-point detections, so only the cap keeps it
+    within a budget. Asserted here: never above the budget, and at least 80 % of it on
+    average (measured 95.7 % over 120 frames, margin for the shorter run)."""
+    sc, frames = klt_frames
+    for budget in (50, 300):
+        rec = run_klt(frames, roi=sc.object_roi(0), **{**klt_config("fair"), "max_corners": budget})
+        live = np.array([ids.size for ids in rec.frame_ids])
+        assert live.max() <= budget, (budget, live.max())
+        assert live.mean() >= 0.8 * budget, (budget, live.mean())
+
+
+def test_uncapped_klt_exceeds_the_budget(klt_frames):
+    """Without the cap every detection adds up to max_corners points: the failure the cap
+    fixes (measured: 1 224 live points a frame on cmu_hotel with the old baseline)."""
+    sc, frames = klt_frames
+    rec = run_klt(frames, roi=sc.object_roi(0), max_corners=50, cap=False, crop=False)
+    assert max(ids.size for ids in rec.frame_ids) > 50
+
+
+def test_fair_klt_crop_matches_the_whole_frame_run(klt_frames):
+    """LK and detection on the fovea crop give nearly the tracks of the whole-frame run (the
+    crop holds the LK search window; the pyramid's borders differ, and a point that differs
+    changes later detections). Measured on these 40 frames: 90.3 % of the rows have a row of
+    the whole-frame run within 0.01 px; asserted >= 85 %."""
+    sc, frames = klt_frames
+    kw = {**klt_config("fair"), "roi": sc.object_roi(0)}
+    a = run_klt(frames, **kw)
+    b = run_klt(frames, **{**kw, "crop": False})
+    same = total = 0
+    for xa, xb in zip(a.frame_xy, b.frame_xy):  # ids differ once one detection differs
+        d = np.abs(xa[:, None, :] - xb[None, :, :]).max(axis=2)
+        total += max(xa.shape[0], xb.shape[0])
+        same += int((d.min(axis=1) < 0.01).sum()) if d.size else 0
+    assert same >= 0.85 * total, (same, total)
+
+
+def test_klt_configs():
+    from affinetrack.config import TrackerConfig
+
+    cfg = TrackerConfig(max_corners=123, harris_min_distance=3, fovea_margin=9)
+    fair = klt_config("fair", cfg)
+    assert (fair["max_corners"], fair["min_distance"], fair["margin"]) == (123, 3, 9)
+    assert fair["cap"] and fair["crop"]
+    lk = klt_config("lk_track", cfg)
+    assert (lk["max_corners"], lk["quality_level"], lk["min_distance"]) == (500, 0.3, 7)
+    assert not lk["cap"]
+    with pytest.raises(ValueError, match="kind"):
+        klt_config("other")
+    with pytest.raises(ValueError, match="min_distance"):
+        run_klt([np.zeros((50, 50), np.uint8)], min_distance=0)
