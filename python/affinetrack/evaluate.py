@@ -12,17 +12,27 @@ centre of mass. A truth object says where a tracked point really is in every fra
 `score(record, truth)` returns a dict of metrics. The rules (also in docs/compare.md):
 
 Binding. Each track id is bound to a truth point at its first observed row (its birth):
-SceneTruth back-projects the birth position onto the object surface (a track born on the
-background, the occluder or off the image is *unbound*, "off-object"); ReferenceTracks takes
-the nearest reference point within ``bind_px`` = 1.5 px in that frame (none: unbound; the
-nearest is an ignored id: unbound too); FlowTruth binds every track born in the first frame
-where the flow is known. Unbound tracks are excluded from the accuracy counts but counted
-(``n_unbound``, ``unbound_rows``).
+SceneTruth takes the front-most surface point under the birth position — on the object, the
+background or the occluder (`Scene.surface_at`), so every reported track is scored, and the
+figures are also given per surface (``groups``: "object", "background", "occluder"); only a
+track born off the image is unbound. ReferenceTracks takes the nearest reference point
+within ``bind_px`` = 1.5 px in that frame (none: unbound; the nearest is an ignored id:
+unbound too); FlowTruth binds every track born in the first frame where the flow is known.
+Unbound tracks are excluded from the accuracy counts but counted (``n_unbound``,
+``unbound_rows``).
 
-Rows. Every later observed row of a bound track is *correct* if the truth point is visible
-(present) in that frame and the row is at most ``correct_px`` from its true position;
-*false* if the error exceeds ``false_px`` or the point is not visible / absent; otherwise
-*inaccurate* (neither). The birth row itself is not scored.
+Rows. Every later observed row of a bound track is compared with its truth point's
+position moved by the track's offset at birth (birth position minus the truth point's
+position there): what is scored is the displacement since association, so two detectors
+that place the same corner 1 px apart are scored alike (for SceneTruth the offset is 0 by
+construction). A row is *correct* if the truth point is visible (present) in that frame and
+the row is at most ``correct_px`` from it; *false* if the error exceeds ``false_px`` or the
+point is not visible / absent; otherwise *inaccurate* (neither). The birth row itself is
+not scored.
+
+Recoveries. A row whose state (``RunRecord.frame_state``) is forced after at least
+`RECOVERY_GAP` = 3 frames in which its track was not observed is a recovery; it is correct
+when the row is correct (within ``correct_px`` of the truth), false otherwise.
 
 Metrics (NaN with a reason in ``reasons`` when they cannot be computed):
 
@@ -81,7 +91,8 @@ class RunRecord:
         frame_observed[k] (n_k,) bool, rows that claim the corner was seen at xy.
     gaze (F, 2), com (F, 2) float64 px (NaN where undefined); seconds: tracking-loop time
     (detection included, decoding excluded). modes: optional per-frame mode names;
-    timing: optional split of `seconds` by stage (name -> seconds).
+    timing: optional split of `seconds` by stage (name -> seconds). frame_state: optional
+    per-frame (n_k,) int state codes of affinetrack (2 = forced; used for recoveries).
     Raises ValueError on inconsistent lengths, shapes or repeated ids within a frame.
     """
 
@@ -94,6 +105,7 @@ class RunRecord:
     seconds: float
     modes: list[str] = field(default_factory=list)
     timing: dict[str, float] = field(default_factory=dict)
+    frame_state: list[np.ndarray] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         n = len(self.frame_ids)
@@ -131,6 +143,16 @@ class RunRecord:
             )
         self.seconds = float(self.seconds)
         self.modes = list(self.modes)
+        if self.frame_state:
+            if len(self.frame_state) != n:
+                raise ValueError(f"{self.name}: frame_state has {len(self.frame_state)} frames")
+            states = [np.asarray(st, dtype=np.int64).reshape(-1) for st in self.frame_state]
+            for k, st in enumerate(states):
+                if st.size != self.frame_ids[k].size:
+                    raise ValueError(
+                        f"{self.name}, frame {k}: {st.size} states for {self.frame_ids[k].size} ids"
+                    )
+            self.frame_state = states
 
     @property
     def n_frames(self) -> int:
@@ -153,6 +175,7 @@ class RunRecord:
             com=np.array([r.com for r in results], dtype=np.float64).reshape(-1, 2),
             seconds=seconds,
             modes=[str(r.mode) for r in results],
+            frame_state=[np.asarray(r.state) for r in results],
         )
 
 
@@ -176,7 +199,8 @@ class SceneTruth:
     """
 
     kind = "exact (synthetic)"
-    unbound_word = "off-object"
+    unbound_word = "off-image"
+    group_names = {0: "object", 1: "background", 2: "occluder"}
 
     def __init__(self, scene: Any, frames: Iterable[int] | None = None):
         self.scene = scene
@@ -187,13 +211,32 @@ class SceneTruth:
         return int(self.frames.size)
 
     def bind(self, k: int, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(handles (n, 3) surface points, bound (n,)) for tracks born at xy in frame k."""
-        surf, on = self.scene.backproject(int(self.frames[k]), xy)
-        return surf, np.asarray(on, dtype=bool)
+        """(handles (n, 4) = surface code and surface coordinates, bound (n,)) for tracks
+        born at xy in frame k: the front-most surface under each point (object, background
+        or occluder); points off the image (or NaN) are unbound."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        if hasattr(self.scene, "surface_at"):
+            surf, coords = self.scene.surface_at(int(self.frames[k]), xy)
+        else:  # a scene without surface truth: the object only
+            coords, on = self.scene.backproject(int(self.frames[k]), xy)
+            surf = np.where(on, 0, -1)
+        surf = np.asarray(surf, dtype=np.int64).reshape(-1)
+        handles = np.column_stack((surf.astype(np.float64), coords))
+        return handles, surf >= 0
+
+    def group(self, handles: np.ndarray) -> np.ndarray:
+        """(n,) surface code of each handle (0 object, 1 background, 2 occluder, -1 none)."""
+        h = np.asarray(handles, dtype=np.float64).reshape(-1, 4)
+        return h[:, 0].astype(np.int64)
 
     def locate(self, k: int, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(true xy (n, 2), visible (n,)) of bound points in frame k."""
-        xy, vis = self.scene.project(int(self.frames[k]), handles)
+        h = np.asarray(handles, dtype=np.float64).reshape(-1, 4)
+        surf = h[:, 0].astype(np.int64)
+        if hasattr(self.scene, "locate"):
+            xy, vis = self.scene.locate(int(self.frames[k]), surf, h[:, 1:])
+        else:
+            xy, vis = self.scene.project(int(self.frames[k]), h[:, 1:])
         return xy, np.asarray(vis, dtype=bool)
 
     def fixity(self, traj: np.ndarray) -> tuple[float, str, np.ndarray | None]:
@@ -271,6 +314,7 @@ class ReferenceTracks:
 
     kind = "reference tracks"
     unbound_word = "unbound"
+    group_names = {0: "reference"}
 
     def __init__(
         self,
@@ -319,6 +363,9 @@ class ReferenceTracks:
         bound = within & ~self.ignored[col]
         handles[bound, 0] = col[bound]
         return handles, bound
+
+    def group(self, handles: np.ndarray) -> np.ndarray:
+        return np.zeros(np.asarray(handles).reshape(-1, 1).shape[0], dtype=np.int64)
 
     def locate(self, k: int, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         col = np.asarray(handles, dtype=np.float64).reshape(-1).astype(np.int64)
@@ -371,6 +418,7 @@ class FlowTruth:
 
     kind = "dense flow (2 frames)"
     unbound_word = "unbound"
+    group_names = {0: "flow"}
     n_frames = 2
 
     def __init__(self, u: np.ndarray, v: np.ndarray):
@@ -409,6 +457,9 @@ class FlowTruth:
             return np.full(xy.shape, np.nan), np.zeros(xy.shape[0], dtype=bool)
         return xy.copy(), np.isfinite(self._flow(xy)).all(axis=1)
 
+    def group(self, handles: np.ndarray) -> np.ndarray:
+        return np.zeros(np.asarray(handles).reshape(-1, 2).shape[0], dtype=np.int64)
+
     def locate(self, k: int, handles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         handles = np.asarray(handles, dtype=np.float64).reshape(-1, 2)
         xy = handles + self._flow(handles) if k == 1 else handles.copy()
@@ -440,20 +491,102 @@ _ACCURACY_KEYS = (
     "survival_end",
 )
 
+#: State code of a forced match in `RunRecord.frame_state` (affinetrack's state codes).
+FORCED = 2
+#: A recovery is a forced match after at least this many frames in which the track was
+#: not observed.
+RECOVERY_GAP = 3
+
+
+def _nan_metrics(out: dict[str, Any], reasons: dict[str, str], why: str) -> None:
+    for key in _ACCURACY_KEYS:
+        out[key] = math.nan
+        reasons[key] = why
+
+
+def _aggregate(
+    rows: dict[str, np.ndarray],
+    slots: dict[str, np.ndarray],
+    select: np.ndarray,
+    n_f: int,
+) -> tuple[dict[str, Any], dict[str, str]]:
+    """Accuracy metrics over the scored rows of the bound tracks in `select` (per slot)."""
+    out: dict[str, Any] = {}
+    reasons: dict[str, str] = {}
+    sel_rows = select[rows["slot"]] if rows["slot"].size else np.zeros(0, bool)
+    good, bad = rows["good"][sel_rows], rows["bad"][sel_rows]
+    frame, err, vis = rows["frame"][sel_rows], rows["err"][sel_rows], rows["vis"][sel_rows]
+    per_correct = np.bincount(frame[good], minlength=n_f)[:n_f]
+    per_false = np.bincount(frame[bad], minlength=n_f)[:n_f]
+    n_scored = int(sel_rows.sum())
+    bound = slots["bound"] & select
+    out.update(
+        n_bound=int(bound.sum()),
+        n_single=int((bound & ~slots["seen_again"]).sum()),
+        scored=n_scored,
+        correct=int(good.sum()),
+        false=int(bad.sum()),
+        false_absent=int((~vis).sum()),
+        inaccurate=int((~good & ~bad).sum()),
+        per_frame_correct=per_correct,
+        per_frame_false=per_false,
+    )
+    if n_f >= 2:
+        out["correct_per_frame"] = float(per_correct[1:].mean())
+    else:
+        out["correct_per_frame"] = math.nan
+        reasons["correct_per_frame"] = "a single frame holds no match"
+    if n_scored:
+        out["false_rate"] = out["false"] / n_scored
+    else:
+        out["false_rate"] = math.nan
+        reasons["false_rate"] = "no observed row of a bound track after its birth"
+    errs = err[vis & np.isfinite(err)]
+    if errs.size:
+        out["median_error"] = float(np.median(errs))
+    else:
+        out["median_error"] = math.nan
+        reasons["median_error"] = "no scored row with a visible truth point"
+    tracked = bound & slots["seen_again"]
+    if tracked.any():
+        out["survival"] = float(slots["span"][tracked].mean())
+    else:
+        out["survival"] = math.nan
+        reasons["survival"] = "no bound track observed after its birth"
+    first = np.flatnonzero(bound & (slots["birth"] == 0))
+    if first.size and n_f >= 2:
+        out["survival_end"] = float(slots["end_ok"][first].mean())
+    else:
+        out["survival_end"] = math.nan
+        reasons["survival_end"] = "no track bound in the first frame, or a single frame"
+    rec = rows["recovery"][sel_rows]
+    out["recoveries"] = int(rec.sum())
+    out["recoveries_correct"] = int((rec & good).sum())
+    out["recoveries_false"] = int((rec & ~good).sum())
+    return out, reasons
+
 
 def score(
     record: RunRecord, truth: Any = None, *, correct_px: float = 2.0, false_px: float = 5.0
 ) -> dict[str, Any]:
     """Score `record` against `truth` (SceneTruth, ReferenceTracks, FlowTruth or None).
 
-    Returns a dict: the metrics of the module docstring (``correct_per_frame``,
-    ``false_rate``, ``median_error``, ``survival``, ``survival_end``, ``gaze_fixity``,
-    ``com_fixity``, ``gaze_jitter``, ``com_jitter``), ``fps``, counts (``n_tracks``,
-    ``n_bound``, ``n_unbound``, ``unbound_rows``, ``n_single``, ``scored``, ``correct``,
-    ``false``, ``false_absent`` (false because not visible/absent), ``inaccurate``),
-    ``per_frame_correct`` / ``per_frame_false`` (F,) arrays, ``truth`` (its kind), the fixed
-    points found (``gaze_point``, ``com_point``) and ``reasons``: metric -> why it is NaN.
-    Raises ValueError if the record has more frames than the truth.
+    Every observed row of every bound track after its birth is scored against the truth of
+    the point it was bound to (synthetic: the object, background or occluder point under its
+    birth position). Returns a dict: the metrics of the module docstring over all bound
+    tracks (``correct_per_frame``, ``false_rate``, ``median_error``, ``survival``,
+    ``survival_end``, ``gaze_fixity``, ``com_fixity``, ``gaze_jitter``, ``com_jitter``),
+    ``fps``, counts (``n_tracks``, ``n_bound``, ``n_unbound``, ``unbound_rows``, ``n_single``,
+    ``scored``, ``correct``, ``false``, ``false_absent`` (false because not visible/absent),
+    ``inaccurate``), recoveries checked against truth (``recoveries``,
+    ``recoveries_correct``, ``recoveries_false``; a recovery is a forced match after at least
+    `RECOVERY_GAP` unseen frames, correct when within `correct_px` of the truth; zero
+    without ``frame_state``), ``per_frame_correct`` / ``per_frame_false`` (F,) arrays,
+    ``groups``: group name -> the same metrics over the tracks bound to that group only
+    (synthetic: "object", "background", "occluder"; reference/flow truth: "reference"),
+    ``truth`` (its kind), the fixed points found (``gaze_point``, ``com_point``) and
+    ``reasons``: metric -> why it is NaN. Raises ValueError if the record has more frames
+    than the truth.
     """
     n_f = record.n_frames
     out: dict[str, Any] = {
@@ -465,6 +598,7 @@ def score(
         "com_jitter": jitter(record.com),
         "truth": None if truth is None else truth.kind,
         "reasons": {},
+        "groups": {},
     }
     reasons: dict[str, str] = out["reasons"]
     for key in ("gaze_jitter", "com_jitter"):
@@ -473,7 +607,8 @@ def score(
     all_ids = np.concatenate(record.frame_ids) if n_f else np.zeros(0, np.int64)
     out["n_tracks"] = int(np.unique(all_ids).size)
     if truth is None:
-        for key in (*_ACCURACY_KEYS, "gaze_fixity", "com_fixity"):
+        _nan_metrics(out, reasons, "no ground truth")
+        for key in ("gaze_fixity", "com_fixity"):
             out[key] = math.nan
             reasons[key] = "no ground truth"
         return out
@@ -489,53 +624,75 @@ def score(
 
     slot_of: dict[int, int] = {}
     handles: list[np.ndarray] = []  # per slot
+    offset_l: list[np.ndarray] = []  # birth position minus the truth point's there
+    group_l: list[int] = []
     bound_l: list[bool] = []
     birth_l: list[int] = []
     alive_l: list[bool] = []  # still in its initial run of correct rows
     last_ok_l: list[int] = []  # frame of the last correct row of that run
+    last_obs_l: list[int] = []  # frame of the last observed row
     seen_again_l: list[bool] = []
+    end_ok_l: list[bool] = []
     unbound_rows = 0
-    per_correct = np.zeros(n_f, dtype=np.int64)
-    per_false = np.zeros(n_f, dtype=np.int64)
-    n_scored = n_inacc = n_false_absent = 0
-    errors: list[np.ndarray] = []
-    end_ok: dict[int, bool] = {}
+    cols: dict[str, list[np.ndarray]] = {
+        c: [] for c in ("slot", "frame", "good", "bad", "err", "vis", "recovery")
+    }
+    has_state = bool(record.frame_state)
 
     for k in range(n_f):
         obs = record.frame_observed[k]
         ids = record.frame_ids[k][obs]
         xy = record.frame_xy[k][obs]
+        forced = record.frame_state[k][obs] == FORCED if has_state else np.zeros(ids.size, bool)
         slots = np.array([slot_of.get(int(i), -1) for i in ids], dtype=np.int64)
         new = slots < 0
         if new.any():
             h_new, b_new = truth.bind(k, xy[new])
+            b_new = np.asarray(b_new, dtype=bool)
+            g_new = truth.group(h_new)
+            off = np.zeros((int(new.sum()), 2))
+            if b_new.any():
+                t_b, v_b = truth.locate(k, h_new[b_new])
+                d = xy[new][b_new] - t_b
+                d[~np.isfinite(d).all(axis=1)] = 0.0
+                off[b_new] = d
             for j, i in enumerate(ids[new]):
                 slot_of[int(i)] = len(bound_l)
                 handles.append(h_new[j])
+                offset_l.append(off[j])
+                group_l.append(int(g_new[j]))
                 bound_l.append(bool(b_new[j]))
                 birth_l.append(k)
                 alive_l.append(bool(b_new[j]))
                 last_ok_l.append(k)
+                last_obs_l.append(k)
                 seen_again_l.append(False)
+                end_ok_l.append(False)
         old = ~new
         if not old.any():
             continue
         s_old = slots[old]
         is_bound = np.array([bound_l[s] for s in s_old], dtype=bool)
         unbound_rows += int((~is_bound).sum())
+        gap = k - np.array([last_obs_l[s] for s in s_old], dtype=np.int64) - 1
+        for s in s_old.tolist():
+            last_obs_l[s] = k
         s_b = s_old[is_bound]
         if s_b.size == 0:
             continue
         true_xy, vis = truth.locate(k, np.array([handles[s] for s in s_b]))
+        true_xy = true_xy + np.array([offset_l[s] for s in s_b]).reshape(-1, 2)
         err = np.linalg.norm(xy[old][is_bound] - true_xy, axis=1)
+        vis = np.asarray(vis, dtype=bool)
         good = vis & (err <= correct_px)
         bad = ~vis | ~(err <= false_px)  # NaN error (behind the camera) is false
-        per_correct[k] = int(good.sum())
-        per_false[k] = int(bad.sum())
-        n_scored += int(s_b.size)
-        n_inacc += int((~good & ~bad).sum())
-        n_false_absent += int((~vis).sum())
-        errors.append(err[vis & np.isfinite(err)])
+        cols["slot"].append(s_b)
+        cols["frame"].append(np.full(s_b.size, k, dtype=np.int64))
+        cols["good"].append(good)
+        cols["bad"].append(bad)
+        cols["err"].append(np.where(vis, err, np.nan))
+        cols["vis"].append(vis)
+        cols["recovery"].append(forced[old][is_bound] & (gap[is_bound] >= RECOVERY_GAP))
         for s, g in zip(s_b.tolist(), good.tolist()):
             seen_again_l[s] = True
             if alive_l[s]:
@@ -544,52 +701,39 @@ def score(
                 else:
                     alive_l[s] = False
             if k == n_f - 1:
-                end_ok[s] = g and alive_l[s]
+                end_ok_l[s] = g and alive_l[s]
 
-    bound = np.array(bound_l, dtype=bool)
+    dtypes = {"slot": np.int64, "frame": np.int64, "err": np.float64}
+    rows = {
+        c: np.concatenate(v) if v else np.zeros(0, dtype=dtypes.get(c, bool))
+        for c, v in cols.items()
+    }
     birth = np.array(birth_l, dtype=np.int64)
-    seen_again = np.array(seen_again_l, dtype=bool)
-    span = np.array(last_ok_l, dtype=np.int64) - birth + 1
+    slots_a = {
+        "bound": np.array(bound_l, dtype=bool),
+        "birth": birth,
+        "seen_again": np.array(seen_again_l, dtype=bool),
+        "span": np.array(last_ok_l, dtype=np.int64) - birth + 1,
+        "end_ok": np.array(end_ok_l, dtype=bool),
+    }
+    group = np.array(group_l, dtype=np.int64)
+    everything = np.ones(group.size, dtype=bool)
+    metrics, why = _aggregate(rows, slots_a, everything, n_f)
+    out.update(metrics)
+    reasons.update(why)
     out.update(
-        n_bound=int(bound.sum()),
-        n_unbound=int((~bound).sum()),
+        n_unbound=int((~slots_a["bound"]).sum()),
         unbound_word=truth.unbound_word,
         unbound_rows=unbound_rows,
-        n_single=int((bound & ~seen_again).sum()),
-        scored=n_scored,
-        correct=int(per_correct.sum()),
-        false=int(per_false.sum()),
-        false_absent=n_false_absent,
-        inaccurate=n_inacc,
-        per_frame_correct=per_correct,
-        per_frame_false=per_false,
+        has_states=has_state,
     )
-    if n_f >= 2:
-        out["correct_per_frame"] = float(per_correct[1:].mean())
-    else:
-        out["correct_per_frame"] = math.nan
-        reasons["correct_per_frame"] = "a single frame holds no match"
-    if n_scored:
-        out["false_rate"] = out["false"] / n_scored
-    else:
-        out["false_rate"] = math.nan
-        reasons["false_rate"] = "no observed row of a bound track after its birth"
-    errs = np.concatenate(errors) if errors else np.zeros(0)
-    if errs.size:
-        out["median_error"] = float(np.median(errs))
-    else:
-        out["median_error"] = math.nan
-        reasons["median_error"] = "no scored row with a visible truth point"
-    tracked = bound & seen_again
-    if tracked.any():
-        out["survival"] = float(span[tracked].mean())
-    else:
-        out["survival"] = math.nan
-        reasons["survival"] = "no bound track observed after its birth"
-    first = np.flatnonzero(bound & (birth == 0))
-    if first.size and n_f >= 2:
-        out["survival_end"] = sum(end_ok.get(int(s), False) for s in first) / first.size
-    else:
-        out["survival_end"] = math.nan
-        reasons["survival_end"] = "no track bound in the first frame, or a single frame"
+    for code, gname in truth.group_names.items():
+        sel = group == code
+        if not (sel & slots_a["bound"]).any() and len(truth.group_names) > 1:
+            g_out: dict[str, Any] = {"n_bound": 0, "reasons": {}}
+            _nan_metrics(g_out, g_out["reasons"], f"no track born on the {gname}")
+        else:
+            g_out, g_why = _aggregate(rows, slots_a, sel, n_f)
+            g_out["reasons"] = g_why
+        out["groups"][gname] = g_out
     return out
