@@ -18,7 +18,9 @@ from affinetrack.evaluate import (
     fixity_affine,
     jitter,
     load_suspect_ids,
+    reference_as_record,
     score,
+    score_local_motion,
 )
 from affinetrack.klt import klt_config, run_klt
 from affinetrack.synthetic import Scene
@@ -346,3 +348,75 @@ def test_klt_configs():
         klt_config("other")
     with pytest.raises(ValueError, match="min_distance"):
         run_klt([np.zeros((50, 50), np.uint8)], min_distance=0)
+
+
+def _affine_reference(tmp_path, n_frames=12, n_points=400, seed=7):
+    """Reference points under a known, slowly changing affine motion, written as a CSV."""
+    rng = np.random.default_rng(seed)
+    p0 = rng.uniform(20, 300, (n_points, 2))
+    rows, maps = [], []
+    for k in range(n_frames):
+        a = np.array([[1 + 0.01 * k, 0.02 * k], [-0.015 * k, 1 - 0.005 * k]])
+        t = np.array([1.5 * k, -0.7 * k])
+        maps.append((a, t))
+        xy = p0 @ a.T + t
+        rows += [(k, i, x, y) for i, (x, y) in enumerate(xy)]
+    path = tmp_path / "ref.csv"
+    np.savetxt(path, rows, delimiter=",", header="frame,point_id,x,y", comments="", fmt="%.10g")
+    return ReferenceTracks(path), maps
+
+
+def test_local_motion_scores_a_tracker_by_its_own_displacement(tmp_path):
+    """Tracks at points that are not reference points, moving with the same affine motion,
+    are all correct with ~0 error; 10 px planted errors are false; a track far from every
+    reference point is unscorable."""
+    ref, maps = _affine_reference(tmp_path)
+    rng = np.random.default_rng(3)
+    q0 = np.vstack((rng.uniform(40, 280, (50, 2)), [[2000.0, 2000.0]]))  # last: far away
+    ids, xys, obs = [], [], []
+    for k, (a, t) in enumerate(maps):
+        xy = q0 @ a.T + t
+        if k == 8:
+            xy[:10, 0] += 10.0
+        ids.append(np.arange(q0.shape[0]))
+        xys.append(xy)
+        obs.append(np.ones(q0.shape[0], bool))
+    g = np.zeros((len(maps), 2))
+    res = score_local_motion(RunRecord("t", ids, xys, obs, g, g, 1.0), ref, horizon=5)
+    n_pairs = len(maps) - 5
+    assert res["eligible"] == n_pairs * q0.shape[0]
+    assert res["unscorable"] == n_pairs  # the far track, every frame
+    # frame 8 is predicted from 3 and used as the anchor of nothing later than 13 (> 11)
+    assert res["false"] == 10
+    assert res["correct"] == res["scored"] - 10
+    assert res["median_error"] < 1e-6
+    assert res["correct_per_frame"] == pytest.approx(res["correct"] / n_pairs)
+
+
+def test_local_motion_validation(tmp_path):
+    ref, _ = _affine_reference(tmp_path, n_frames=3)
+    g = np.zeros((3, 2))
+    rec = RunRecord(
+        "t", [np.arange(1)] * 3, [np.zeros((1, 2))] * 3, [np.ones(1, bool)] * 3, g, g, 1
+    )
+    with pytest.raises(ValueError, match="horizon"):
+        score_local_motion(rec, ref, horizon=0)
+    with pytest.raises(ValueError, match="min_points"):
+        score_local_motion(rec, ref, min_points=2)
+    res = score_local_motion(rec, ref, horizon=5)
+    assert math.isnan(res["correct_per_frame"]) and "frame" in res["reasons"]["correct_per_frame"]
+
+
+@pytest.mark.skipif(not HOTEL.is_dir(), reason=f"cmu_hotel reference tracks not found under {DATA}")
+def test_local_motion_self_test_on_cmu_hotel():
+    """The reference tracks scored as if they were a tracker: about 0 % false.
+
+    Measured (51 frames, horizon 5, radius 30 px): false 0.13 % of 21 160 scored rows,
+    median 0.26 px, 598 unscorable. Asserted: false <= 0.5 %, median <= 0.4 px, at least
+    90 % of the eligible rows scorable."""
+    ignore = load_suspect_ids(HOTEL / "reference_tracks_quality.csv")
+    ref = ReferenceTracks(HOTEL / "reference_tracks.csv", ignore=ignore)
+    res = score_local_motion(reference_as_record(ref), ref)
+    assert res["false_rate"] <= 0.005, res["false_rate"]
+    assert res["median_error"] <= 0.4, res["median_error"]
+    assert res["scored"] >= 0.9 * res["eligible"], (res["scored"], res["eligible"])

@@ -76,7 +76,9 @@ __all__ = [
     "fixity_affine",
     "jitter",
     "load_suspect_ids",
+    "reference_as_record",
     "score",
+    "score_local_motion",
 ]
 
 
@@ -737,3 +739,129 @@ def score(
             g_out["reasons"] = g_why
         out["groups"][gname] = g_out
     return out
+
+
+# --------------------------------------------------------------------------- local motion
+def score_local_motion(
+    record: RunRecord,
+    ref: ReferenceTracks,
+    *,
+    horizon: int = 5,
+    radius: float = 30.0,
+    exclude_px: float = 1.0,
+    min_points: int = 4,
+    correct_px: float = 2.0,
+    false_px: float = 5.0,
+) -> dict[str, Any]:
+    """Detector-independent accuracy on real video: every track, whatever found it.
+
+    Each observed row of a track in frame k whose track was also observed in frame
+    j = k - `horizon` is predicted from its own report in frame j (the anchor), carried to
+    frame k by the local affine motion of the reference points around it: least squares
+    over the reference points present in both frames within `radius` px of the anchor in
+    frame j, leaving out any within `exclude_px` of the anchor (the point itself). The
+    row's error is its distance from that prediction: *correct* at most `correct_px`,
+    *false* above `false_px`. A row with fewer than `min_points` such neighbours, or with
+    (nearly) collinear ones, is *unscorable* (counted, not scored). A short horizon keeps
+    the predictor's own error small (the reference tracks scored as a tracker come out at
+    about 0 % false, tests/test_evaluate.py).
+
+    Returns a dict: ``correct_per_frame`` (mean correct rows per frame over frames
+    horizon..F-1), ``false_rate`` (false / scored), ``median_error``, ``scored``,
+    ``correct``, ``false``, ``unscorable``, ``eligible`` (rows with an anchor),
+    ``per_frame_correct`` and ``reasons`` (metric -> why it is NaN).
+    """
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1; got {horizon}")
+    if min_points < 3:
+        raise ValueError(
+            f"min_points must be >= 3 (an affine map has 6 unknowns); got {min_points}"
+        )
+    n_f = record.n_frames
+    if n_f > ref.n_frames:
+        raise ValueError(f"record has {n_f} frames but the reference only {ref.n_frames}")
+    per_correct = np.zeros(n_f, dtype=np.int64)
+    n_false = n_scored = n_unscorable = n_eligible = 0
+    errors: list[np.ndarray] = []
+    keep = ~ref.ignored
+    for k in range(horizon, n_f):
+        j = k - horizon
+        obs_k, obs_j = record.frame_observed[k], record.frame_observed[j]
+        ids_k, ids_j = record.frame_ids[k][obs_k], record.frame_ids[j][obs_j]
+        common, ik, ij = np.intersect1d(ids_k, ids_j, return_indices=True)
+        if common.size == 0:
+            continue
+        n_eligible += int(common.size)
+        anchor = record.frame_xy[j][obs_j][ij]
+        report = record.frame_xy[k][obs_k][ik]
+        pj, pk = ref.table[ref.frames[j]], ref.table[ref.frames[k]]
+        present = np.isfinite(pj).all(axis=1) & np.isfinite(pk).all(axis=1) & keep
+        pj, pk = pj[present], pk[present]
+        if pj.shape[0] < min_points:
+            n_unscorable += int(common.size)
+            continue
+        dx = pj[None, :, :] - anchor[:, None, :]  # (a, p, 2) neighbour offsets in frame j
+        dy = pk[None, :, :] - anchor[:, None, :]
+        dist = np.hypot(dx[..., 0], dx[..., 1])
+        w = ((dist <= radius) & (dist > exclude_px)).astype(np.float64)
+        count = w.sum(axis=1)
+        x = np.concatenate((dx, np.ones(dx.shape[:2] + (1,))), axis=2)  # (a, p, 3)
+        m = np.einsum("ap,api,apj->aij", w, x, x)
+        b = np.einsum("ap,api,apj->aij", w, x, dy)
+        ok = count >= min_points
+        if ok.any():
+            # the spread of the neighbours (2x2 covariance) must not be degenerate
+            cov = m[ok, :2, :2] / count[ok, None, None] - np.einsum(
+                "ai,aj->aij", m[ok, :2, 2], m[ok, :2, 2]
+            ) / (count[ok, None, None] ** 2)
+            ok[np.flatnonzero(ok)] = np.linalg.eigvalsh(cov)[:, 0] > 1.0  # px^2
+        n_unscorable += int((~ok).sum())
+        if not ok.any():
+            continue
+        sol = np.linalg.solve(m[ok], b[ok])  # (n, 3, 2): rows for dx, dy, constant
+        pred = anchor[ok] + sol[:, 2, :]
+        err = np.linalg.norm(report[ok] - pred, axis=1)
+        per_correct[k] = int((err <= correct_px).sum())
+        n_false += int((err > false_px).sum())
+        n_scored += int(ok.sum())
+        errors.append(err)
+    out: dict[str, Any] = {
+        "name": record.name,
+        "horizon": horizon,
+        "scored": n_scored,
+        "correct": int(per_correct.sum()),
+        "false": n_false,
+        "unscorable": n_unscorable,
+        "eligible": n_eligible,
+        "per_frame_correct": per_correct,
+        "reasons": {},
+    }
+    if n_f > horizon:
+        out["correct_per_frame"] = float(per_correct[horizon:].mean())
+    else:
+        out["correct_per_frame"] = math.nan
+        out["reasons"]["correct_per_frame"] = f"no frame {horizon} frames after another"
+    if n_scored:
+        out["false_rate"] = n_false / n_scored
+        out["median_error"] = float(np.median(np.concatenate(errors)))
+    else:
+        for key in ("false_rate", "median_error"):
+            out[key] = math.nan
+            out["reasons"][key] = "no scorable row"
+    return out
+
+
+def reference_as_record(ref: ReferenceTracks, n_frames: int | None = None) -> RunRecord:
+    """The reference tracks as if a tracker had reported them (ignored points left out):
+    the self-test of `score_local_motion`."""
+    n = ref.n_frames if n_frames is None else int(n_frames)
+    ids, xys, obs = [], [], []
+    cols = np.flatnonzero(~ref.ignored)
+    for k in range(n):
+        xy = ref.table[ref.frames[k]][cols]
+        ok = np.isfinite(xy).all(axis=1)
+        ids.append(ref.point_ids[cols][ok])
+        xys.append(xy[ok])
+        obs.append(np.ones(int(ok.sum()), dtype=bool))
+    g = np.full((n, 2), np.nan)
+    return RunRecord("reference tracks", ids, xys, obs, g, g, 0.0)
