@@ -1,19 +1,30 @@
 """affinetrack against OpenCV's pyramidal KLT, side by side, on the same preloaded frames.
 
-    PYTHONPATH=python python benches/compare.py [--frames N] [--quick] [--markdown PATH]
+    python benches/compare.py [--quick] [--out DIR] [--docs] [--repeat N] [--seeds 1-5]
 
-Sequences: the built-in synthetic scene (`Scene()`, exact truth, roi = its object box in
-frame 0) and every sequence with images under ../shared/data (relative to the repository
-root; or $AFFINETRACK_DATA, or --data): cmu_hotel (reference tracks, suspect ones
-ignored), oxford_merton1 (3 views, VGG correspondences), the Middlebury pairs (dense
-flow), and klt_example_sequence, hamburg_taxi, pepsi_can (no truth). Folders without
-images (hopkins155_tracks, oxford_model_house) are skipped and named. Each tracker
-(affinetrack method="affine", method="kalman", KLT) runs on the same list of decoded
-frames; the timed loop includes corner detection, not decoding. Metrics:
-`affinetrack.evaluate.score`.
+Trackers: affinetrack method="affine" and method="kalman", and two KLT configurations
+(`affinetrack.klt.KLT_CONFIGS`): "KLT, lk_track.py settings" and "KLT, same budget and
+spacing" (at most max_corners live points, affinetrack's Harris spacing, LK and detection
+on the fovea plus its margin). Every tracker gets the same preloaded frames, the same
+corner budget and the same initial fovea; the timed loop includes corner detection, not
+decoding.
 
-Prints one table and writes it, with the machine, versions, date and per-run details, to
---markdown (default docs/compare.md).
+Sequences:
+- the built-in scene (`Scene()`, exact truth, roi = its object box in frame 0);
+- the scene family (`affinetrack.synthetic.scene_family`: seeds 1-5, clutter sparse / old /
+  dense, static and panning background, the motion varied by the seed), reported as mean,
+  standard deviation and worst seed per level, so that no setting rests on one sequence;
+- every sequence with images under ../shared/data (or $AFFINETRACK_DATA, or --data):
+  cmu_hotel (reference tracks, suspect ones ignored: scored by displacement since
+  association and by the detector-independent local-motion metric), oxford_merton1 (3 views,
+  VGG correspondences), the Middlebury pairs (dense flow), and klt_example_sequence,
+  hamburg_taxi, pepsi_can (no truth: speed and gaze jitter only).
+
+Metrics: `affinetrack.evaluate.score` (every track scored against the surface it was born
+on; object-only figures separately) and `affinetrack.evaluate.score_local_motion`.
+
+Writes OUT/compare.md (default OUT = compare-out/); with --docs also docs/compare.md and the
+tables between the `<!-- BEGIN compare:... -->` markers of README.md (`make docs`).
 """
 
 from __future__ import annotations
@@ -23,6 +34,7 @@ import datetime as _dt
 import math
 import os
 import platform
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -39,12 +51,12 @@ from affinetrack.evaluate import (
     ReferenceTracks,
     RunRecord,
     SceneTruth,
-    jitter,
     load_suspect_ids,
     score,
+    score_local_motion,
 )
 from affinetrack.frames import frames as read_frames
-from affinetrack.klt import run_klt
+from affinetrack.klt import KLT_LABELS, klt_config, run_klt
 from affinetrack.synthetic import Scene
 from affinetrack.tracker import Tracker
 
@@ -54,7 +66,7 @@ DATA = Path(os.environ.get("AFFINETRACK_DATA", REPO.parent / "shared" / "data"))
 MAX_CORNERS = TrackerConfig().max_corners
 MARGIN = TrackerConfig().fovea_margin
 QUICK_FRAMES = 20
-NO_TRUTH = "n/a (no ground truth)"
+HORIZON = 5  # frames, of the local-motion metric
 
 
 @dataclass
@@ -177,213 +189,276 @@ def run_affinetrack(seq: Sequence, method: str, backend: str) -> RunRecord:
     return rec
 
 
-def run_all(seq: Sequence, backend: str, repeat: int) -> list[tuple[RunRecord, dict]]:
-    """Run the three trackers; timing is the fastest of `repeat` runs (metrics: the first)."""
-    runners = [
-        ("affine", lambda: run_affinetrack(seq, "affine", backend)),
-        ("kalman", lambda: run_affinetrack(seq, "kalman", backend)),
-        (
-            "klt",
-            lambda: run_klt(
-                seq.frames, max_corners=MAX_CORNERS, roi=seq.roi, margin=MARGIN, name="KLT"
-            ),
+#: (key, row label): the trackers of every table, the fair KLT (the baseline) last.
+TRACKERS = (
+    ("affine", "affinetrack affine"),
+    ("kalman", "affinetrack kalman"),
+    ("klt_lk", KLT_LABELS["lk_track"]),
+    ("klt_fair", KLT_LABELS["fair"]),
+)
+BASELINE = "klt_fair"
+
+
+def run_tracker(key: str, seq: Sequence, backend: str) -> RunRecord:
+    if key in ("affine", "kalman"):
+        return run_affinetrack(seq, key, backend)
+    kind = "lk_track" if key == "klt_lk" else "fair"
+    return run_klt(seq.frames, roi=seq.roi, **klt_config(kind))
+
+
+def _nan(x: Any) -> float:
+    return float(x) if x is not None else math.nan
+
+
+def summarise(rec: RunRecord, res: dict, local: dict | None) -> dict[str, float]:
+    """The flat figures of one run that the tables show."""
+    obj = res.get("groups", {}).get("object", {})
+    out = {
+        "fps": rec.fps,
+        "correct": _nan(res.get("correct_per_frame")),
+        "false": _nan(res.get("false_rate")),
+        "median": _nan(res.get("median_error")),
+        "survival": _nan(res.get("survival")),
+        "fixity": _nan(res.get("gaze_fixity")),
+        "jitter": _nan(res.get("gaze_jitter")),
+        "correct_obj": _nan(obj.get("correct_per_frame")),
+        "false_obj": _nan(obj.get("false_rate")),
+        "median_obj": _nan(obj.get("median_error")),
+        "rec_ok": float(obj.get("recoveries_correct", res.get("recoveries_correct", 0))),
+        "rec_false": float(obj.get("recoveries_false", res.get("recoveries_false", 0))),
+        "rec_ok_all": float(res.get("recoveries_correct", 0)),
+        "rec_false_all": float(res.get("recoveries_false", 0)),
+        "has_states": float(bool(res.get("has_states", False))),
+        "affine_pct": (
+            100.0 * sum(m == "affine" for m in rec.modes) / rec.n_frames if rec.modes else math.nan
         ),
-    ]
-    out = []
-    for _, run in runners:
-        rec = run()
+        "live": float(np.mean([ids.size for ids in rec.frame_ids])) if rec.n_frames else 0.0,
+    }
+    for key in ("correct", "false", "median"):
+        out[f"lm_{key}"] = math.nan
+    if local is not None:
+        out["lm_correct"] = _nan(local.get("correct_per_frame"))
+        out["lm_false"] = _nan(local.get("false_rate"))
+        out["lm_median"] = _nan(local.get("median_error"))
+    return out
+
+
+def run_sequence(seq: Sequence, backend: str, repeat: int) -> dict[str, dict[str, float]]:
+    """All trackers on one sequence; fps from the fastest of `repeat` runs (metrics: the
+    first run, every run gives the same tracks)."""
+    out = {}
+    for key, _ in TRACKERS:
+        rec = run_tracker(key, seq, backend)
         for _ in range(repeat - 1):
-            again = run()
+            again = run_tracker(key, seq, backend)
             if again.seconds < rec.seconds:
                 rec.seconds, rec.timing = again.seconds, again.timing
-        out.append((rec, score(rec, seq.truth)))
+        res = score(rec, seq.truth)
+        local = None
+        if isinstance(seq.truth, ReferenceTracks) and rec.n_frames > HORIZON:
+            local = score_local_motion(rec, seq.truth, horizon=HORIZON)
+        s = summarise(rec, res, local)
+        s["ms_per_frame"] = 1e3 * rec.seconds / max(rec.n_frames, 1)
+        s["timing"] = {k: 1e3 * v / max(rec.n_frames, 1) for k, v in rec.timing.items()}
+        out[key] = s
     return out
 
 
 # --------------------------------------------------------------------------- formatting
-_SHORT_REASONS = {
-    "no ground truth": NO_TRUTH,
-    "two frames only: any path has a fixed point": "n/a (2 frames)",
-    "fewer than 3 frames: a fixed affine point fits any path": "n/a (< 3 frames)",
-    "fewer than 3 consecutive frames with a defined point": "n/a (< 3 frames)",
-}
-
-COLUMNS = [
-    ("sequence", None),
-    ("truth", None),
-    ("tracker", None),
-    ("fps", "fps"),
-    ("correct/frame (≤2 px)", "correct_per_frame"),
-    ("false rate (>5 px or hidden)", "false_rate"),
-    ("median err px", "median_error"),
-    ("survival frames", "survival"),
-    ("gaze fixity px", "gaze_fixity"),
-    ("gaze jitter px/f²", "gaze_jitter"),
-    ("affinetrack/KLT", None),
-]
-_FORMATS = {
-    "fps": "{:.1f}",
-    "correct_per_frame": "{:.1f}",
-    "false_rate": "{:.1%}",
-    "median_error": "{:.2f}",
-    "survival": "{:.1f}",
-    "gaze_fixity": "{:.2f}",
-    "gaze_jitter": "{:.2f}",
-}
-# Ratio shown for each metric in the last column (lower is better for the last three).
-_RATIOS = (
-    ("fps", "fps"),
-    ("correct", "correct_per_frame"),
-    ("false", "false_rate"),
-    ("fixity", "gaze_fixity"),
-    ("jitter", "gaze_jitter"),
-)
+def fmt(val: float, spec: str) -> str:
+    if val is None or (isinstance(val, float) and not math.isfinite(val)):
+        return "n/a"
+    if spec == "%":
+        return f"{100.0 * val:.1f} %"
+    return format(val, spec)
 
 
-def _cell(res: dict, key: str) -> str:
-    val = res.get(key, math.nan)
-    if isinstance(val, float) and math.isnan(val):
-        why = res["reasons"].get(key, "")
-        return _SHORT_REASONS.get(why, "n/a")
-    return _FORMATS[key].format(val)
+def ratio(a: float, b: float) -> str:
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return "n/a"
+    if b == 0:
+        return "=" if a == 0 else "∞"
+    return f"{a / b:.2f}×"
 
 
-def _ratio(res: dict, base: dict) -> str:
-    parts = []
-    for label, key in _RATIOS:
-        a, b = res.get(key, math.nan), base.get(key, math.nan)
-        if not (math.isfinite(a) and math.isfinite(b)):
-            continue
-        if b == 0:
-            parts.append(f"{label} {'=' if a == 0 else '∞'}")
-        else:
-            parts.append(f"{label} {a / b:.2f}×")
-    return ", ".join(parts) if parts else "n/a"
-
-
-def table_rows(all_runs: list[tuple[Sequence, list[tuple[RunRecord, dict]]]]) -> list[list[str]]:
-    rows = []
-    for seq, runs in all_runs:
-        base = runs[-1][1]  # KLT
-        truth = "none" if seq.truth is None else seq.truth.kind
-        for rec, res in runs:
-            row = [seq.name, truth, rec.name]
-            row += [_cell(res, key) for _, key in COLUMNS[3:-1]]
-            row.append("baseline" if res is base else _ratio(res, base))
-            rows.append(row)
-    return rows
-
-
-def format_text(rows: list[list[str]]) -> str:
-    head = [c for c, _ in COLUMNS]
-    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(head, widths))]
-    lines.append("  ".join("-" * w for w in widths))
-    prev = None
-    for r in rows:
-        shown = list(r)
-        if r[0] == prev:
-            shown[0] = shown[1] = ""
-        prev = r[0]
-        lines.append("  ".join(c.ljust(w) for c, w in zip(shown, widths)).rstrip())
-    return "\n".join(lines)
-
-
-def format_markdown(rows: list[list[str]], head: list[str]) -> str:
+def md_table(head: list[str], rows: list[list[str]]) -> str:
     out = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     out += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in rows]
     return "\n".join(out)
 
 
-def details_rows(all_runs) -> list[list[str]]:
+def builtin_table(runs: dict[str, dict[str, float]]) -> str:
+    base = runs[BASELINE]
+    head = [
+        "tracker",
+        "fps",
+        "correct/frame, all tracks",
+        "object tracks",
+        "false rate, all tracks",
+        "object tracks",
+        "median err px (object)",
+        "gaze fixity px",
+        "gaze jitter px/f²",
+        "recoveries correct / false (object)",
+        "vs fair KLT: fps, correct (object), false (object), fixity",
+    ]
     rows = []
-    for seq, runs in all_runs:
-        for rec, res in runs:
-            t = rec.timing
-            split = ", ".join(f"{k} {v / rec.n_frames * 1e3:.1f}" for k, v in t.items()) or "–"
-            n_aff = sum(m == "affine" for m in rec.modes)
-            acc = res["truth"] is not None
+    for key, label in TRACKERS:
+        r = runs[key]
+        rec = f"{r['rec_ok']:.0f} / {r['rec_false']:.0f}" if r["has_states"] else "–"
+        vs = "baseline"
+        if key != BASELINE:
+            vs = ", ".join(
+                ratio(r[m], base[m]) for m in ("fps", "correct_obj", "false_obj", "fixity")
+            )
+        rows.append(
+            [
+                label,
+                fmt(r["fps"], ".0f"),
+                fmt(r["correct"], ".1f"),
+                fmt(r["correct_obj"], ".1f"),
+                fmt(r["false"], "%"),
+                fmt(r["false_obj"], "%"),
+                fmt(r["median_obj"], ".2f"),
+                fmt(r["fixity"], ".2f"),
+                fmt(r["jitter"], ".2f"),
+                rec,
+                vs,
+            ]
+        )
+    return md_table(head, rows)
 
-            def num(key: str, fmt: str = "{}", res=res, acc=acc) -> str:
-                val = res.get(key)
-                if not acc or val is None or (isinstance(val, float) and math.isnan(val)):
-                    return "–"
-                return fmt.format(val)
 
-            fix_aff = jit_aff = "–"
-            if rec.modes and n_aff >= 3:
-                g = rec.gaze.copy()
-                g[np.array(rec.modes) != "affine"] = np.nan
-                val = jitter(g)
-                jit_aff = f"{val:.2f}" if math.isfinite(val) else "–"
-                val = seq.truth.fixity(g)[0] if acc else math.nan
-                fix_aff = f"{val:.2f}" if math.isfinite(val) else "–"
+def family_table(fam: dict[str, dict[str, list[dict[str, float]]]]) -> str:
+    """fam[level][tracker key] = list of per-seed summaries."""
+    head = [
+        "level",
+        "tracker",
+        "correct/frame, all",
+        "object",
+        "false rate, all",
+        "object",
+        "gaze fixity px",
+    ]
+
+    def cell(runs: list[dict[str, float]], key: str, spec: str, worst: str) -> str:
+        v = np.array([r[key] for r in runs], dtype=np.float64)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return "n/a"
+        w = v.min() if worst == "min" else v.max()
+        return f"{fmt(float(v.mean()), spec)} ± {fmt(float(v.std()), spec)} ({fmt(float(w), spec)})"
+
+    rows = []
+    for level, by in fam.items():
+        for key, label in TRACKERS:
+            if key not in by:
+                continue
+            rs = by[key]
+            rows.append(
+                [
+                    level,
+                    label,
+                    cell(rs, "correct", ".1f", "min"),
+                    cell(rs, "correct_obj", ".1f", "min"),
+                    cell(rs, "false", "%", "max"),
+                    cell(rs, "false_obj", "%", "max"),
+                    cell(rs, "fixity", ".1f", "max"),
+                ]
+            )
+    return md_table(head, rows)
+
+
+def real_table(real: list[tuple[Sequence, dict[str, dict[str, float]]]]) -> str:
+    head = [
+        "sequence",
+        "tracker",
+        "fps",
+        "correct/frame (truth)",
+        "false rate (truth)",
+        "median err px (truth)",
+        f"correct/frame (local motion, {HORIZON} f)",
+        "false rate (local motion)",
+        "median err px (local motion)",
+        "gaze fixity px",
+        "gaze jitter px/f²",
+    ]
+    rows = []
+    for seq, runs in real:
+        for key, label in TRACKERS:
+            r = runs[key]
             rows.append(
                 [
                     seq.name,
-                    rec.name,
-                    str(rec.n_frames),
-                    f"{rec.seconds / rec.n_frames * 1e3:.1f}",
-                    split,
-                    f"{n_aff}/{rec.n_frames}" if rec.modes else "–",
-                    str(res["n_tracks"]),
-                    num("n_bound") + (f" / {num('n_unbound')}" if acc else ""),
-                    num("scored"),
-                    num("correct"),
-                    num("false") + (f" ({num('false_absent')})" if acc else ""),
-                    num("inaccurate"),
-                    num("survival_end", "{:.0%}"),
-                    fix_aff,
-                    jit_aff,
-                    num("com_fixity", "{:.2f}"),
-                    f"{res['com_jitter']:.2f}" if math.isfinite(res["com_jitter"]) else "–",
+                    label,
+                    fmt(r["fps"], ".0f"),
+                    fmt(r["correct"], ".1f"),
+                    fmt(r["false"], "%"),
+                    fmt(r["median"], ".2f"),
+                    fmt(r["lm_correct"], ".1f"),
+                    fmt(r["lm_false"], "%"),
+                    fmt(r["lm_median"], ".2f"),
+                    fmt(r["fixity"], ".2f"),
+                    fmt(r["jitter"], ".2f"),
                 ]
             )
-    return rows
+    return md_table(head, rows)
 
 
-DETAILS_HEAD = [
-    "sequence",
-    "tracker",
-    "frames",
-    "ms/frame",
-    "ms/frame by stage",
-    "affine-mode frames",
-    "tracks",
-    "bound / unbound",
-    "scored rows",
-    "correct",
-    "false (hidden/absent)",
-    "2–5 px",
-    "survival to end",
-    "gaze fixity, affine frames px",
-    "gaze jitter, affine frames",
-    "com fixity px",
-    "com jitter",
-]
+def details_table(named: list[tuple[str, dict[str, dict[str, float]]]]) -> str:
+    head = [
+        "sequence",
+        "tracker",
+        "ms/frame",
+        "ms/frame by stage",
+        "live points/frame",
+        "AFFINE-mode frames",
+        "survival frames",
+        "recoveries correct / false (all tracks)",
+    ]
+    rows = []
+    for name, runs in named:
+        for key, label in TRACKERS:
+            r = runs[key]
+            split = ", ".join(f"{k} {v:.2f}" for k, v in r.get("timing", {}).items()) or "–"
+            rows.append(
+                [
+                    name,
+                    label,
+                    fmt(r.get("ms_per_frame", math.nan), ".2f"),
+                    split,
+                    fmt(r["live"], ".0f"),
+                    fmt(r["affine_pct"], ".0f") + (" %" if math.isfinite(r["affine_pct"]) else ""),
+                    fmt(r["survival"], ".1f"),
+                    f"{r['rec_ok_all']:.0f} / {r['rec_false_all']:.0f}" if r["has_states"] else "–",
+                ]
+            )
+    return md_table(head, rows)
+
 
 LEGEND = """\
-Columns (rules in `python/affinetrack/evaluate.py`):
-- fps: frames per second of the tracking loop on preloaded frames (corner detection
-  included, decoding excluded); single process, fastest of --repeat runs.
-- correct/frame: mean number, over frames 1..F-1, of observed rows of bound tracks within
-  2 px of their truth point's true position (the point visible there). A track is bound to a
-  truth point at its birth (first observed row): synthetic = the object surface point under
-  it (tracks born off the object are excluded), reference tracks = the nearest reference
-  point within 1.5 px, flow = every track born in frame 0.
-- false rate: rows > 5 px from the truth, or whose point is hidden (occluded, back-facing,
-  absent from the reference), over all later observed rows of bound tracks.
-- median err: median px error of those rows where the truth point is visible/present.
-- survival: mean number of frames from a bound track's birth to the last correct row of its
-  initial run of correct rows (frames it is not observed in do not end the run; tracks never
-  observed after birth are not counted).
-- gaze fixity: RMS px distance of the gaze (affinetrack: the projected affine origin; KLT: the
-  centre of mass of its points) from the best fixed object point (synthetic: 3-D point by
-  Gauss-Newton; reference tracks: fixed affine point of their Tomasi-Kanade motion).
-- gaze jitter: RMS of the gaze's second difference, px/frame² (no truth needed; the true
-  object motion contributes a little).
-- affinetrack/KLT: ratios of fps, correct/frame, false rate, gaze fixity, gaze jitter to the
-  KLT row of the same sequence (fps and correct: higher is better; the rest: lower)."""
+Rules (`python/affinetrack/evaluate.py`, module docstring):
+- correct/frame: mean number, over frames 1..F-1, of observed rows within 2 px of their
+  truth point (visible there). *All tracks*: every reported track, bound at its birth to the
+  surface point under it (object, background or occluder) and scored against that point's
+  truth. *Object tracks*: only tracks born on the object.
+- false rate: rows > 5 px from their truth point, or whose point is hidden (occluded,
+  back-facing, absent from the reference), over all scored rows.
+- median err: median px error of the scored rows whose point is visible.
+- recoveries: forced matches after >= 3 frames in which the track was not observed;
+  correct when within 2 px of the truth, false otherwise (KLT has no forced matches: –).
+- gaze fixity: RMS px distance of the gaze (affinetrack affine: the projected affine origin;
+  kalman and KLT: the centre of mass of their points) from the best fixed object point.
+  gaze jitter: RMS second difference of the gaze, px/frame².
+- real sequences, truth: reference tracks compared by displacement since association
+  (nearest reference point within 1.5 px at the track's birth). Local motion: each report
+  predicted from the same track's report 5 frames earlier, carried by the least-squares
+  affine motion of the reference points within 30 px (detector-independent; the reference
+  tracks scored this way come out at 0.13 % false, tests/test_evaluate.py).
+- fps: frames per second of the tracking loop on preloaded frames (detection included,
+  decoding excluded), fastest of --repeat runs; single process; the machine is shared, so
+  compare ratios measured in the same run, not the digits.
+- Family cells: mean ± standard deviation over the seeds (worst seed in brackets)."""
 
 
 def machine() -> dict[str, str]:
@@ -416,24 +491,74 @@ def pick_backend(requested: str) -> tuple[str, str]:
     return "rust", ""
 
 
+def replace_section(text: str, name: str, body: str) -> str:
+    """Replace what lies between ``<!-- BEGIN compare:name -->`` and its END marker."""
+    pat = re.compile(
+        rf"(<!-- BEGIN compare:{re.escape(name)} -->\n).*?(<!-- END compare:{re.escape(name)} -->)",
+        re.S,
+    )
+    if not pat.search(text):
+        raise ValueError(f"README.md has no <!-- BEGIN compare:{name} --> ... END marker pair")
+    return pat.sub(lambda m: m.group(1) + body.rstrip() + "\n" + m.group(2), text)
+
+
+def parse_seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if "-" in part:
+            a, b = part.split("-", 1)
+            out += list(range(int(a), int(b) + 1))
+        else:
+            out.append(int(part))
+    return out
+
+
+def run_family(seeds, n_frames, limit, backend, log) -> dict[str, dict[str, list[dict]]]:
+    from affinetrack.synthetic import scene_family
+
+    fam: dict[str, dict[str, list[dict]]] = {}
+    for label, scene in scene_family(seeds=seeds, n_frames=n_frames):
+        level = label.rsplit("/", 1)[0]
+        t0 = time.perf_counter()
+        n = scene.n_frames if limit is None else min(limit, scene.n_frames)
+        seq = Sequence(
+            label, [scene.frame(k) for k in range(n)], SceneTruth(scene), scene.object_roi(0)
+        )
+        runs = run_sequence(seq, backend, 1)
+        for key, s in runs.items():
+            fam.setdefault(level, {}).setdefault(key, []).append(s)
+        log(f"{label}: {time.perf_counter() - t0:.1f} s")
+    return fam
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=None, help="at most N frames per sequence")
+    ap.add_argument("--quick", action="store_true", help=f"at most {QUICK_FRAMES} frames, seed 1")
+    ap.add_argument("--out", default="compare-out", help="output folder (default compare-out)")
     ap.add_argument(
-        "--quick", action="store_true", help=f"at most {QUICK_FRAMES} frames per sequence"
+        "--docs", action="store_true", help="also write docs/compare.md and README's tables"
     )
-    ap.add_argument("--markdown", default=str(REPO / "docs" / "compare.md"), help="output .md")
     ap.add_argument("--backend", choices=("auto", "rust", "reference"), default="auto")
-    ap.add_argument("--repeat", type=int, default=1, help="time each run N times, keep fastest")
-    ap.add_argument("--synthetic-frames", type=int, default=120, help="length of the Scene")
+    ap.add_argument("--repeat", type=int, default=3, help="time each run N times, keep fastest")
+    ap.add_argument("--synthetic-frames", type=int, default=120, help="length of the scenes")
+    ap.add_argument("--seeds", default="1-5", help="seeds of the scene family (e.g. 1-5)")
+    ap.add_argument("--no-family", action="store_true", help="leave out the scene family")
     ap.add_argument("--data", default=str(DATA), help="the shared data folder")
     ap.add_argument("--skip", default="", help="comma-separated sequence names to leave out")
     args = ap.parse_args(argv)
     limit = args.frames
+    seeds = parse_seeds(args.seeds)
     if args.quick:
         limit = QUICK_FRAMES if limit is None else min(limit, QUICK_FRAMES)
+        seeds = seeds[:1]
     if limit is not None and limit < 2:
         ap.error("--frames must be >= 2")
+    if args.docs and (args.quick or limit is not None):
+        ap.error("--docs writes the published tables: run it without --quick/--frames")
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
@@ -445,61 +570,60 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     seqs = load_sequences(Path(args.data), limit, args.synthetic_frames, skip, log)
     log(f"decoded {len(seqs)} sequences in {time.perf_counter() - t0:.1f} s")
-    all_runs = []
+    named = []
     for seq in seqs:
         t0 = time.perf_counter()
-        all_runs.append((seq, run_all(seq, backend, max(args.repeat, 1))))
+        named.append((seq, run_sequence(seq, backend, max(args.repeat, 1))))
         log(f"{seq.name}: {len(seq.frames)} frames, {time.perf_counter() - t0:.1f} s")
+    fam = {}
+    if not args.no_family and "family" not in skip:
+        fam = run_family(seeds, args.synthetic_frames, limit, backend, log)
 
-    rows = table_rows(all_runs)
-    head = [c for c, _ in COLUMNS]
-    print(format_text(rows))
-    print(f"\n(affinetrack backend: {backend}; details in {args.markdown})")
-
+    builtin = [(s, r) for s, r in named if s.name == "synthetic"]
+    real = [(s, r) for s, r in named if s.name != "synthetic"]
     info = machine()
     date = _dt.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     cmd = " ".join(["python benches/compare.py", *(sys.argv[1:] if argv is None else argv)])
-    md = [
-        "# affinetrack vs KLT",
-        "",
-        f"Generated by `{cmd}` on {date}.",
-        "",
-        f"Machine: {info['cpu']}, {info['cores']} cores ({info['platform']}); Python "
-        f"{info['python']}, NumPy {info['numpy']}, OpenCV {info['opencv']}. affinetrack "
-        f"backend: **{backend}**{' (' + why + ')' if why else ''}. Corner budget "
-        f"{MAX_CORNERS} for every tracker.",
-        "",
-        format_markdown(rows, head),
-        "",
-        LEGEND,
-        "",
-        "## Sequences",
-        "",
-    ]
+    stamp = (
+        f"`{cmd}`, {date}; {info['cpu']}, {info['cores']} cores; Python {info['python']}, "
+        f"NumPy {info['numpy']}, OpenCV {info['opencv']}; affinetrack backend {backend}; "
+        f"budget {MAX_CORNERS} corners for every tracker"
+    )
+    sections: dict[str, str] = {}
+    if builtin:
+        sections["builtin"] = builtin_table(builtin[0][1])
+    if fam:
+        sections["family"] = family_table(fam)
+    if real:
+        sections["real"] = real_table(real)
+    md = ["# affinetrack vs KLT", "", f"Generated by {stamp}.", ""]
+    titles = {
+        "builtin": "## The built-in scene (`Scene()`, 120 frames, exact truth)",
+        "family": f"## The scene family (seeds {args.seeds}, 120 frames each)",
+        "real": "## Real sequences (../shared/data)",
+    }
+    for name, body in sections.items():
+        md += [titles[name], "", body, ""]
+        print(titles[name].lstrip("# "))
+        print(body)
+        print()
+    md += [LEGEND, "", "## Sequences", ""]
     for s in seqs:
         where = f"roi {s.roi}" if s.roi else "whole frame"
         h, w = s.frames[0].shape[:2]
         md.append(f"- **{s.name}**: {len(s.frames)} frames {w}x{h}; {s.note}; {where}")
-    md += [
-        "",
-        "## Details",
-        "",
-        "Bound / unbound: tracks bound to a truth point at birth / born off the object (or "
-        "without a reference point within 1.5 px). False (hidden/absent): false rows, of which "
-        "the truth point was not visible. 2–5 px: scored rows neither correct nor false. "
-        "Survival to end: of the tracks bound in frame 0, the share still correct (and never "
-        "wrong in between) in the last frame. Gaze fixity / jitter, affine frames: the same "
-        "over the frames in AFFINE mode only (without the KALMAN-mode frames and the jump at "
-        "the switch). "
-        "ms/frame by stage: affinetrack = Harris detection / per-frame core / Python glue; "
-        "KLT = LK flow (forward + backward) / goodFeaturesToTrack.",
-        "",
-        format_markdown(details_rows(all_runs), DETAILS_HEAD),
-        "",
-    ]
-    path = Path(args.markdown)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(md))
+    md += ["", "## Details", "", details_table([(s.name, r) for s, r in named]), ""]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "compare.md").write_text("\n".join(md))
+    log(f"wrote {out / 'compare.md'}")
+    if args.docs:
+        (REPO / "docs" / "compare.md").write_text("\n".join(md))
+        readme = (REPO / "README.md").read_text()
+        for name, body in sections.items():
+            readme = replace_section(readme, name, f"<!-- {stamp} -->\n{body}")
+        (REPO / "README.md").write_text(readme)
+        log("wrote docs/compare.md and README.md's tables")
     return 0
 
 

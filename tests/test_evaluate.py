@@ -281,9 +281,14 @@ def test_cmu_hotel_reference_tracks():
     xy50, present = truth.locate(50, handles)
     np.testing.assert_allclose(xy50, truth.table[50, keep])
     assert present.all()
-    # The centroid of the points used by Tomasi-Kanade is their affine origin: fixity 0.
-    centroid = truth.table[:, keep].mean(axis=1)
-    assert truth.fixity(centroid)[0] < 1e-9
+    # A real reference point is (nearly) a fixed affine point of the motion; a 20 px drift
+    # is not. Measured: median 0.37 px over every 25th reference point, 4.15 px with the
+    # drift; asserted: median <= 0.8 px, drift >= 3 px.
+    tracks = truth.table[:, keep]
+    vals = [truth.fixity(tracks[:, i])[0] for i in range(0, tracks.shape[1], 25)]
+    assert np.median(vals) <= 0.8, vals
+    drift = tracks[:, 0] + np.column_stack((np.linspace(0.0, 20.0, 51), np.zeros(51)))
+    assert truth.fixity(drift)[0] >= 3.0
 
 
 @pytest.fixture(scope="module")

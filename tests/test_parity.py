@@ -67,4 +67,5 @@ def test_parity_cmu_hotel(method):
 
 @need_data("pepsi_can")
 def test_parity_pepsi_can():
-    _compare_runs(list(frames(DATA / "pepsi_can" / "images")), method="affine")
+    modes = _compare_runs(list(frames(DATA / "pepsi_can" / "images")), method="affine")
+    assert "affine" in modes, "the run never reached AFFINE mode: parity of it untested"

@@ -74,7 +74,8 @@ def test_reset_starts_a_new_stream(scene_frames):
         np.testing.assert_array_equal(x.xy, y.xy)
     tr.reset()
     small = np.zeros((60, 80), np.uint8)
-    tr.step(small)  # a different size is fine after reset
+    r = tr.step(small)  # a different size is fine after reset: a new stream from frame 0
+    assert r.frame_index == 0 and r.n_tracks == 0 and r.mode == "kalman"
 
 
 def test_affine_beats_kalman_on_the_built_in_scene(scene, scene_frames):
@@ -97,17 +98,17 @@ def test_affine_beats_kalman_on_the_built_in_scene(scene, scene_frames):
 
 
 def test_occluded_corners_come_back_with_their_ids(scene, scene_frames):
-    """Corners hidden by the occluder for several frames are forced back with their id."""
+    """Corners hidden by the occluder for several frames are forced back with their id, at
+    their true position: recoveries checked against the scene's truth.
+
+    Measured (Scene(n_frames=80), first 60 frames): 43 forced matches after >= 3 unseen
+    frames, 32 within 2 px of the truth, 11 not. Asserted: >= 24 correct (measured - 25 %)
+    and correct >= 2x false (measured 2.9x)."""
     res = _run(scene_frames[:60], roi=scene.object_roi(0))
-    forced_after_gap = 0
-    last_seen: dict[int, int] = {}
-    for r in res:
-        for i, s in zip(r.ids.tolist(), r.state.tolist()):
-            if s in (0, 1, 2):
-                if s == 2 and i in last_seen and r.frame_index - last_seen[i] >= 3:
-                    forced_after_gap += 1
-                last_seen[i] = r.frame_index
-    assert forced_after_gap >= 5, forced_after_gap
+    s = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))
+    assert s["recoveries"] == s["recoveries_correct"] + s["recoveries_false"]
+    assert s["recoveries_correct"] >= 24, s["recoveries_correct"]
+    assert s["recoveries_correct"] >= 2 * s["recoveries_false"], s["recoveries_false"]
 
 
 def test_top_level_exports():
@@ -129,12 +130,17 @@ def test_cmu_hotel_agrees_with_reference_tracks():
     q = np.loadtxt(ref_dir / "reference_tracks_quality.csv", delimiter=",", skiprows=1)
     truth = ReferenceTracks(ref_dir / "reference_tracks.csv", ignore=q[q[:, 2] == 1, 0])
     frame_list = list(frames(DATA / "cmu_hotel" / "images"))
+    # Measured (displacement since association, 51 frames, whole frame): affine 221.7
+    # correct/frame, 0.3 % false, median 0.43 px; kalman 216.5, 2.7 %, 0.44 px. Asserted:
+    # correct >= measured - 10 %, false <= 1 % (affine) / 4 % (kalman), median <= 0.55 px.
+    limits = {"affine": (199.0, 0.01), "kalman": (194.0, 0.04)}
     for method in ("kalman", "affine"):
         res = _run(frame_list, method=method)
         s = score(RunRecord.from_results(method, res, 1.0), truth)
-        assert s["false_rate"] < 0.05, (method, s)
-        assert s["median_error"] < 1.0, (method, s)
-        assert s["correct_per_frame"] > 50, (method, s)
+        lo_correct, hi_false = limits[method]
+        assert s["false_rate"] <= hi_false, (method, s["false_rate"])
+        assert s["median_error"] <= 0.55, (method, s["median_error"])
+        assert s["correct_per_frame"] >= lo_correct, (method, s["correct_per_frame"])
 
 
 @need_data("klt_example_sequence", "hamburg_taxi", "pepsi_can")
