@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import time
 
 import cv2
@@ -26,6 +27,61 @@ def _on_object_points(scene: Scene, k: int, n: int, seed: int = 0):
     xy = np.column_stack((rng.uniform(x0, x1 - 1, 4 * n), rng.uniform(y0, y1 - 1, 4 * n)))
     surf, on = scene.backproject(k, xy)
     return xy[on][:n], surf[on][:n]
+
+
+# sha256 of frames 0, 37, 119 and of a digest of the truth (poses, backproject of a grid,
+# project of the checker points, rounded to 1e-9), recorded with the code of commit 9830c5e
+# (before clutter, background and motion_seed existed; cv2 4.14.0, numpy 2.4.6) by
+#   PYTHONPATH=python:. python -c "import tests.test_synthetic as t; t.print_default_hashes()"
+# The defaults must keep rendering exactly these frames (another cv2 build may differ in
+# the last bit of a warp and so change the frame hashes, not the truth hash).
+_RECORDED_HASHES = {
+    "default": (
+        "59e9f15ac10e75da0b73d04f8dc1a59181ed2fdb725fcd33863b091154445c5f",
+        "b5d0e399ac51cbfaac09fa1fecc97aef47b77c4a98b65f3088f36918141efd94",
+        "a7810e30a4e649b0fd91cec7a866b85fdd2fbb8762ca1c9bb902319e3e8f6ed1",
+        "b85d623f3c8bfaccb892c178ab9dd95a065789db363beac8b6cb0de70473e4b9",
+    ),
+    "seed3_no_occluder": (
+        "0a34d27e48ce6d4e9900c31bf5f1bce7dccdf642074c04b2fe59a728779df9bf",
+        "e4a642ba2b374d9739a9f962a92623a98a51fd8625fc3ccc3327d04f6fc0748d",
+        "3b3f630f5f8b5b765c3d8855866fd2ba7bc49960ab4a64a57feea24d844a8986",
+        "b2038d88d087146f15b07d5c317f0631e41e7d81f7689ca62c6cb09896f4ee50",
+    ),
+}
+_HASHED_SCENES = {"default": {}, "seed3_no_occluder": {"seed": 3, "occluder": False}}
+
+
+def _truth_digest(sc: Scene) -> str:
+    h = hashlib.sha256()
+    grid = np.stack(np.meshgrid(np.arange(0, 640, 7.3), np.arange(0, 480, 6.1)), -1)
+    grid = grid.reshape(-1, 2)
+    for k in (0, 37, 119):
+        rot, t = sc.pose(k)
+        surf, on = sc.backproject(k, grid)
+        xy, vis = sc.project(k, sc.checker_points)
+        for a in (rot, t, surf, xy):
+            h.update(np.round(np.nan_to_num(a, nan=-99.0), 9).tobytes())
+        h.update(on.tobytes())
+        h.update(vis.tobytes())
+    return h.hexdigest()
+
+
+def _hashes(kwargs: dict) -> tuple[str, ...]:
+    sc = Scene(**kwargs)
+    frames = tuple(hashlib.sha256(sc.frame(k).tobytes()).hexdigest() for k in (0, 37, 119))
+    return (*frames, _truth_digest(sc))
+
+
+def print_default_hashes() -> None:
+    for name, kwargs in _HASHED_SCENES.items():
+        print(name, _hashes(kwargs))
+
+
+@pytest.mark.parametrize("name", sorted(_HASHED_SCENES))
+def test_defaults_render_the_recorded_frames(name):
+    """Scene() and Scene(seed=3, occluder=False) are byte-identical to the recorded ones."""
+    assert _hashes(_HASHED_SCENES[name]) == _RECORDED_HASHES[name]
 
 
 def test_frame_dtype_shape_and_frames():
