@@ -23,7 +23,24 @@ from collections.abc import Iterator
 import cv2
 import numpy as np
 
-__all__ = ["Scene"]
+__all__ = [
+    "SURFACE_BACKGROUND",
+    "SURFACE_NAMES",
+    "SURFACE_NONE",
+    "SURFACE_OBJECT",
+    "SURFACE_OCCLUDER",
+    "Scene",
+    "scene_family",
+]
+
+#: Surface codes of :meth:`Scene.surface_at` and :meth:`Scene.locate`.
+SURFACE_NONE, SURFACE_OBJECT, SURFACE_BACKGROUND, SURFACE_OCCLUDER = -1, 0, 1, 2
+SURFACE_NAMES = {
+    SURFACE_OBJECT: "object",
+    SURFACE_BACKGROUND: "background",
+    SURFACE_OCCLUDER: "occluder",
+    SURFACE_NONE: "none",
+}
 
 # --------------------------------------------------------------------------------------
 # Fixed scene geometry, in object units (the large box is 1.2 units wide).
@@ -60,6 +77,21 @@ _TY_OFFSET = 0.15  # moves the object down so that object + top box are centred
 # Occluder sweep, as fractions of n_frames, and the slow-down of the bar over the middle
 # of its sweep (speed ~ 1 + a*cos(2*pi*u), u in [0, 1]).
 _OCCLUDER_START, _OCCLUDER_END, _OCCLUDER_EASE = 0.05, 0.45, 0.6
+
+# Background clutter, per unit^2 of the background plane: (rectangles, checker patches).
+_CLUTTER_BUILTIN = (5.0, 0.25)  # clutter=None: the built-in (sparse) density
+_CLUTTER_OLD = (14.0, 0.6)  # clutter=c: c times this (the density before commit cd90001)
+_CLUTTER_MAX = 4.0
+
+# Panning background: image shift (px at 640x480, scaled with the focal length) and period
+# (frames) of the x and y offsets, offset = A * sin(2*pi*k/T + phase).
+_PAN_X = (50.0, 140.0)
+_PAN_Y = (20.0, 90.0)
+
+# motion_seed: each rotation and translation amplitude is today's times U(0.6, 1.4) and each
+# period today's times U(0.7, 1.3).
+_AMP_RANGE = (0.6, 1.4)
+_PERIOD_RANGE = (0.7, 1.3)
 
 
 def _rot_x(a: float) -> np.ndarray:
@@ -175,16 +207,23 @@ def _object_face_texture(rng: np.random.Generator, la: float, lb: float, rho: fl
     return _finish(tex), np.array(inner)
 
 
-def _background_texture(rng: np.random.Generator, lx: float, ly: float, rho: float) -> np.ndarray:
+def _background_texture(
+    rng: np.random.Generator,
+    lx: float,
+    ly: float,
+    rho: float,
+    density: tuple[float, float] = _CLUTTER_BUILTIN,
+) -> np.ndarray:
     """Clutter of small rectangles, thin bars and checker patches (lx x ly units).
 
-    Corner-rich enough to lure a tracker into false matches, but (seen from the camera)
-    not denser in corners than the object, so a fovea on the object is mostly object.
+    ``density`` = (rectangles, checker patches) per unit^2. At the built-in density the
+    clutter is corner-rich enough to lure a tracker into false matches, but (seen from the
+    camera) not denser in corners than the object, so a fovea on the object is mostly object.
     """
     w, h = int(math.ceil(lx * rho)) + 1, int(math.ceil(ly * rho)) + 1
     tex = np.full((h, w), 110.0, dtype=np.float32)
     area = lx * ly
-    for _ in range(int(round(5.0 * area))):
+    for _ in range(int(round(density[0] * area))):
         rw, rh = float(rng.uniform(0.08, 0.40)), float(rng.uniform(0.08, 0.40))
         if rng.random() < 0.25:  # thin bar, horizontal or vertical
             if rng.random() < 0.5:
@@ -195,7 +234,7 @@ def _background_texture(rng: np.random.Generator, lx: float, ly: float, rho: flo
         dark = rng.random() < 0.5  # dark or light on the mid-grey ground, never mid-grey
         level = float(rng.uniform(10.0, 80.0) if dark else rng.uniform(150.0, 245.0))
         _paint_rect(tex, x0 * rho, y0 * rho, (x0 + rw) * rho, (y0 + rh) * rho, level)
-    for _ in range(int(round(0.25 * area))):
+    for _ in range(int(round(density[1] * area))):
         cell = float(rng.uniform(0.05, 0.10))
         nx, ny = int(rng.integers(2, 5)), int(rng.integers(2, 5))
         x0, y0 = float(rng.uniform(0.0, lx - nx * cell)), float(rng.uniform(0.0, ly - ny * cell))
@@ -237,6 +276,39 @@ def _check_bool(name: str, value) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise ValueError(f"{name} must be a bool, got {value!r}")
     return bool(value)
+
+
+def _check_clutter(value) -> float | None:
+    """None, a level name of Scene.CLUTTER_LEVELS, or a real number in [0, _CLUTTER_MAX]."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        if value not in Scene.CLUTTER_LEVELS:
+            names = ", ".join(repr(n) for n in Scene.CLUTTER_LEVELS)
+            raise ValueError(f"clutter must be None, a number or one of {names}, got {value!r}")
+        return Scene.CLUTTER_LEVELS[value]
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise ValueError(f"clutter must be None, a level name or a number, got {value!r}")
+    value = float(value)
+    if not (math.isfinite(value) and 0.0 <= value <= _CLUTTER_MAX):
+        raise ValueError(f"clutter must be in [0, {_CLUTTER_MAX:g}], got {value}")
+    return value
+
+
+def _check_surface(value, n: int) -> np.ndarray:
+    """A surface code or an (n,) integer array of codes -> (n,) int64."""
+    arr = np.asarray(value)
+    if arr.dtype == np.bool_ or not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(f"surface must be an integer surface code or array of them, got {value!r}")
+    if arr.ndim == 0:
+        arr = np.full(n, int(arr), dtype=np.int64)
+    if arr.shape != (n,):
+        raise ValueError(f"surface must be a scalar or have shape ({n},), got {arr.shape}")
+    arr = arr.astype(np.int64)
+    bad = ~np.isin(arr, list(SURFACE_NAMES))
+    if bad.any():
+        raise ValueError(f"surface codes must be in {sorted(SURFACE_NAMES)}, got {arr[bad][0]}")
+    return arr
 
 
 def _check_points(name: str, value, ncols: int) -> np.ndarray:
@@ -299,7 +371,29 @@ class Scene:
     noise_sigma : standard deviation of the Gaussian pixel noise (grey levels, 0..100).
     abrupt_change : at frame ``n_frames // 2`` the translation reverses direction
         (``change_frames``); otherwise the motion is smooth throughout.
+    clutter : density of the background clutter. None (or ``"sparse"``): the built-in
+        density, 5 rectangles and 0.25 checker patches per unit^2 of the background plane.
+        A number c in [0, 4]: c times the old density (14 rectangles, 0.6 checker patches per
+        unit^2), so 1.0 (``"old"``) is the density before it was lowered and 2.0
+        (``"dense"``) twice that; 0.0 leaves the plane blank (grey 110). See CLUTTER_LEVELS.
+    background : ``"static"`` or ``"pan"``. With ``"pan"`` the background plane translates
+        parallel to the image (it stays at its depth): in frame k its image is shifted by
+        ``background_offset(k)`` = (ox, oy) px, ``ox = 50 s sin(2 pi k / 140 + phx)``,
+        ``oy = 20 s sin(2 pi k / 90 + phy)``, s = focal / 1200 (1 at 640x480); phases from
+        ``motion_seed`` when given, else from ``seed``. Its texture covers the image plus
+        the pan range, so the frames never show a replicated border.
+    motion_seed : None: the object motion of ``seed`` (rotation phases from the seed, fixed
+        amplitudes, periods and translation phases). A non-negative integer: the phases of
+        all three rotations and three translations are uniform in [0, 2 pi), every
+        amplitude is the built-in one times U(0.6, 1.4) and every period the built-in one
+        times U(0.7, 1.3), all drawn from this seed alone (textures and noise still come
+        from ``seed``).
     """
+
+    #: Named clutter levels (the ``clutter`` argument): name -> value.
+    CLUTTER_LEVELS: dict[str, float | None] = {"sparse": None, "old": 1.0, "dense": 2.0}
+    #: Values of the ``background`` argument.
+    BACKGROUNDS = ("static", "pan")
 
     def __init__(
         self,
@@ -312,6 +406,9 @@ class Scene:
         distractors: bool = True,
         noise_sigma: float = 2.0,
         abrupt_change: bool = True,
+        clutter: float | str | None = None,
+        background: str = "static",
+        motion_seed: int | None = None,
     ) -> None:
         self.n_frames = _check_int("n_frames", n_frames, 2, 1_000_000)
         self.width = _check_int("width", width, 64, 4096)
@@ -326,6 +423,14 @@ class Scene:
         if not (math.isfinite(noise_sigma) and 0.0 <= noise_sigma <= 100.0):
             raise ValueError(f"noise_sigma must be in [0, 100], got {noise_sigma}")
         self.noise_sigma = noise_sigma
+        #: None (built-in density) or the multiple of the old density.
+        self.clutter = _check_clutter(clutter)
+        if not isinstance(background, str) or background not in self.BACKGROUNDS:
+            raise ValueError(f"background must be 'static' or 'pan', got {background!r}")
+        self.background = background
+        self.motion_seed = (
+            None if motion_seed is None else _check_int("motion_seed", motion_seed, 0)
+        )
 
         w, h = self.width, self.height
         self.focal = _REF_FOCAL * min(w / _REF_WIDTH, h / _REF_HEIGHT)
@@ -358,6 +463,22 @@ class Scene:
             float(rng_motion.uniform(0.0, 2.0 * math.pi)),
         )
         self._base_rot = _rot_x(math.radians(_BASE_NOD)) @ _rot_y(math.radians(_BASE_SHAKE))
+        # (amplitude, period) of nod, shake, curl, tx, ty, tz.
+        self._motion = (_NOD, _SHAKE, _CURL, _TX, _TY, _TZ)
+        pan_phase = rng_motion.uniform(0.0, 2.0 * math.pi, 2)  # drawn after the above
+        if self.motion_seed is not None:
+            rng_m = np.random.default_rng(np.random.SeedSequence([self.motion_seed, 0x307105]))
+            self._phases = tuple(float(p) for p in rng_m.uniform(0.0, 2.0 * math.pi, 3))
+            self._tphase = tuple(float(p) for p in rng_m.uniform(0.0, 2.0 * math.pi, 3))
+            amp = rng_m.uniform(*_AMP_RANGE, 6)
+            per = rng_m.uniform(*_PERIOD_RANGE, 6)
+            self._motion = tuple(
+                (base[0] * float(a), base[1] * float(p))
+                for base, a, p in zip(self._motion, amp, per)
+            )
+            pan_phase = rng_m.uniform(0.0, 2.0 * math.pi, 2)
+        self._pan_phase = (float(pan_phase[0]), float(pan_phase[1]))
+        self._pan_scale = self.focal / _REF_FOCAL
 
         # Object faces and their textures.
         obj_rho = _TEXEL_PER_PX * self.focal / _DISTANCE
@@ -391,15 +512,25 @@ class Scene:
         self.checker_points = np.concatenate(checker)
         self._verts = np.array(verts)
 
-        # Background plane (camera frame z = _Z_BACKGROUND), covering the image plus margin.
+        # Background plane (camera frame z = _Z_BACKGROUND), covering the image plus margin
+        # (plus the pan range when it pans). Plane coordinates (X, Y) sit at camera
+        # (X + bx(k), Y + by(k), _Z_BACKGROUND), (bx, by) = 0 when static; the texture spans
+        # [_bg_x0, -_bg_x0] x [_bg_y0, -_bg_y0] of the plane.
         self._bg_tex = None
         if self.distractors:
             bg_rho = _TEXEL_PER_PX * self.focal / _Z_BACKGROUND
-            self._bg_x0 = -(self.cx + 8.0) * _Z_BACKGROUND / self.focal
-            self._bg_y0 = -(self.cy + 8.0) * _Z_BACKGROUND / self.focal
+            mx, my = 8.0, 8.0
+            if self.background == "pan":
+                mx += _PAN_X[0] * self._pan_scale
+                my += _PAN_Y[0] * self._pan_scale
+            self._bg_x0 = -(self.cx + mx) * _Z_BACKGROUND / self.focal
+            self._bg_y0 = -(self.cy + my) * _Z_BACKGROUND / self.focal
             lx, ly = -2.0 * self._bg_x0, -2.0 * self._bg_y0
             self._bg_rho = bg_rho
-            self._bg_tex = _background_texture(rng_bg, lx, ly, bg_rho)
+            density = _CLUTTER_BUILTIN
+            if self.clutter is not None:
+                density = (self.clutter * _CLUTTER_OLD[0], self.clutter * _CLUTTER_OLD[1])
+            self._bg_tex = _background_texture(rng_bg, lx, ly, bg_rho, density)
 
         # Occluder: a bar of width _OCCLUDER_WIDTH at z = _Z_OCCLUDER spanning the image height.
         occ_rho = _TEXEL_PER_PX * self.focal / _Z_OCCLUDER
@@ -419,7 +550,9 @@ class Scene:
         return (
             f"Scene(n_frames={self.n_frames}, width={self.width}, height={self.height}, "
             f"seed={self.seed}, occluder={self.occluder}, distractors={self.distractors}, "
-            f"noise_sigma={self.noise_sigma}, abrupt_change={self.abrupt_change})"
+            f"noise_sigma={self.noise_sigma}, abrupt_change={self.abrupt_change}, "
+            f"clutter={self.clutter}, background={self.background!r}, "
+            f"motion_seed={self.motion_seed})"
         )
 
     def _check_k(self, k) -> int:
@@ -438,20 +571,46 @@ class Scene:
 
     def _pose(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         p1, p2, p3 = self._phases
-        nod = math.radians(_NOD[0]) * math.sin(2.0 * math.pi * k / _NOD[1] + p1)
-        shake = math.radians(_SHAKE[0]) * math.sin(2.0 * math.pi * k / _SHAKE[1] + p2)
-        curl = math.radians(_CURL[0]) * math.sin(2.0 * math.pi * k / _CURL[1] + p3)
+        mnod, mshake, mcurl, mtx, mty, mtz = self._motion
+        nod = math.radians(mnod[0]) * math.sin(2.0 * math.pi * k / mnod[1] + p1)
+        shake = math.radians(mshake[0]) * math.sin(2.0 * math.pi * k / mshake[1] + p2)
+        curl = math.radians(mcurl[0]) * math.sin(2.0 * math.pi * k / mcurl[1] + p3)
         rot = _rot_z(curl) @ _rot_y(shake) @ _rot_x(nod) @ self._base_rot
         s = self._translation_time(k)
         q1, q2, q3 = self._tphase
         t = np.array(
             [
-                _TX[0] * math.sin(2.0 * math.pi * s / _TX[1] + q1),
-                _TY[0] * math.sin(2.0 * math.pi * s / _TY[1] + q2) + _TY_OFFSET,
-                _DISTANCE + _TZ[0] * math.sin(2.0 * math.pi * s / _TZ[1] + q3),
+                mtx[0] * math.sin(2.0 * math.pi * s / mtx[1] + q1),
+                mty[0] * math.sin(2.0 * math.pi * s / mty[1] + q2) + _TY_OFFSET,
+                _DISTANCE + mtz[0] * math.sin(2.0 * math.pi * s / mtz[1] + q3),
             ]
         )
         return rot, t
+
+    def background_offset(self, k: int) -> np.ndarray:
+        """(2,) image shift (ox, oy) in px of the background plane in frame k (0 if static).
+
+        A background point with plane coordinates (X, Y, 0) appears at
+        ``(focal * X / 14 + cx + ox, focal * Y / 14 + cy + oy)``.
+        """
+        k = self._check_k(k)
+        return self._pan_px(k)
+
+    def _pan_px(self, k: int) -> np.ndarray:
+        if self.background != "pan":
+            return np.zeros(2)
+        s = self._pan_scale
+        return np.array(
+            [
+                s * _PAN_X[0] * math.sin(2.0 * math.pi * k / _PAN_X[1] + self._pan_phase[0]),
+                s * _PAN_Y[0] * math.sin(2.0 * math.pi * k / _PAN_Y[1] + self._pan_phase[1]),
+            ]
+        )
+
+    def _pan(self, k: int) -> tuple[float, float]:
+        """(bx, by): translation of the background plane in frame k, in plane units."""
+        o = self._pan_px(k) * (_Z_BACKGROUND / self.focal)
+        return float(o[0]), float(o[1])
 
     def _occluder_span(self, k: int) -> tuple[float, float] | None:
         """(left, right) X extent of the bar on the plane z = _Z_OCCLUDER, or None."""
@@ -547,6 +706,9 @@ class Scene:
         """
         k = self._check_k(k)
         surf = _check_points("surf", surf, 3)
+        return self._project(k, surf)
+
+    def _project(self, k: int, surf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rot, t = self._pose(k)
         p = surf @ rot.T + t
         z = p[:, 2]
@@ -564,6 +726,122 @@ class Scene:
             zk = z[ok]
             vis[ok] = (zk <= z_obj * (1.0 + 1e-9) + 1e-12) & ~(occluded & (zk > _Z_OCCLUDER))
         return xy, vis
+
+    def surface_at(self, k: int, xy) -> tuple[np.ndarray, np.ndarray]:
+        """Front-most surface seen at each image point of frame k, and the point on it.
+
+        xy: (n, 2) image points. Returns ``(surface, coords)``: surface (n,) int64, one of
+        SURFACE_OBJECT, SURFACE_BACKGROUND, SURFACE_OCCLUDER, or SURFACE_NONE for NaN input
+        and points outside the image; coords (n, 3) float64 surface coordinates, NaN rows
+        for SURFACE_NONE:
+
+        - object: object-frame xyz, exactly as :meth:`backproject`;
+        - background: (X, Y, 0) on the background plane in its own frame, fixed to its
+          texture, so a background point keeps its coordinates while the plane pans (camera
+          point (X + bx, Y + by, 14), (bx, by) = background_offset(k) * 14 / focal). The
+          plane exists also with distractors=False (then flat grey, textureless);
+        - occluder: (X, Y, 0) in the bar's own frame: X across the bar from its centre line
+          (|X| <= 0.15), Y the camera y at the bar's depth 5; it moves with the bar.
+        """
+        k = self._check_k(k)
+        xy = _check_points("xy", xy, 2)
+        x, y = xy[:, 0], xy[:, 1]
+        finite = np.isfinite(x) & np.isfinite(y)
+        xs, ys = np.where(finite, x, 0.0), np.where(finite, y, 0.0)
+        z_obj, face_id, fa, fb, occluded = self._cast(k, xs, ys)
+        inside = finite & self._in_image(x, y)
+        on_obj = inside & np.isfinite(z_obj) & ~occluded
+        on_occ = inside & occluded
+        on_bg = inside & ~np.isfinite(z_obj) & ~occluded
+        n = xy.shape[0]
+        surface = np.full(n, SURFACE_NONE, dtype=np.int64)
+        coords = np.full((n, 3), np.nan)
+        for i in np.unique(face_id[on_obj]):
+            sel = on_obj & (face_id == i)
+            face = self._faces[int(i)]
+            coords[sel] = face.origin + fa[sel, None] * face.eu + fb[sel, None] * face.ev
+        surface[on_obj] = SURFACE_OBJECT
+        dx = (xs - self.cx) / self.focal
+        dy = (ys - self.cy) / self.focal
+        bx, by = self._pan(k)
+        coords[on_bg, 0] = dx[on_bg] * _Z_BACKGROUND - bx
+        coords[on_bg, 1] = dy[on_bg] * _Z_BACKGROUND - by
+        coords[on_bg, 2] = 0.0
+        surface[on_bg] = SURFACE_BACKGROUND
+        span = self._occluder_span(k)
+        if span is not None:
+            xc = 0.5 * (span[0] + span[1])
+            coords[on_occ, 0] = dx[on_occ] * _Z_OCCLUDER - xc
+            coords[on_occ, 1] = dy[on_occ] * _Z_OCCLUDER
+            coords[on_occ, 2] = 0.0
+            surface[on_occ] = SURFACE_OCCLUDER
+        return surface, coords
+
+    def locate(self, k: int, surface, coords) -> tuple[np.ndarray, np.ndarray]:
+        """Where surface points appear in frame k, and whether they are visible there.
+
+        surface: a surface code or an (n,) array of them (may mix surfaces); coords: (n, 3)
+        surface coordinates as returned by :meth:`surface_at`. Returns ``(xy, visible)``:
+        xy (n, 2) float64 image positions, visible (n,) bool: inside the image and not
+        hidden by a nearer surface (the occluder hides object and background, the object
+        hides the background, the object hides itself as in :meth:`project`). For
+        SURFACE_OBJECT it is :meth:`project`. The occluder parked off the image outside its
+        sweep gives positions off the image, not visible. NaN rows, not visible: SURFACE_NONE
+        rows, NaN coords, a plane point with z != 0 or an occluder point off the bar
+        (|X| > 0.15), and occluder points when occluder=False (there is no bar).
+        """
+        k = self._check_k(k)
+        coords = _check_points("coords", coords, 3)
+        n = coords.shape[0]
+        surface = _check_surface(surface, n)
+        xy = np.full((n, 2), np.nan)
+        vis = np.zeros(n, dtype=bool)
+        sel = surface == SURFACE_OBJECT
+        if sel.any():
+            xy[sel], vis[sel] = self._project(k, coords[sel])
+        sel = surface == SURFACE_BACKGROUND
+        if sel.any():
+            p = coords[sel]
+            bx, by = self._pan(k)
+            with np.errstate(invalid="ignore"):
+                on = p[:, 2] == 0.0
+            q = np.column_stack(
+                (
+                    self.focal * (p[:, 0] + bx) / _Z_BACKGROUND + self.cx,
+                    self.focal * (p[:, 1] + by) / _Z_BACKGROUND + self.cy,
+                )
+            )
+            q[~on] = np.nan
+            xy[sel] = q
+            vis[sel] = self._sees_background(k, q)
+        sel = surface == SURFACE_OCCLUDER
+        span = self._occluder_span(k)
+        if sel.any() and span is not None:
+            p = coords[sel]
+            xc = 0.5 * (span[0] + span[1])
+            with np.errstate(invalid="ignore"):
+                on = (p[:, 2] == 0.0) & (np.abs(p[:, 0]) <= 0.5 * _OCCLUDER_WIDTH)
+            q = np.column_stack(
+                (
+                    self.focal * (p[:, 0] + xc) / _Z_OCCLUDER + self.cx,
+                    self.focal * p[:, 1] / _Z_OCCLUDER + self.cy,
+                )
+            )
+            q[~on] = np.nan
+            xy[sel] = q
+            ok = np.isfinite(q[:, 0]) & np.isfinite(q[:, 1]) & self._in_image(q[:, 0], q[:, 1])
+            vis[sel] = ok  # the bar is nearer than everything else
+        return xy, vis
+
+    def _sees_background(self, k: int, q: np.ndarray) -> np.ndarray:
+        """(n,) bool: image points q (n, 2) inside the image that see neither the occluder
+        nor the object."""
+        ok = np.isfinite(q[:, 0]) & np.isfinite(q[:, 1]) & self._in_image(q[:, 0], q[:, 1])
+        out = np.zeros(q.shape[0], dtype=bool)
+        if ok.any():
+            z_obj, _, _, _, occluded = self._cast(k, q[ok, 0], q[ok, 1])
+            out[ok] = ~occluded & ~np.isfinite(z_obj)
+        return out
 
     def object_origin_xy(self, k: int) -> np.ndarray:
         """(2,) image position of the object-frame origin (centre of the large box)."""
@@ -634,13 +912,18 @@ class Scene:
         off_x = (0.5 / s - 0.5 - self.cx) / self.focal
         off_y = (0.5 / s - 0.5 - self.cy) / self.focal
 
-        # 1. Background plane: an affine map of its texture (fronto-parallel, static).
+        # 1. Background plane: an affine map of its texture (fronto-parallel; static or
+        #    translated by the pan).
         if self._bg_tex is not None:
             zr = _Z_BACKGROUND * self._bg_rho
+            ox, oy = self._bg_x0, self._bg_y0
+            if self.background == "pan":  # plane X = camera X - bx
+                bx, by = self._pan(k)
+                ox, oy = ox + bx, oy + by
             m = np.array(
                 [
-                    [inv * zr, 0.0, off_x * zr - self._bg_x0 * self._bg_rho - 0.5],
-                    [0.0, inv * zr, off_y * zr - self._bg_y0 * self._bg_rho - 0.5],
+                    [inv * zr, 0.0, off_x * zr - ox * self._bg_rho - 0.5],
+                    [0.0, inv * zr, off_y * zr - oy * self._bg_rho - 0.5],
                 ]
             )
             canvas = cv2.warpAffine(
@@ -718,3 +1001,41 @@ class Scene:
         """Iterate over all frames in order (rendered one at a time)."""
         for k in range(self.n_frames):
             yield self.frame(k)
+
+
+def _clutter_label(clutter: float | None) -> str:
+    for name, value in Scene.CLUTTER_LEVELS.items():
+        if value == clutter:
+            return name
+    return f"clutter{clutter:g}"
+
+
+def scene_family(
+    seeds=range(1, 6),
+    clutter=(None, 1.0, 2.0),
+    background=("static", "pan"),
+    **kw,
+) -> list[tuple[str, Scene]]:
+    """The scene family of the benchmarks: one Scene per (clutter, background, seed).
+
+    Every scene has ``seed=s`` and ``motion_seed=s`` (textures, noise and motion all vary
+    with s); ``kw`` are further Scene arguments (e.g. n_frames). Returns a list of
+    ``(label, scene)`` in a stable order, clutter outermost, then background, then seed,
+    labelled ``"<clutter>/<background>/seed<s>"`` with the clutter's level name
+    (``"sparse"``, ``"old"``, ``"dense"``) or ``"clutter<c>"``, e.g. ``"dense/pan/seed3"``.
+    Each scene holds its textures (about 7 MB at 640x480); frames are rendered on demand.
+    """
+    for name in ("seed", "motion_seed", "clutter", "background"):
+        if name in kw:
+            raise ValueError(f"scene_family sets {name} itself; got {name}={kw[name]!r}")
+    seeds = [_check_int("seeds", s, 0) for s in seeds]
+    levels = [_check_clutter(c) for c in clutter]
+    if isinstance(background, str):
+        background = (background,)
+    out = []
+    for c in levels:
+        for bg in background:
+            for s in seeds:
+                sc = Scene(seed=s, motion_seed=s, clutter=c, background=bg, **kw)
+                out.append((f"{_clutter_label(c)}/{bg}/seed{s}", sc))
+    return out
