@@ -418,3 +418,367 @@ def test_round_trip_property(scene, k, x, y):
     surf2, on2 = scene.backproject(k, xy)
     assert on2[0]
     np.testing.assert_allclose(surf2, surf, atol=1e-9)
+
+
+# ------------------------------------------------------------- scene family (issue 8)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"clutter": -0.1}, "clutter"),
+        ({"clutter": 4.5}, "clutter"),
+        ({"clutter": float("nan")}, "clutter"),
+        ({"clutter": True}, "clutter"),
+        ({"clutter": "medium"}, "clutter"),
+        ({"background": "moving"}, "background"),
+        ({"background": None}, "background"),
+        ({"motion_seed": -1}, "motion_seed"),
+        ({"motion_seed": 1.5}, "motion_seed"),
+        ({"motion_seed": True}, "motion_seed"),
+    ],
+)
+def test_family_parameter_validation(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        Scene(**kwargs)
+
+
+def _background_corners(sc: Scene, k: int) -> int:
+    """goodFeaturesToTrack corners in frame k outside the (grown) object mask."""
+    mask = cv2.dilate(sc.object_mask(k).astype(np.uint8), np.ones((9, 9), np.uint8)) == 0
+    pts = cv2.goodFeaturesToTrack(
+        sc.frame(k), 5000, 0.01, 3, mask=mask.astype(np.uint8) * 255, blockSize=5
+    )
+    return len(pts)
+
+
+def test_clutter_levels():
+    """Named levels are their values; clutter=None is the built-in density; the corner count
+    on the background grows with the clutter.
+
+    Measured (frame 60 of 61, occluder off, noise 0, goodFeaturesToTrack 0.01 / 3 px /
+    block 5, seed 0): sparse 651, old 1602, dense 2507 corners (old/sparse 2.46, dense/old
+    1.56; at 120 frames, seeds 0-3: 2.30-2.45 and 1.53-1.61). Thresholds: old/sparse >= 2.0,
+    dense/old >= 1.35.
+    """
+    base = {"occluder": False, "noise_sigma": 0.0, "n_frames": 61}
+    np.testing.assert_array_equal(
+        Scene(clutter="sparse", **base).frame(60), Scene(**base).frame(60)
+    )
+    np.testing.assert_array_equal(
+        Scene(clutter="old", **base).frame(60), Scene(clutter=1.0, **base).frame(60)
+    )
+    assert Scene(clutter="dense").clutter == 2.0 and Scene().clutter is None
+    assert Scene.CLUTTER_LEVELS == {"sparse": None, "old": 1.0, "dense": 2.0}
+    blank = Scene(clutter=0.0, **base)
+    assert np.ptp(blank._bg_tex) < 1e-3  # flat grey 110 (up to the blur's rounding)
+    n = {c: _background_corners(Scene(clutter=c, **base), 60) for c in (None, 1.0, 2.0)}
+    print(f"\nbackground corners: {n}")
+    assert n[1.0] >= 2.0 * n[None]
+    assert n[2.0] >= 1.35 * n[1.0]
+
+
+def _vertex_extent(sc: Scene):
+    """Per frame: (min z, max z) of the object vertices and their image bounding box."""
+    out = []
+    for k in range(sc.n_frames):
+        rot, t = sc.pose(k)
+        p = sc._verts @ rot.T + t
+        x = sc.focal * p[:, 0] / p[:, 2] + sc.cx
+        y = sc.focal * p[:, 1] / p[:, 2] + sc.cy
+        out.append((p[:, 2].min(), p[:, 2].max(), x.min(), x.max(), y.min(), y.max()))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("motion_seed", range(1, 11))
+def test_motion_seed_keeps_object_in_view_and_depth_order(motion_seed):
+    """Every frame of motion_seed 1..10: occluder < object < background in depth and the
+    object's vertices (hidden ones too) at least 30 px inside the image. Measured over
+    motion_seed 0..20: depth 6.32..9.71, vertex margin >= 54 px (x >= 112 px); median image
+    step of the vertices 1.7-3.5 px/frame, 99th percentile <= 6.6 px/frame."""
+    sc = Scene(seed=motion_seed, motion_seed=motion_seed)
+    e = _vertex_extent(sc)
+    assert e[:, 0].min() > synthetic._Z_OCCLUDER + 1.0
+    assert e[:, 1].max() < synthetic._Z_BACKGROUND - 4.0
+    m = 30.0
+    assert e[:, 2].min() > m and e[:, 3].max() < sc.width - 1 - m
+    assert e[:, 4].min() > m and e[:, 5].max() < sc.height - 1 - m
+    o = np.array([sc.object_origin_xy(k) for k in range(sc.n_frames)])
+    step = np.linalg.norm(np.diff(o, axis=0), axis=1)
+    assert np.percentile(step, 99) < 8.0  # px/frame: still a trackable motion
+
+
+def test_motion_seed_varies_motion_not_textures():
+    a, b = Scene(motion_seed=1), Scene(motion_seed=2)
+    ref = Scene()
+    np.testing.assert_array_equal(a._bg_tex, ref._bg_tex)  # textures come from seed
+    np.testing.assert_array_equal(a._faces[0].texture, ref._faces[0].texture)
+    np.testing.assert_array_equal(Scene(motion_seed=1).pose(50)[0], a.pose(50)[0])
+    # Amplitudes and periods are drawn, not only phases: the origin tracks differ in extent.
+    tracks = [np.array([s.object_origin_xy(k) for k in range(s.n_frames)]) for s in (ref, a, b)]
+    spans = [np.ptp(t, axis=0) for t in tracks]
+    assert not np.allclose(spans[0], spans[1], rtol=0.05)
+    assert not np.allclose(spans[1], spans[2], rtol=0.05)
+    periods = np.array([m[1] for m in a._motion]) / np.array([m[1] for m in ref._motion])
+    amps = np.array([m[0] for m in a._motion]) / np.array([m[0] for m in ref._motion])
+    assert np.all((periods >= 0.7) & (periods <= 1.3)) and np.ptp(periods) > 0
+    assert np.all((amps >= 0.6) & (amps <= 1.4)) and np.ptp(amps) > 0
+
+
+# ------------------------------------------------------------- truth for every surface
+
+_FAMILY_CASES = {
+    "default": {},
+    "dense_pan": {"clutter": 2.0, "background": "pan", "seed": 3, "motion_seed": 3},
+}
+
+
+@pytest.fixture(scope="module", params=sorted(_FAMILY_CASES))
+def fscene(request) -> Scene:
+    return Scene(**_FAMILY_CASES[request.param])
+
+
+def _random_xy(sc: Scene, n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.column_stack(
+        (rng.uniform(-0.5, sc.width - 0.51, n), rng.uniform(-0.5, sc.height - 0.51, n))
+    )
+
+
+@pytest.mark.parametrize("k", [0, 20, 31, 77])
+def test_surface_at_locate_round_trip(fscene, k):
+    """Points picked on each surface of frame k are located back at the same point, visible;
+    object coords are those of backproject."""
+    xy = _random_xy(fscene, 4000, k)
+    surface, coords = fscene.surface_at(k, xy)
+    assert set(np.unique(surface)) <= {0, 1, 2}
+    assert (surface == synthetic.SURFACE_OBJECT).sum() >= 300
+    assert (surface == synthetic.SURFACE_BACKGROUND).sum() >= 1000
+    if k in (20, 31):  # mid-sweep: the bar is in view
+        assert (surface == synthetic.SURFACE_OCCLUDER).sum() >= 100
+    xy2, vis = fscene.locate(k, surface, coords)
+    assert vis.all()
+    assert np.abs(xy2 - xy).max() < 1e-9
+    surf, on = fscene.backproject(k, xy)
+    assert np.array_equal(on, surface == synthetic.SURFACE_OBJECT)
+    np.testing.assert_array_equal(coords[on], surf[on])
+    assert np.all(coords[~on, 2] == 0.0)
+
+
+@pytest.mark.parametrize("k0", [0, 25])
+def test_locate_visibility_is_what_surface_at_sees(fscene, k0):
+    """Points of every surface picked in frame k0 and located in frames k: visible exactly
+    when surface_at(k) sees the same surface point there (within 1e-9). This covers a
+    background point passing behind the object or the bar and the bar leaving the image."""
+    surface, coords = fscene.surface_at(k0, _random_xy(fscene, 3000, 100 + k0))
+    n_hidden = dict.fromkeys((0, 1, 2), 0)
+    for k in range(0, fscene.n_frames, 3):
+        xy, vis = fscene.locate(k, surface, coords)
+        s2, c2 = fscene.surface_at(k, xy)
+        same = (s2 == surface) & (np.abs(np.nan_to_num(c2 - coords, nan=1.0)).max(axis=1) < 1e-9)
+        assert np.array_equal(vis, same), k
+        for code in n_hidden:
+            n_hidden[code] += int(np.sum((surface == code) & ~vis))
+        obj = surface == synthetic.SURFACE_OBJECT
+        np.testing.assert_array_equal(xy[obj], fscene.project(k, coords[obj])[0])
+    assert n_hidden[synthetic.SURFACE_BACKGROUND] > 0  # behind the object or the bar
+
+
+def test_background_behind_object_is_not_visible(fscene):
+    """The background plane point on the ray of an object pixel is hidden by the object."""
+    k = 40
+    xy, _ = _on_object_points(fscene, k, 200)
+    dx = (xy - [fscene.cx, fscene.cy]) / fscene.focal * synthetic._Z_BACKGROUND
+    plane = np.column_stack((dx - fscene.background_offset(k) * 14.0 / fscene.focal, 0 * dx[:, 0]))
+    xy2, vis = fscene.locate(k, synthetic.SURFACE_BACKGROUND, plane)
+    np.testing.assert_allclose(xy2, xy, atol=1e-9, rtol=0)
+    assert not vis.any()
+
+
+def test_background_moves_by_the_pan():
+    """A background point moves exactly by the change of background_offset; static: not at
+    all. Pan amplitude: |ox| <= 50 px, |oy| <= 20 px, and over 120 frames of seeds 1-5 the
+    measured x range is 80-100 px."""
+    pan = Scene(background="pan", seed=1, motion_seed=1)
+    static = Scene(seed=1, motion_seed=1)
+    xy = np.array([[40.0, 30.0], [600.0, 450.0], [320.0, 10.0]])
+    for sc in (pan, static):
+        surface, coords = sc.surface_at(0, xy)
+        assert np.all(surface == synthetic.SURFACE_BACKGROUND)
+        for k in (1, 17, 60, 119):
+            moved, _ = sc.locate(k, surface, coords)
+            expect = xy + sc.background_offset(k) - sc.background_offset(0)
+            np.testing.assert_allclose(moved, expect, atol=1e-9, rtol=0)
+    assert np.all(static.background_offset(33) == 0.0)
+    off = np.array([pan.background_offset(k) for k in range(pan.n_frames)])
+    assert np.abs(off[:, 0]).max() <= 50.0 and np.abs(off[:, 1]).max() <= 20.0
+    for s in range(1, 6):
+        sc = Scene(background="pan", motion_seed=s, n_frames=120)
+        off = np.array([sc.background_offset(k) for k in range(sc.n_frames)])
+        assert np.ptp(off[:, 0]) > 70.0
+    # Pan phases: from motion_seed when given, else from seed.
+    assert not np.allclose(Scene(background="pan", motion_seed=2).background_offset(0), off[0])
+    assert np.allclose(
+        Scene(background="pan", seed=4).background_offset(9),
+        Scene(background="pan", seed=4, clutter=2.0).background_offset(9),
+    )
+
+
+def test_pan_never_shows_the_texture_border():
+    """Every supersample of every frame of a panning scene reads inside the texture (the
+    bilinear lookup needs texel indices in [0, size - 1]): no replicated border in view."""
+    for kw in ({"seed": 1, "motion_seed": 1}, {"seed": 2}, {"width": 320, "height": 240}):
+        sc = Scene(background="pan", **kw)
+        h, w = sc._bg_tex.shape
+        s = synthetic._SUPERSAMPLE
+        for k in range(sc.n_frames):
+            bx, by = sc._pan(k)
+            edges = []
+            for n, c, o, b in ((sc.width, sc.cx, sc._bg_x0, bx), (sc.height, sc.cy, sc._bg_y0, by)):
+                j = np.array([0, n * s - 1])
+                cam = ((j + 0.5) / s - 0.5 - c) / sc.focal * synthetic._Z_BACKGROUND
+                edges.append((cam - b - o) * sc._bg_rho - 0.5)
+            assert edges[0].min() >= 0.0 and edges[0].max() <= w - 1
+            assert edges[1].min() >= 0.0 and edges[1].max() <= h - 1
+
+
+def test_occluder_point_moves_with_the_bar():
+    sc = Scene()
+    k = 24  # mid-sweep
+    span = sc._occluder_span(k)
+    xb = 0.5 * (span[0] + span[1]) * sc.focal / synthetic._Z_OCCLUDER + sc.cx  # bar centre
+    surface, coords = sc.surface_at(k, np.array([[xb, 100.0], [xb, 400.0]]))
+    assert np.all(surface == synthetic.SURFACE_OCCLUDER)
+    assert np.all(np.abs(coords[:, 0]) <= 0.15)
+    for d in (1, 2, 5):
+        xy, vis = sc.locate(k + d, surface, coords)
+        a, b = sc._occluder_span(k), sc._occluder_span(k + d)
+        shift = (b[0] - a[0]) * sc.focal / synthetic._Z_OCCLUDER
+        assert shift > 1.0  # the bar moves right
+        np.testing.assert_allclose(xy[:, 0], xb + shift, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(xy[:, 1], [100.0, 400.0], atol=1e-9, rtol=0)
+        assert vis.all()
+    # Parked off the image outside the sweep: located off the image, not visible.
+    for kk in (0, sc.n_frames - 1):
+        xy, vis = sc.locate(kk, surface, coords)
+        assert not vis.any()
+        assert np.all((xy[:, 0] < -0.5) | (xy[:, 0] >= sc.width - 0.5))
+    # No bar at all: occluder points are NaN, and no pixel is occluder.
+    free = Scene(occluder=False)
+    xy, vis = free.locate(k, surface, coords)
+    assert np.isnan(xy).all() and not vis.any()
+    assert not np.any(free.surface_at(k, _random_xy(free, 2000, 0))[0] == 2)
+
+
+def _patch(img: np.ndarray, xy, r: int = 5) -> np.ndarray:
+    p = cv2.getRectSubPix(img.astype(np.float32), (2 * r + 1, 2 * r + 1), tuple(map(float, xy)))
+    return p.ravel().astype(np.float64)
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+    a, b = a - a.mean(), b - b.mean()
+    return float(a @ b / np.sqrt((a @ a) * (b @ b)))
+
+
+@pytest.mark.parametrize("surface_code", [synthetic.SURFACE_BACKGROUND, synthetic.SURFACE_OCCLUDER])
+def test_rendered_patches_follow_located_points(surface_code):
+    """Image check of the new truth: the 11x11 patch around a background or occluder point
+    in frame k matches the patch around where locate() puts it in frame k + d.
+
+    Points: random pixels of the surface in frame k whose whole 11x11 patch sees the same
+    surface in both frames, with patch std >= 15 (textured, not flat ground). Measured
+    (dense panning scene, seed 3, noise 2.0, k = 18, 30, 60, d = 1, 2, 4): background 108
+    patches, NCC min 0.987, median 0.999; occluder 72 patches, min 0.980, median 0.999.
+    Threshold 0.95 for every point. The patch 1 px off (x and y) has a lower NCC for 100 %
+    of the points (median 0.87 background, 0.94 occluder: the textures are smooth, so NCC
+    alone is a blunt test); threshold 90 %.
+    """
+    sc = Scene(clutter=2.0, background="pan", seed=3, motion_seed=3)
+    g = np.arange(-5, 6, dtype=np.float64)
+    ring = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    nccs, nccs_wrong = [], []
+    for k in (18, 30, 60):
+        xy = _random_xy(sc, 600, k)
+        surface, coords = sc.surface_at(k, xy)
+        fk = sc.frame(k)
+        for d in (1, 2, 4):
+            fd = sc.frame(k + d)
+            xyd, vis = sc.locate(k + d, surface, coords)
+            n = 0
+            for i in np.flatnonzero((surface == surface_code) & vis):
+                if n >= 12:
+                    break
+                whole = [(sc.surface_at(kk, p + ring)[0] == surface_code).all()
+                         for kk, p in ((k, xy[i]), (k + d, xyd[i]))]  # fmt: skip
+                pa = _patch(fk, xy[i])
+                if not all(whole) or pa.std() < 15.0:
+                    continue
+                nccs.append(_ncc(pa, _patch(fd, xyd[i])))
+                nccs_wrong.append(_ncc(pa, _patch(fd, xyd[i] + [1.0, 1.0])))
+                n += 1
+    nccs = np.array(nccs)
+    print(
+        f"\n{synthetic.SURFACE_NAMES[surface_code]} patches: {len(nccs)}, NCC min "
+        f"{nccs.min():.3f} median {np.median(nccs):.3f}; 1 px off: median "
+        f"{np.median(nccs_wrong):.3f}"
+    )
+    assert len(nccs) >= 30
+    assert nccs.min() > 0.95
+    better = np.mean(nccs > np.array(nccs_wrong))
+    print(f"true position beats 1 px off for {better:.1%}")
+    assert better >= 0.9
+
+
+def test_surface_at_none_and_flat_background():
+    sc = Scene(distractors=False)
+    pts = np.array([[np.nan, 3.0], [-1.0, 10.0], [10.0, sc.height + 1.0], [3.0, 3.0]])
+    surface, coords = sc.surface_at(0, pts)
+    assert list(surface) == [-1, -1, -1, synthetic.SURFACE_BACKGROUND]
+    assert np.isnan(coords[:3]).all() and np.isfinite(coords[3]).all()
+    xy, vis = sc.locate(0, surface, coords)
+    assert np.isnan(xy[:3]).all() and not vis[:3].any() and vis[3]
+    assert synthetic.SURFACE_NAMES[-1] == "none"
+    # A plane point off its plane (z != 0) and an occluder point off the bar: NaN.
+    xy, vis = sc.locate(30, np.array([1, 2]), np.array([[0.0, 0.0, 0.5], [0.4, 0.0, 0.0]]))
+    assert np.isnan(xy).all() and not vis.any()
+
+
+def test_locate_validation(scene):
+    c = np.zeros((2, 3))
+    for bad in (5, -2, np.array([0, 1, 2]), np.array([0.0, 1.0]), True, "object"):
+        with pytest.raises(ValueError, match="surface"):
+            scene.locate(0, bad, c)
+    with pytest.raises(ValueError, match="coords"):
+        scene.locate(0, 0, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="xy"):
+        scene.surface_at(0, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="k"):
+        scene.locate(scene.n_frames, 0, c)
+    # Object rows are project(); scalar or array surface give the same answer.
+    surf = scene.checker_points
+    xy, vis = scene.locate(7, synthetic.SURFACE_OBJECT, surf)
+    xy2, vis2 = scene.project(7, surf)
+    np.testing.assert_array_equal(xy, xy2)
+    np.testing.assert_array_equal(vis, vis2)
+    xy3, _ = scene.locate(7, np.zeros(len(surf), dtype=np.int32), surf)
+    np.testing.assert_array_equal(xy3, xy)
+
+
+def test_scene_family():
+    fam = synthetic.scene_family(n_frames=4, width=160, height=120)
+    labels = [label for label, _ in fam]
+    assert len(fam) == 30 and len(set(labels)) == 30
+    assert labels[:6] == [f"sparse/{b}/seed{s}" for b in ("static",) for s in range(1, 6)] + [
+        "sparse/pan/seed1"
+    ]
+    assert labels[-1] == "dense/pan/seed5"
+    label, sc = fam[labels.index("old/pan/seed3")]
+    assert (sc.seed, sc.motion_seed, sc.clutter, sc.background) == (3, 3, 1.0, "pan")
+    assert (sc.n_frames, sc.width) == (4, 160)
+    assert synthetic.scene_family(seeds=[2], clutter=[0.5], background="pan", n_frames=3)[0][0] == (
+        "clutter0.5/pan/seed2"
+    )
+    with pytest.raises(ValueError, match="seed"):
+        synthetic.scene_family(seed=1)
+    with pytest.raises(ValueError, match="clutter"):
+        synthetic.scene_family(clutter=["lots"])
