@@ -670,6 +670,48 @@ def test_occluder_point_moves_with_the_bar():
     assert not np.any(free.surface_at(k, _random_xy(free, 2000, 0))[0] == 2)
 
 
+def test_background_checker_corners_are_where_locate_puts_them(fscene):
+    """Absolute check of the background truth against the pixels, in every 10th frame.
+
+    The inner corners of the background's checker patches (``background_checker_points``)
+    are located; cv2.cornerSubPix (5x5 window) started 0.7 px away converges on the rendered
+    X-junction. Kept: visible corners whose 5-px ring sees the background and whose nearest
+    neighbouring checker corner is >= 5 px away (cells are 4.3-8.6 px). Measured (noise
+    2.0): default scene 321 corners, median 0.060 px, 90 % within 0.094 px; dense panning
+    seed 3: 1108, median 0.054, 90 % 0.094 (sparse panning seed 1: 373, 0.055, 0.093).
+    Thresholds: >= 200 corners, median < 0.12 px, 90 % < 0.2 px. A constant 0.36-px
+    (half-texel) shift of the rendered background, invisible to the frame-to-frame patch
+    test, fails here.
+    """
+    sc = fscene
+    ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    ring = 5.0 * np.column_stack((np.cos(ang), np.sin(ang)))
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+    points = sc.background_checker_points
+    assert points.shape[1] == 3 and np.all(points[:, 2] == 0.0)
+    errors = []
+    for k in range(0, sc.n_frames, 10):
+        xy, vis = sc.locate(k, synthetic.SURFACE_BACKGROUND, points)
+        pts = xy[vis]
+        dist = np.linalg.norm(pts[:, None, :] - xy[None, :, :], axis=2)
+        dist[dist == 0.0] = np.inf
+        keep = np.nanmin(dist, axis=1) >= 5.0
+        for i in np.flatnonzero(keep):
+            keep[i] = (sc.surface_at(k, pts[i] + ring)[0] == synthetic.SURFACE_BACKGROUND).all()
+        pts = pts[keep]
+        start = (pts + np.array([0.5, -0.5])).astype(np.float32).reshape(-1, 1, 2)
+        found = cv2.cornerSubPix(sc.frame(k), start, (2, 2), (-1, -1), crit).reshape(-1, 2)
+        errors.append(np.linalg.norm(found - pts, axis=1))
+    err = np.concatenate(errors)
+    print(
+        f"\nbackground checker corners vs truth: {len(err)} corners, median "
+        f"{np.median(err):.3f} px, 90 % within {np.percentile(err, 90):.3f} px"
+    )
+    assert len(err) >= 200
+    assert np.median(err) < 0.12
+    assert np.percentile(err, 90) < 0.2
+
+
 def _patch(img: np.ndarray, xy, r: int = 5) -> np.ndarray:
     p = cv2.getRectSubPix(img.astype(np.float32), (2 * r + 1, 2 * r + 1), tuple(map(float, xy)))
     return p.ravel().astype(np.float64)

@@ -213,12 +213,14 @@ def _background_texture(
     ly: float,
     rho: float,
     density: tuple[float, float] = _CLUTTER_BUILTIN,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Clutter of small rectangles, thin bars and checker patches (lx x ly units).
 
     ``density`` = (rectangles, checker patches) per unit^2. At the built-in density the
     clutter is corner-rich enough to lure a tracker into false matches, but (seen from the
     camera) not denser in corners than the object, so a fovea on the object is mostly object.
+    Returns the texture and the (m, 2) texture-unit positions of the inner corners of the
+    checker patches that no later patch overlaps (clean X-junctions).
     """
     w, h = int(math.ceil(lx * rho)) + 1, int(math.ceil(ly * rho)) + 1
     tex = np.full((h, w), 110.0, dtype=np.float32)
@@ -234,12 +236,22 @@ def _background_texture(
         dark = rng.random() < 0.5  # dark or light on the mid-grey ground, never mid-grey
         level = float(rng.uniform(10.0, 80.0) if dark else rng.uniform(150.0, 245.0))
         _paint_rect(tex, x0 * rho, y0 * rho, (x0 + rw) * rho, (y0 + rh) * rho, level)
+    patches = []
     for _ in range(int(round(density[1] * area))):
         cell = float(rng.uniform(0.05, 0.10))
         nx, ny = int(rng.integers(2, 5)), int(rng.integers(2, 5))
         x0, y0 = float(rng.uniform(0.0, lx - nx * cell)), float(rng.uniform(0.0, ly - ny * cell))
         _paint_checker(tex, x0 * rho, y0 * rho, cell * rho, nx, ny, 30.0, 225.0)
-    return _finish(tex)
+        patches.append((x0, y0, x0 + nx * cell, y0 + ny * cell, cell, nx, ny))
+    inner = []
+    for i, (x0, y0, x1, y1, cell, nx, ny) in enumerate(patches):
+        if any(
+            a0 < x1 + cell and a1 > x0 - cell and b0 < y1 + cell and b1 > y0 - cell
+            for a0, b0, a1, b1, *_ in patches[i + 1 :]
+        ):
+            continue
+        inner += [(x0 + a * cell, y0 + b * cell) for b in range(1, ny) for a in range(1, nx)]
+    return _finish(tex), np.array(inner).reshape(-1, 2)
 
 
 def _occluder_texture(rng: np.random.Generator, lx: float, ly: float, rho: float) -> np.ndarray:
@@ -517,6 +529,7 @@ class Scene:
         # (X + bx(k), Y + by(k), _Z_BACKGROUND), (bx, by) = 0 when static; the texture spans
         # [_bg_x0, -_bg_x0] x [_bg_y0, -_bg_y0] of the plane.
         self._bg_tex = None
+        self.background_checker_points = np.zeros((0, 3))
         if self.distractors:
             bg_rho = _TEXEL_PER_PX * self.focal / _Z_BACKGROUND
             mx, my = 8.0, 8.0
@@ -530,7 +543,13 @@ class Scene:
             density = _CLUTTER_BUILTIN
             if self.clutter is not None:
                 density = (self.clutter * _CLUTTER_OLD[0], self.clutter * _CLUTTER_OLD[1])
-            self._bg_tex = _background_texture(rng_bg, lx, ly, bg_rho, density)
+            self._bg_tex, inner = _background_texture(rng_bg, lx, ly, bg_rho, density)
+            #: (m, 3) background-plane coordinates (X, Y, 0) of the inner corners of the
+            #: background's checker patches (for :meth:`locate` with SURFACE_BACKGROUND);
+            #: empty with distractors=False.
+            self.background_checker_points = np.column_stack(
+                (inner[:, 0] + self._bg_x0, inner[:, 1] + self._bg_y0, np.zeros(len(inner)))
+            )
 
         # Occluder: a bar of width _OCCLUDER_WIDTH at z = _Z_OCCLUDER spanning the image height.
         occ_rho = _TEXEL_PER_PX * self.focal / _Z_OCCLUDER
