@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import time
 
 import cv2
 import numpy as np
@@ -389,14 +388,25 @@ def test_keyword_only_and_call_validation(scene):
     np.testing.assert_array_equal(pts, before)
 
 
-def test_render_time(scene):
-    scene.frame(0)
-    ks = range(0, scene.n_frames, 4)
-    t0 = time.perf_counter()
-    for k in ks:
-        scene.frame(k)
-    ms = (time.perf_counter() - t0) / len(ks) * 1e3
-    print(f"\nrender time: {ms:.1f} ms/frame at {scene.width}x{scene.height}")
+def test_frames_change_only_where_something_moves():
+    """Replaces test_render_time (it only printed a timing). Without noise: rendering the
+    same frame twice gives the same bytes; between frames 10 and 11 a static backdrop is
+    unchanged away from the object (the bar is off) while the object's pixels change; a
+    panning backdrop changes wherever it is textured. Measured (fraction of pixels whose
+    value changes): object 34 %, background 0 % (static) and 21 % (pan; flat ground keeps
+    its value). Thresholds 20 %, exactly 0, 10 %."""
+    results = {}
+    for bg in ("static", "pan"):
+        sc = Scene(noise_sigma=0.0, occluder=False, background=bg)
+        a, b = sc.frame(10), sc.frame(11)
+        np.testing.assert_array_equal(a, sc.frame(10))
+        moving = sc.object_mask(10) | sc.object_mask(11)
+        grown = cv2.dilate(moving.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        changed = a != b
+        results[bg] = (float(changed[moving].mean()), float(changed[~grown].mean()))
+    print(f"\nchanged pixels (object, background): {results}")
+    assert results["static"][0] > 0.2 and results["static"][1] == 0.0
+    assert results["pan"][1] > 0.1
 
 
 @settings(max_examples=40, deadline=None)
