@@ -1,12 +1,15 @@
 """Built-in synthetic test scene with exact ground truth.
 
-A textured rigid 3-D object (a box with a smaller box on top) moves in front of a static
-textured background plane and is seen by a perspective pinhole camera; a flat vertical bar
-nearer the camera sweeps across it. Frames are rendered by per-pixel ray casting of the
-planar faces (2x2 supersampling, bilinear texture lookup), and the same geometry answers the
-truth queries: which object surface point lies under an image point (:meth:`Scene.backproject`)
-and where an object point appears, and whether it is visible, in any frame
-(:meth:`Scene.project`). See ``docs/synthetic.md``.
+A textured rigid 3-D object (a box with a smaller box on top) moves in front of a textured
+background plane (static or panning) and is seen by a perspective pinhole camera; a flat
+vertical bar nearer the camera sweeps across it. Frames are rendered by per-pixel ray
+casting of the planar faces (2x2 supersampling, bilinear texture lookup), and the same
+geometry answers the truth queries: which object surface point lies under an image point
+(:meth:`Scene.backproject`) and where an object point appears, and whether it is visible,
+in any frame (:meth:`Scene.project`); the same for every surface (object, background,
+occluder) with :meth:`Scene.surface_at` and :meth:`Scene.locate`. :func:`scene_family`
+builds the benchmarks' family of scenes (seeds x clutter levels x static/panning
+background). See ``docs/synthetic.md``.
 
 Conventions: image coordinates are ``(x, y)`` in pixels with ``(0, 0)`` the centre of the
 top-left pixel, x to the right and y down. The camera frame has x right, y down and z along
