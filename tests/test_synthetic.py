@@ -834,3 +834,27 @@ def test_scene_family():
         synthetic.scene_family(seed=1)
     with pytest.raises(ValueError, match="clutter"):
         synthetic.scene_family(clutter=["lots"])
+
+
+_PAN_SCENE = Scene(clutter=2.0, background="pan", seed=5, motion_seed=5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    k=st.integers(0, 119),
+    x=st.floats(-0.4999, 639.4999),
+    y=st.floats(-0.4999, 479.4999),
+)
+def test_surface_round_trip_property(k, x, y):
+    """Any image point of a panning scene: surface_at then locate returns it, visible, and
+    surface_at there gives the same surface point. (Not on the image border itself: a
+    point at exactly y = -0.5 comes back 1e-14 px outside and is then not visible.)"""
+    sc = _PAN_SCENE
+    surface, coords = sc.surface_at(k, np.array([[x, y]]))
+    assert surface[0] in (0, 1, 2)
+    xy, vis = sc.locate(k, surface, coords)
+    assert vis[0]
+    np.testing.assert_allclose(xy[0], [x, y], atol=1e-9, rtol=0)
+    s2, c2 = sc.surface_at(k, xy)
+    assert s2[0] == surface[0]
+    np.testing.assert_allclose(c2, coords, atol=1e-9, rtol=0)
