@@ -504,8 +504,9 @@ def _vertex_extent(sc: Scene):
 def test_motion_seed_keeps_object_in_view_and_depth_order(motion_seed):
     """Every frame of motion_seed 1..10: occluder < object < background in depth and the
     object's vertices (hidden ones too) at least 30 px inside the image. Measured over
-    motion_seed 0..20: depth 6.32..9.71, vertex margin >= 54 px (x >= 112 px); median image
-    step of the vertices 1.7-3.5 px/frame, 99th percentile <= 6.6 px/frame."""
+    motion_seed 0..20: depth 6.32..9.71, vertex margin >= 54 px (x >= 112 px); image speed
+    of the object origin: median 1.4-3.8 px/frame, 99th percentile <= 4.81 px/frame
+    (seed 4; default scene 2.1 and 2.9). Thresholds: 30 px margin, 99th percentile < 6.5."""
     sc = Scene(seed=motion_seed, motion_seed=motion_seed)
     e = _vertex_extent(sc)
     assert e[:, 0].min() > synthetic._Z_OCCLUDER + 1.0
@@ -515,7 +516,7 @@ def test_motion_seed_keeps_object_in_view_and_depth_order(motion_seed):
     assert e[:, 4].min() > m and e[:, 5].max() < sc.height - 1 - m
     o = np.array([sc.object_origin_xy(k) for k in range(sc.n_frames)])
     step = np.linalg.norm(np.diff(o, axis=0), axis=1)
-    assert np.percentile(step, 99) < 8.0  # px/frame: still a trackable motion
+    assert np.percentile(step, 99) < 6.5  # px/frame: still a trackable motion
 
 
 def test_motion_seed_varies_motion_not_textures():
