@@ -114,21 +114,36 @@ def test_offsets_between_thresholds_and_at_birth(scene, surface):
     assert res["inaccurate"] + res["false"] > 0
 
 
-def test_hidden_points_and_off_object_births(scene, surface):
-    # Claiming hidden points were seen is false; a track born on the background is excluded.
+def test_hidden_points_background_and_off_image_births(scene, surface):
+    """Claiming hidden points were seen is false; a track born on the (static) background is
+    scored against the background's truth; only a track born off the image is unbound."""
+    from affinetrack.synthetic import SURFACE_BACKGROUND
+
     ids, xys, obs = [], [], []
     bg = np.array([[2.0, 2.0]])  # the top-left corner shows the background
-    assert not scene.backproject(0, bg)[1][0]
+    off = np.array([[-40.0, 10.0]])  # off the image
+    assert scene.surface_at(0, bg)[0][0] == SURFACE_BACKGROUND
+    n = surface.shape[0]
     for k in range(scene.n_frames):
         xy, _ = scene.project(k, surface)
-        ids.append(np.arange(surface.shape[0] + 1))
-        xys.append(np.vstack((xy, bg)))
-        obs.append(np.ones(surface.shape[0] + 1, dtype=bool))  # everything "seen"
+        ids.append(np.arange(n + 2))
+        xys.append(np.vstack((xy, bg, off)))
+        obs.append(np.ones(n + 2, dtype=bool))  # everything "seen"
     g = np.array([scene.object_origin_xy(k) for k in range(scene.n_frames)])
     res = score(RunRecord("claims", ids, xys, obs, g, g, 1.0), SceneTruth(scene))
     hidden = sum(int((~scene.project(k, surface)[1]).sum()) for k in range(1, N_FRAMES))
     assert hidden > 0  # the occluder hides some of them
-    assert res["false_absent"] == hidden == res["false"]
+    obj = res["groups"]["object"]
+    assert obj["n_bound"] == n and obj["false_absent"] == hidden == obj["false"]
+    # the background point stays where it is; it is false exactly where something hides it
+    _, coords_bg = scene.surface_at(0, bg)
+    bg_vis = [
+        bool(scene.locate(k, SURFACE_BACKGROUND, coords_bg)[1][0]) for k in range(1, N_FRAMES)
+    ]
+    back = res["groups"]["background"]
+    assert back["n_bound"] == 1 and back["scored"] == N_FRAMES - 1
+    assert back["correct"] == sum(bg_vis) and back["false"] == N_FRAMES - 1 - sum(bg_vis)
+    assert res["false"] == obj["false"] + back["false"]
     assert res["n_unbound"] == 1 and res["unbound_rows"] == N_FRAMES - 1
 
 

@@ -79,11 +79,14 @@ def test_reset_starts_a_new_stream(scene_frames):
 
 
 def test_affine_beats_kalman_on_the_built_in_scene(scene, scene_frames):
-    """The SPEC's promise on the scene with occluder, distractors and an abrupt change.
+    """The SPEC's promise on the scene with occluder, distractors and an abrupt change,
+    every reported track scored against the surface it was born on.
 
-    Measured (80 frames, seed 0): see the README table; asserted with margin here:
-    affine has at most half Kalman's false-match rate, at least as many correct matches,
-    and a gaze at least twice as steady as the centre of mass of the Kalman run.
+    Measured (Scene(n_frames=80), seed 0): false rate, all tracks, affine 7.5 % vs kalman
+    18.2 % (0.41x); tracks born on the object 3.45 % vs 17.4 % (0.20x); correct/frame, all
+    198.6 vs 189.4, object 148.7 vs 122.2; gaze fixity 4.25 px vs the Kalman run's centre
+    of mass 27.8 px (0.15x). Asserted with margin: false <= 0.6x (all) and <= 0.3x
+    (object), correct >= 0.95x (all) and >= 1.1x (object), fixity <= 0.3x.
     """
     truth = SceneTruth(scene)
     roi = scene.object_roi(0)
@@ -92,20 +95,25 @@ def test_affine_beats_kalman_on_the_built_in_scene(scene, scene_frames):
         res = _run(scene_frames, roi=roi, method=method)
         out[method] = score(RunRecord.from_results(method, res, 1.0), truth)
     a, k = out["affine"], out["kalman"]
-    assert a["false_rate"] <= 0.5 * k["false_rate"], (a["false_rate"], k["false_rate"])
-    assert a["correct_per_frame"] >= k["correct_per_frame"]
-    assert a["gaze_fixity"] <= 0.5 * k["com_fixity"]
+    ao, ko = a["groups"]["object"], k["groups"]["object"]
+    assert a["false_rate"] <= 0.6 * k["false_rate"], (a["false_rate"], k["false_rate"])
+    assert ao["false_rate"] <= 0.3 * ko["false_rate"], (ao["false_rate"], ko["false_rate"])
+    assert a["correct_per_frame"] >= 0.95 * k["correct_per_frame"]
+    assert ao["correct_per_frame"] >= 1.1 * ko["correct_per_frame"]
+    assert a["gaze_fixity"] <= 0.3 * k["com_fixity"]
 
 
 def test_occluded_corners_come_back_with_their_ids(scene, scene_frames):
     """Corners hidden by the occluder for several frames are forced back with their id, at
     their true position: recoveries checked against the scene's truth.
 
-    Measured (Scene(n_frames=80), first 60 frames): 43 forced matches after >= 3 unseen
-    frames, 32 within 2 px of the truth, 11 not. Asserted: >= 24 correct (measured - 25 %)
-    and correct >= 2x false (measured 2.9x)."""
+    Measured (Scene(n_frames=80), first 60 frames): of the tracks born on the object, 43
+    forced matches after >= 3 unseen frames, 32 within 2 px of the truth, 11 not. (Over all
+    tracks 131, of which 33 correct: the recoveries of tracks born on the background are
+    mostly false, the issue "Object-selective structure".) Asserted, object tracks: >= 24
+    correct (measured - 25 %) and correct >= 2x false (measured 2.9x)."""
     res = _run(scene_frames[:60], roi=scene.object_roi(0))
-    s = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))
+    s = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))["groups"]["object"]
     assert s["recoveries"] == s["recoveries_correct"] + s["recoveries_false"]
     assert s["recoveries_correct"] >= 24, s["recoveries_correct"]
     assert s["recoveries_correct"] >= 2 * s["recoveries_false"], s["recoveries_false"]
