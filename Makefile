@@ -3,7 +3,7 @@ PY ?= python3
 PYLIB := $(shell $(PY) -c 'import sysconfig; print(sysconfig.get_config_var("LIBDIR"))')
 export LD_LIBRARY_PATH := $(PYLIB):$(LD_LIBRARY_PATH)
 
-.PHONY: help build-dev test test-rust test-python lint bench compare demo soak
+.PHONY: help build-dev test test-rust test-python lint bench compare demo soak docs
 
 help: ## show this help
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -37,3 +37,9 @@ demo: ## the built-in demo
 
 soak: ## 100 000-frame soak: RSS and the track store stay bounded (benches/soak.py)
 	$(PY) benches/soak.py
+
+docs: ## regenerate the README's tables, docs/compare.md, the sensitivity table, docs/demo_report.png
+	$(PY) benches/compare.py --docs
+	$(PY) benches/sensitivity.py --docs
+	rm -rf compare-out/demo && affinetrack demo --out compare-out/demo
+	cp compare-out/demo/report.png docs/demo_report.png

@@ -521,9 +521,13 @@ _DEMO_ROWS = (
     ("  of which forced", "forced", "{:.1f}", ""),
     ("rejected per frame", "rejected", "{:.1f}", ""),
     ("AFFINE mode", "affine_pct", "{:.0f}", "% of frames"),
-    ("correct matches per frame", "correct_per_frame", "{:.1f}", ""),
-    ("false-match rate", "false_rate_pct", "{:.1f}", "%"),
-    ("median error", "median_error", "{:.2f}", "px"),
+    ("correct matches per frame, all tracks", "correct_per_frame", "{:.1f}", ""),
+    ("  tracks born on the object", "obj_correct_per_frame", "{:.1f}", ""),
+    ("false-match rate, all tracks", "false_rate_pct", "{:.1f}", "%"),
+    ("  tracks born on the object", "obj_false_rate_pct", "{:.1f}", "%"),
+    ("median error, all tracks", "median_error", "{:.2f}", "px"),
+    ("recoveries, correct (object tracks)", "recoveries_correct", "{:.0f}", ""),
+    ("recoveries, false (object tracks)", "recoveries_false", "{:.0f}", ""),
     ("gaze fixity (RMS)", "gaze_fixity", "{:.2f}", "px"),
     ("centre-of-mass fixity (RMS)", "com_fixity", "{:.2f}", "px"),
     ("gaze jitter (RMS)", "gaze_jitter", "{:.2f}", "px/frame^2"),
@@ -576,6 +580,11 @@ def _demo_metrics(results, seconds, scene) -> dict[str, Any]:
         m[key] = sc.get(key, math.nan)
     fr = sc.get("false_rate", math.nan)
     m["false_rate_pct"] = 100.0 * fr if fr is not None else math.nan
+    obj = sc.get("groups", {}).get("object", {})
+    m["obj_correct_per_frame"] = obj.get("correct_per_frame", math.nan)
+    m["obj_false_rate_pct"] = 100.0 * obj.get("false_rate", math.nan)
+    m["recoveries_correct"] = obj.get("recoveries_correct", math.nan)
+    m["recoveries_false"] = obj.get("recoveries_false", math.nan)
     return m
 
 
