@@ -79,6 +79,7 @@ __all__ = [
     "reference_as_record",
     "score",
     "score_local_motion",
+    "switch_jumps",
 ]
 
 
@@ -865,3 +866,35 @@ def reference_as_record(ref: ReferenceTracks, n_frames: int | None = None) -> Ru
         obs.append(np.ones(int(ok.sum()), dtype=bool))
     g = np.full((n, 2), np.nan)
     return RunRecord("reference tracks", ids, xys, obs, g, g, 0.0)
+
+
+def switch_jumps(record: RunRecord, truth: Any = None) -> list[dict[str, float]]:
+    """The gaze's jump at every KALMAN -> AFFINE switch of `record` (needs ``modes``).
+
+    For each frame k whose mode is affine after a kalman frame k - 1: ``jump`` = |g_k -
+    g_{k-1}| px, and, where `truth` can tell, ``object_motion`` = how far the object moved
+    in the image that frame (SceneTruth: the largest displacement of the object's checker
+    corners; ReferenceTracks: the 95th percentile of the reference points' displacement),
+    so that a jump within the object's own motion can be told from a jump of the model.
+    """
+    out: list[dict[str, float]] = []
+    modes = record.modes
+    for k in range(1, min(len(modes), record.n_frames)):
+        if not (modes[k] == "affine" and modes[k - 1] == "kalman"):
+            continue
+        jump = float(np.hypot(*(record.gaze[k] - record.gaze[k - 1])))
+        motion = math.nan
+        if isinstance(truth, SceneTruth):
+            pts = truth.scene.checker_points
+            a, _ = truth.scene.project(int(truth.frames[k - 1]), pts)
+            b, _ = truth.scene.project(int(truth.frames[k]), pts)
+            d = np.hypot(*(b - a).T)
+            motion = float(np.nanmax(d)) if np.isfinite(d).any() else math.nan
+        elif isinstance(truth, ReferenceTracks):
+            a = truth.table[truth.frames[k - 1]]
+            b = truth.table[truth.frames[k]]
+            d = np.hypot(*(b - a).T)
+            d = d[np.isfinite(d)]
+            motion = float(np.percentile(d, 95)) if d.size else math.nan
+        out.append({"frame": float(k), "jump": jump, "object_motion": motion})
+    return out
