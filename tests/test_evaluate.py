@@ -18,9 +18,11 @@ from affinetrack.evaluate import (
     fixity_affine,
     jitter,
     load_suspect_ids,
+    reference_as_record,
     score,
+    score_local_motion,
 )
-from affinetrack.klt import run_klt
+from affinetrack.klt import klt_config, run_klt
 from affinetrack.synthetic import Scene
 
 N_FRAMES = 8
@@ -112,21 +114,36 @@ def test_offsets_between_thresholds_and_at_birth(scene, surface):
     assert res["inaccurate"] + res["false"] > 0
 
 
-def test_hidden_points_and_off_object_births(scene, surface):
-    # Claiming hidden points were seen is false; a track born on the background is excluded.
+def test_hidden_points_background_and_off_image_births(scene, surface):
+    """Claiming hidden points were seen is false; a track born on the (static) background is
+    scored against the background's truth; only a track born off the image is unbound."""
+    from affinetrack.synthetic import SURFACE_BACKGROUND
+
     ids, xys, obs = [], [], []
     bg = np.array([[2.0, 2.0]])  # the top-left corner shows the background
-    assert not scene.backproject(0, bg)[1][0]
+    off = np.array([[-40.0, 10.0]])  # off the image
+    assert scene.surface_at(0, bg)[0][0] == SURFACE_BACKGROUND
+    n = surface.shape[0]
     for k in range(scene.n_frames):
         xy, _ = scene.project(k, surface)
-        ids.append(np.arange(surface.shape[0] + 1))
-        xys.append(np.vstack((xy, bg)))
-        obs.append(np.ones(surface.shape[0] + 1, dtype=bool))  # everything "seen"
+        ids.append(np.arange(n + 2))
+        xys.append(np.vstack((xy, bg, off)))
+        obs.append(np.ones(n + 2, dtype=bool))  # everything "seen"
     g = np.array([scene.object_origin_xy(k) for k in range(scene.n_frames)])
     res = score(RunRecord("claims", ids, xys, obs, g, g, 1.0), SceneTruth(scene))
     hidden = sum(int((~scene.project(k, surface)[1]).sum()) for k in range(1, N_FRAMES))
     assert hidden > 0  # the occluder hides some of them
-    assert res["false_absent"] == hidden == res["false"]
+    obj = res["groups"]["object"]
+    assert obj["n_bound"] == n and obj["false_absent"] == hidden == obj["false"]
+    # the background point stays where it is; it is false exactly where something hides it
+    _, coords_bg = scene.surface_at(0, bg)
+    bg_vis = [
+        bool(scene.locate(k, SURFACE_BACKGROUND, coords_bg)[1][0]) for k in range(1, N_FRAMES)
+    ]
+    back = res["groups"]["background"]
+    assert back["n_bound"] == 1 and back["scored"] == N_FRAMES - 1
+    assert back["correct"] == sum(bg_vis) and back["false"] == N_FRAMES - 1 - sum(bg_vis)
+    assert res["false"] == obj["false"] + back["false"]
     assert res["n_unbound"] == 1 and res["unbound_rows"] == N_FRAMES - 1
 
 
@@ -279,6 +296,147 @@ def test_cmu_hotel_reference_tracks():
     xy50, present = truth.locate(50, handles)
     np.testing.assert_allclose(xy50, truth.table[50, keep])
     assert present.all()
-    # The centroid of the points used by Tomasi-Kanade is their affine origin: fixity 0.
-    centroid = truth.table[:, keep].mean(axis=1)
-    assert truth.fixity(centroid)[0] < 1e-9
+    # A real reference point is (nearly) a fixed affine point of the motion; a 20 px drift
+    # is not. Measured: median 0.37 px over every 25th reference point, 4.15 px with the
+    # drift; asserted: median <= 0.8 px, drift >= 3 px.
+    tracks = truth.table[:, keep]
+    vals = [truth.fixity(tracks[:, i])[0] for i in range(0, tracks.shape[1], 25)]
+    assert np.median(vals) <= 0.8, vals
+    drift = tracks[:, 0] + np.column_stack((np.linspace(0.0, 20.0, 51), np.zeros(51)))
+    assert truth.fixity(drift)[0] >= 3.0
+
+
+@pytest.fixture(scope="module")
+def klt_frames():
+    """40 frames of the built-in scene at 640x480 (the comparison's own setting)."""
+    sc = Scene(n_frames=40)
+    return sc, [sc.frame(k) for k in range(sc.n_frames)]
+
+
+def test_fair_klt_never_holds_more_than_max_corners(klt_frames):
+    """The "fair" KLT is capped at its budget and, with qualityLevel 0.001, fills it.
+
+    Measured (Scene() 120 frames, budget 300): 287 live points per frame on average, 300 at
+    most; the uncapped lk_track.py configuration holds up to 179 there (qualityLevel 0.3)
+    and on cmu_hotel up to 372 with its 500-point detections, so only the cap keeps it
+    within a budget. Asserted here: never above the budget, and at least 80 % of it on
+    average (measured 95.7 % over 120 frames, margin for the shorter run)."""
+    sc, frames = klt_frames
+    for budget in (50, 300):
+        rec = run_klt(frames, roi=sc.object_roi(0), **{**klt_config("fair"), "max_corners": budget})
+        live = np.array([ids.size for ids in rec.frame_ids])
+        assert live.max() <= budget, (budget, live.max())
+        assert live.mean() >= 0.8 * budget, (budget, live.mean())
+
+
+def test_uncapped_klt_exceeds_the_budget(klt_frames):
+    """Without the cap every detection adds up to max_corners points: the failure the cap
+    fixes (measured: 1 224 live points a frame on cmu_hotel with the old baseline)."""
+    sc, frames = klt_frames
+    rec = run_klt(frames, roi=sc.object_roi(0), max_corners=50, cap=False, crop=False)
+    assert max(ids.size for ids in rec.frame_ids) > 50
+
+
+def test_fair_klt_crop_matches_the_whole_frame_run(klt_frames):
+    """LK and detection on the fovea crop give nearly the tracks of the whole-frame run (the
+    crop holds the LK search window; the pyramid's borders differ, and a point that differs
+    changes later detections). Measured on these 40 frames: 90.3 % of the rows have a row of
+    the whole-frame run within 0.01 px; asserted >= 85 %."""
+    sc, frames = klt_frames
+    kw = {**klt_config("fair"), "roi": sc.object_roi(0)}
+    a = run_klt(frames, **kw)
+    b = run_klt(frames, **{**kw, "crop": False})
+    same = total = 0
+    for xa, xb in zip(a.frame_xy, b.frame_xy):  # ids differ once one detection differs
+        d = np.abs(xa[:, None, :] - xb[None, :, :]).max(axis=2)
+        total += max(xa.shape[0], xb.shape[0])
+        same += int((d.min(axis=1) < 0.01).sum()) if d.size else 0
+    assert same >= 0.85 * total, (same, total)
+
+
+def test_klt_configs():
+    from affinetrack.config import TrackerConfig
+
+    cfg = TrackerConfig(max_corners=123, harris_min_distance=3, fovea_margin=9)
+    fair = klt_config("fair", cfg)
+    assert (fair["max_corners"], fair["min_distance"], fair["margin"]) == (123, 3, 9)
+    assert fair["cap"] and fair["crop"]
+    lk = klt_config("lk_track", cfg)
+    assert (lk["max_corners"], lk["quality_level"], lk["min_distance"]) == (500, 0.3, 7)
+    assert not lk["cap"]
+    with pytest.raises(ValueError, match="kind"):
+        klt_config("other")
+    with pytest.raises(ValueError, match="min_distance"):
+        run_klt([np.zeros((50, 50), np.uint8)], min_distance=0)
+
+
+def _affine_reference(tmp_path, n_frames=12, n_points=400, seed=7):
+    """Reference points under a known, slowly changing affine motion, written as a CSV."""
+    rng = np.random.default_rng(seed)
+    p0 = rng.uniform(20, 300, (n_points, 2))
+    rows, maps = [], []
+    for k in range(n_frames):
+        a = np.array([[1 + 0.01 * k, 0.02 * k], [-0.015 * k, 1 - 0.005 * k]])
+        t = np.array([1.5 * k, -0.7 * k])
+        maps.append((a, t))
+        xy = p0 @ a.T + t
+        rows += [(k, i, x, y) for i, (x, y) in enumerate(xy)]
+    path = tmp_path / "ref.csv"
+    np.savetxt(path, rows, delimiter=",", header="frame,point_id,x,y", comments="", fmt="%.10g")
+    return ReferenceTracks(path), maps
+
+
+def test_local_motion_scores_a_tracker_by_its_own_displacement(tmp_path):
+    """Tracks at points that are not reference points, moving with the same affine motion,
+    are all correct with ~0 error; 10 px planted errors are false; a track far from every
+    reference point is unscorable."""
+    ref, maps = _affine_reference(tmp_path)
+    rng = np.random.default_rng(3)
+    q0 = np.vstack((rng.uniform(40, 280, (50, 2)), [[2000.0, 2000.0]]))  # last: far away
+    ids, xys, obs = [], [], []
+    for k, (a, t) in enumerate(maps):
+        xy = q0 @ a.T + t
+        if k == 8:
+            xy[:10, 0] += 10.0
+        ids.append(np.arange(q0.shape[0]))
+        xys.append(xy)
+        obs.append(np.ones(q0.shape[0], bool))
+    g = np.zeros((len(maps), 2))
+    res = score_local_motion(RunRecord("t", ids, xys, obs, g, g, 1.0), ref, horizon=5)
+    n_pairs = len(maps) - 5
+    assert res["eligible"] == n_pairs * q0.shape[0]
+    assert res["unscorable"] == n_pairs  # the far track, every frame
+    # frame 8 is predicted from 3 and used as the anchor of nothing later than 13 (> 11)
+    assert res["false"] == 10
+    assert res["correct"] == res["scored"] - 10
+    assert res["median_error"] < 1e-6
+    assert res["correct_per_frame"] == pytest.approx(res["correct"] / n_pairs)
+
+
+def test_local_motion_validation(tmp_path):
+    ref, _ = _affine_reference(tmp_path, n_frames=3)
+    g = np.zeros((3, 2))
+    rec = RunRecord(
+        "t", [np.arange(1)] * 3, [np.zeros((1, 2))] * 3, [np.ones(1, bool)] * 3, g, g, 1
+    )
+    with pytest.raises(ValueError, match="horizon"):
+        score_local_motion(rec, ref, horizon=0)
+    with pytest.raises(ValueError, match="min_points"):
+        score_local_motion(rec, ref, min_points=2)
+    res = score_local_motion(rec, ref, horizon=5)
+    assert math.isnan(res["correct_per_frame"]) and "frame" in res["reasons"]["correct_per_frame"]
+
+
+@pytest.mark.skipif(not HOTEL.is_dir(), reason=f"cmu_hotel reference tracks not found under {DATA}")
+def test_local_motion_self_test_on_cmu_hotel():
+    """The reference tracks scored as if they were a tracker: about 0 % false.
+
+    Measured (51 frames, horizon 5, radius 30 px): false 0.13 % of 21 160 scored rows,
+    median 0.26 px, 598 unscorable. Asserted: false <= 0.5 %, median <= 0.4 px, at least
+    90 % of the eligible rows scorable."""
+    ignore = load_suspect_ids(HOTEL / "reference_tracks_quality.csv")
+    ref = ReferenceTracks(HOTEL / "reference_tracks.csv", ignore=ignore)
+    res = score_local_motion(reference_as_record(ref), ref)
+    assert res["false_rate"] <= 0.005, res["false_rate"]
+    assert res["median_error"] <= 0.4, res["median_error"]
+    assert res["scored"] >= 0.9 * res["eligible"], (res["scored"], res["eligible"])
