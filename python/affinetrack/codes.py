@@ -23,6 +23,11 @@ STATE_CODES = {name: code for code, name in enumerate(STATE_NAMES)}
 KALMAN, AFFINE = 0, 1
 MODE_NAMES = ("kalman", "affine")
 MODE_CODES = {name: code for code, name in enumerate(MODE_NAMES)}
+# Per-corner membership (FrameResult.member, tracks.csv "member"): admitted to the object
+# set / moved with the background over its recent frames / neither yet.
+MEMBER_UNKNOWN, MEMBER_OBJECT, MEMBER_BACKGROUND = 0, 1, 2
+MEMBER_NAMES = ("unknown", "object", "background")
+MEMBER_CODES = {name: code for code, name in enumerate(MEMBER_NAMES)}
 
 #: Per-track columns: name -> (kind, cell shape). Kinds: "float64", "int64", "bool",
 #: "uint8" (a state code) and "count" (int64 in [0, 2^32)). In a cell shape, "patch" is
@@ -44,6 +49,11 @@ TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "info": ("float64", (3, 3)),  # structure normal equations
     "ivec": ("float64", (3,)),
     "s_count": ("count", ()),  # frames accumulated into the structure
+    "zz": ("float64", ()),  # sum |z - t|^2 / r over those frames (the fit's residual)
+    "admitted": ("bool", ()),  # in the object set (basis, forced matches, gaze)
+    "bad_run": ("count", ()),  # consecutive frames as a structure outlier
+    "bhist": ("float64", ("history", 2)),  # positions relative to the background
+    "member": ("uint8", ()),  # this frame's membership code
     "state": ("uint8", ()),  # this frame's state code
     "out": ("float64", (2,)),  # this frame's output position
 }
@@ -85,6 +95,11 @@ __all__ = [
     "FORCED",
     "KALMAN",
     "MATCHED",
+    "MEMBER_BACKGROUND",
+    "MEMBER_CODES",
+    "MEMBER_NAMES",
+    "MEMBER_OBJECT",
+    "MEMBER_UNKNOWN",
     "MODE_CODES",
     "MODE_NAMES",
     "NEW",

@@ -68,6 +68,21 @@ class TrackerConfig:
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
         max_force_radius: cap on a forced-match search radius (px).
+        admit_frames: frames of structure before a corner may join the object set (the
+            basis set, forced matches, the gaze).
+        admit_chi2: largest structure-fit residual per degree of freedom (in units of
+            measurement_sigma^2) for admission to the object set.
+        revoke_chi2: an admitted corner whose fit residual per degree of freedom exceeds
+            this leaves the object set (its structure stays, for outlier rejection).
+        revoke_after: ... or that is a structure outlier this many frames in a row.
+        background_px: a corner whose track stayed within this distance (px) of the
+            background's motion over its recent frames moves with the background: it is
+            not admitted, and not taken for initialisation.
+        gaze_sigma: KALMAN mode of the affine method: the gaze moves with the corners
+            around it, weighted by a Gaussian of this width (px).
+        gaze_hull_px: at initialisation the affine origin goes under the gaze when a
+            corner of the new object set is within this distance (px), else under the
+            mean of the 5 nearest (the gaze stays on the object set).
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -92,6 +107,13 @@ class TrackerConfig:
     max_affine_residual: float = 1.5
     structure_gate_chi2: float = 9.21
     max_force_radius: float = 20.0
+    admit_frames: int = 3
+    admit_chi2: float = 1.0
+    revoke_chi2: float = 4.0
+    revoke_after: int = 3
+    background_px: float = 1.0
+    gaze_sigma: float = 30.0
+    gaze_hull_px: float = 20.0
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
@@ -128,6 +150,13 @@ class TrackerConfig:
         _check_float("max_affine_residual", self.max_affine_residual, 0.0, 1e4, open_lo=True)
         _check_float("structure_gate_chi2", self.structure_gate_chi2, 0.0, 1e6, open_lo=True)
         _check_float("max_force_radius", self.max_force_radius, 0.0, 1e4, open_lo=True)
+        _check_int("admit_frames", self.admit_frames, 2, 100)
+        _check_float("admit_chi2", self.admit_chi2, 0.0, 1e6, open_lo=True)
+        _check_float("revoke_chi2", self.revoke_chi2, 0.0, 1e6, open_lo=True)
+        _check_int("revoke_after", self.revoke_after, 1, 10_000)
+        _check_float("background_px", self.background_px, 0.0, 1e4)
+        _check_float("gaze_sigma", self.gaze_sigma, 0.0, 1e4, open_lo=True)
+        _check_float("gaze_hull_px", self.gaze_hull_px, 0.0, 1e4)
         _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
         _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
         _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True, open_hi=True)
@@ -153,6 +182,8 @@ class TrackerConfig:
             "max_missed_structured", "history_frames", "min_affine_corners",
             "basis_corners", "min_basis_corners", "degenerate_ratio",
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
+            "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
+            "gaze_sigma", "gaze_hull_px",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
         d["apply_structure"] = self.method == "affine"

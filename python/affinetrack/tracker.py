@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from affinetrack.codes import MODE_NAMES, STATE_NAMES
+from affinetrack.codes import MEMBER_NAMES, MODE_NAMES, STATE_NAMES
 from affinetrack.config import TrackerConfig
 from affinetrack.errors import ConfigError, FrameError
 from affinetrack.grey import to_grey
@@ -39,6 +39,9 @@ class FrameResult:
         `STATE_NAMES` = ("new", "matched", "forced", "rejected", "predicted").
         Only new/matched/forced rows claim the corner was seen at xy; a rejected row is
         where the false match was; a predicted row is the filter's prediction.
+        member (n,) uint8 codes, names in `MEMBER_NAMES` = ("unknown", "object",
+        "background"): in the object set (its structure admitted), moving with the
+        background over its recent frames, or neither yet.
     Per frame:
         mode "kalman" | "affine"; gaze (2,) the fixation point; com (2,) the centre of mass
         of the Kalman-matched corners; h (2, 4) the affine basis of this frame (columns
@@ -52,6 +55,7 @@ class FrameResult:
     ids: np.ndarray
     xy: np.ndarray
     state: np.ndarray
+    member: np.ndarray
     mode: str
     gaze: np.ndarray
     com: np.ndarray
@@ -84,6 +88,10 @@ class FrameResult:
     @property
     def state_names(self) -> list[str]:
         return [STATE_NAMES[s] for s in self.state]
+
+    @property
+    def member_names(self) -> list[str]:
+        return [MEMBER_NAMES[m] for m in self.member]
 
 
 def as_grey(frame: Any) -> np.ndarray:
@@ -219,6 +227,7 @@ class Tracker:
             ids=out["ids"],
             xy=out["xy"],
             state=out["state"],
+            member=out["member"],
             mode=MODE_NAMES[out["mode"]],
             gaze=np.asarray(out["gaze"]),
             com=np.asarray(out["com"]),

@@ -23,10 +23,20 @@ from affinetrack.codes import (
     MATCHED,
     NEW,
     PREDICTED,
+    MEMBER_BACKGROUND,
+    MEMBER_OBJECT,
+    MEMBER_UNKNOWN,
     REJECTED,
     TRACK_COLUMNS,
     column_zero,
 )
+
+#: Initialisation: the affine origin goes under the mean structure of this many corners
+#: nearest the gaze (docs/algorithm.md, "Gaze continuity").
+GAZE_NEIGHBOURS = 5
+#: Background displacement from the surround: at least this many corners outside the
+#: object set's box, and at least MIN_OBJECT_BOX admitted corners to make the box.
+MIN_SURROUND, MIN_OBJECT_BOX = 8, 4
 
 F_MAT = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
 
@@ -234,10 +244,14 @@ class ReferenceCore:
         self.com: np.ndarray | None = None
         self.h = np.zeros((2, 4))
         self.h_valid = False
+        self.bg_d = np.zeros(2)  # this frame's background displacement (not persistent)
 
     # -- helpers
     def _clear_structure(self) -> None:
         for t in self.tracks:
+            t.admitted = False
+            t.zz = 0.0
+            t.bad_run = 0
             t.s_known = False
             t.s = np.zeros(3)
             t.s_cov = np.zeros((3, 3))
@@ -252,6 +266,10 @@ class ReferenceCore:
         else:
             t.x, t.p = init_from_two(t.pos, z, u, r)
             t.has_filter = True
+        # position relative to the background: the run's own displacement minus the
+        # background's (only differences within a run of consecutive frames are used)
+        b = t.bhist[-1] + ((z - t.pos) - self.bg_d)
+        t.bhist = np.vstack([t.bhist[1:], b[None]])
         t.pos = z.copy()
         t.tmpl = tmpl
         t.hits += 1
@@ -266,16 +284,108 @@ class ReferenceCore:
         b = h[:, :3].copy()
         if self.rank == 2:
             b[:, 2] = 0.0
+        d = z - h[:, 3]
         t.info = t.info + b.T @ b / r
-        t.ivec = t.ivec + b.T @ (z - h[:, 3]) / r
+        t.ivec = t.ivec + b.T @ d / r
+        t.zz = t.zz + float(d @ d) / r
         t.s_count += 1
         if t.s_count >= 2:
             sol = solve_structure(t.info, t.ivec, self.rank)
             if sol is None:
                 t.s_known = False
-            else:
-                t.s, t.s_cov = sol
-                t.s_known = True
+                t.admitted = False
+                return
+            t.s, t.s_cov = sol
+            t.s_known = True
+            self._admit(t)
+
+    def _structure_chi2(self, t: Track) -> float:
+        """Residual of the track's structure fit per degree of freedom:
+        (zz - ivec . s) / (2 s_count - r), zz = sum |z - t|^2 / r over its frames."""
+        dof = 2 * t.s_count - self.rank
+        return max(t.zz - float(t.ivec @ t.s), 0.0) / max(dof, 1)
+
+    def _admit(self, t: Track) -> None:
+        """Admission to the object set: `admit_frames` frames of structure whose fit is
+        good (chi2/dof <= admit_chi2) and a motion that is not the background's; an
+        admitted corner whose fit degrades (chi2/dof > revoke_chi2) leaves the set."""
+        cfg = self.cfg
+        chi = self._structure_chi2(t)
+        if t.admitted:
+            if chi > cfg["revoke_chi2"]:
+                self._demote(t)
+            return
+        a = cfg["admit_frames"]
+        if t.s_count >= a and chi <= cfg["admit_chi2"]:
+            if self._moves_with_background(t, a) is False:
+                t.admitted = True
+
+    @staticmethod
+    def _demote(t: Track) -> None:
+        """Out of the object set; the structure stays, for outlier rejection."""
+        t.admitted = False
+        t.bad_run = 0
+
+    def _moves_with_background(self, t: Track, min_frames: int) -> bool | None:
+        """Has the track stayed within `background_px` of the background's motion over its
+        last n = min(hits, F) consecutive frames? None with fewer than min_frames."""
+        f = self.cfg["history_frames"]
+        n = min(t.hits, f)
+        if n < min_frames:
+            return None
+        dev = t.bhist[f - n :] - t.bhist[f - n]
+        return bool(np.max(np.hypot(dev[:, 0], dev[:, 1])) <= self.cfg["background_px"])
+
+    def _member(self, t: Track) -> int:
+        if t.admitted:
+            return MEMBER_OBJECT
+        if self._moves_with_background(t, self.cfg["admit_frames"]):
+            return MEMBER_BACKGROUND
+        return MEMBER_UNKNOWN
+
+    def _background(self, match: dict[int, int], z_all: np.ndarray, u) -> np.ndarray:
+        """This frame's background displacement: in AFFINE mode the median displacement
+        of the Kalman-matched, filtered, non-admitted corners outside the box of the
+        admitted ones (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX admitted), else the
+        static world moved by the ego-motion, -u."""
+        bg = -np.array(u, dtype=np.float64)
+        if self.mode != AFFINE:
+            return bg
+        obj = [self.tracks[i].pos for i in sorted(match) if self.tracks[i].admitted]
+        if len(obj) < MIN_OBJECT_BOX:
+            return bg
+        obj = np.array(obj)
+        lo, hi = obj.min(axis=0), obj.max(axis=0)
+        d = []
+        for i in sorted(match):
+            t = self.tracks[i]
+            if t.admitted or not t.has_filter:
+                continue
+            if (t.pos < lo).any() or (t.pos > hi).any():
+                d.append(z_all[match[i]] - t.pos)
+        if len(d) < MIN_SURROUND:
+            return bg
+        return np.median(np.array(d), axis=0)
+
+    def _kalman_gaze(self, g: np.ndarray, match: dict[int, int], z_all: np.ndarray):
+        """KALMAN-mode gaze of the affine method: the fixation point moves with the
+        corners around it, g += sum w d / sum w over the Kalman-matched filtered corners
+        (d = displacement, w = exp(-|pos - g|^2 / (2 gaze_sigma^2)) on their previous
+        positions); unchanged when the weights vanish."""
+        sig2 = self.cfg["gaze_sigma"] ** 2
+        wsum = 0.0
+        acc = np.zeros(2)
+        for i in sorted(match):
+            t = self.tracks[i]
+            if not t.has_filter:
+                continue
+            dp = t.pos - g
+            w = math.exp(-float(dp @ dp) / (2.0 * sig2))
+            wsum += w
+            acc = acc + w * (z_all[match[i]] - t.pos)
+        if not wsum > 1e-300:
+            return g.copy()
+        return g + acc / wsum
 
     # -- the step
     def step(self, frame: np.ndarray, corners: np.ndarray, ego_motion=(0.0, 0.0)) -> dict:
@@ -340,6 +450,10 @@ class ReferenceCore:
         kalman_matched = sorted(match)
         if kalman_matched:
             self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
+        # background motion (used by the observations below) and the KALMAN-mode gaze,
+        # both from this frame's Kalman matches
+        self.bg_d = self._background(match, z_all, u)
+        kalman_gaze = self._kalman_gaze(prev_gaze, match, z_all)
 
         # 5-8. affine structure
         n_rejected = n_forced = 0
@@ -350,7 +464,8 @@ class ReferenceCore:
         h_frame = None
         if self.mode == AFFINE:
             cand = [i for i in kalman_matched if self.tracks[i].s_known]
-            basis_set = sorted(cand, key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
+            admitted = [i for i in cand if self.tracks[i].admitted]
+            basis_set = sorted(admitted, key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
             basis_set = basis_set[: cfg["basis_corners"]]
             fit1 = self._fit(basis_set, match, z_all)
             fit2 = None
@@ -365,6 +480,9 @@ class ReferenceCore:
                 h_frame = fit2["h"]
                 bad = self._outliers(fit2, cand, match, z_all)
                 good = [i for i in cand if i not in bad]
+                for i in cand:  # consecutive frames as a structure outlier
+                    t = self.tracks[i]
+                    t.bad_run = t.bad_run + 1 if i in bad else 0
                 if good:
                     res = [z_all[match[i]] - predict_xy(h_frame, self.tracks[i].s) for i in good]
                     rms_error = math.sqrt(float(np.mean(np.sum(np.square(res), axis=1))))
@@ -415,6 +533,8 @@ class ReferenceCore:
         # 7. structure of every corner seen this frame
         if structure_ok:
             for t in self.tracks:
+                if t.admitted and t.bad_run >= cfg["revoke_after"]:
+                    self._demote(t)
                 if t.state in (MATCHED, FORCED, NEW):
                     self._accumulate(t, t.out, h_frame)
             self.h = h_frame.copy()
@@ -423,6 +543,8 @@ class ReferenceCore:
         # 9. gaze
         if self.mode == AFFINE and structure_ok and cfg["apply_structure"]:
             self.gaze = h_frame[:, 3].copy()
+        elif cfg["apply_structure"]:
+            self.gaze = kalman_gaze
         else:
             self.gaze = self.com.copy()
 
@@ -443,12 +565,15 @@ class ReferenceCore:
         self.tracks = keep
 
         n = len(self.tracks)
+        for t in self.tracks:
+            t.member = self._member(t)
         states = np.array([t.state for t in self.tracks], dtype=np.uint8)
         var = [np.trace(t.s_cov) / self.rank for t in self.tracks if t.s_known]
         return dict(
             ids=np.array([t.id for t in self.tracks], dtype=np.int64),
             xy=np.array([t.out for t in self.tracks], dtype=np.float64).reshape(n, 2),
             state=states,
+            member=np.array([t.member for t in self.tracks], dtype=np.uint8),
             mode=int(mode_out),
             gaze=self.gaze.copy(),
             com=self.com.copy(),
@@ -493,7 +618,7 @@ class ReferenceCore:
         free[list(match.values())] = False
         pairs = []
         for i, t in enumerate(self.tracks):
-            if i in match or not t.s_known or not free.any():
+            if i in match or not t.admitted or not free.any():
                 continue
             p = predict_xy(fit["h"], t.s)
             c = prediction_cov(fit, t.s, t.s_cov, r, self.rank)
@@ -506,12 +631,39 @@ class ReferenceCore:
                         pairs.append((sc, i, int(j)))
         return greedy_assign(pairs)
 
+    def _origin_under_gaze(self, pos, structure, h, rank) -> np.ndarray:
+        """The structure s0 that becomes the new affine origin: h (s0, 1) = the gaze, so the
+        gaze does not jump at the switch. Depth from the mean structure s_bar of the
+        GAZE_NEIGHBOURS corners nearest the gaze (last-frame positions `pos`); the target
+        is the gaze when the nearest corner is within gaze_hull_px, else those corners'
+        mean position (the gaze stays on the object set). s0 = s_bar + B^T (B B^T)^-1
+        (target - t - B s_bar) for rank 3 (B^-1 (...) for rank 2), B = h[:, :rank]."""
+        g = self.gaze
+        d2 = np.sum((pos - g) ** 2, axis=1)
+        near = np.argsort(d2, kind="stable")[:GAZE_NEIGHBOURS]
+        target = g.copy()
+        if d2[near[0]] > self.cfg["gaze_hull_px"] ** 2:
+            target = pos[near].mean(axis=0)
+        s0 = structure[near].mean(axis=0)
+        b = h[:, :rank]
+        resid = target - h[:, 3] - b @ s0[:rank]
+        if rank == 3:
+            s0[:3] = s0[:3] + b.T @ np.linalg.solve(b @ b.T, resid)
+        else:
+            s0[:2] = s0[:2] + np.linalg.solve(b, resid)
+        return s0
+
     def _try_initialise(self) -> None:
         cfg = self.cfg
         f = cfg["history_frames"]
         elig = [t for t in self.tracks if t.state == MATCHED and t.hits >= f]
         if len(elig) < cfg["min_affine_corners"]:
             return
+        # corners that moved with the background over the F frames are not the object
+        # (unless too few others are left: then nothing tells them apart)
+        moving = [t for t in elig if self._moves_with_background(t, f) is False]
+        if len(moving) >= cfg["min_affine_corners"]:
+            elig = moving
         g = self.gaze  # the K nearest the fixation point: the object under the fovea
         elig.sort(key=lambda t: ((t.out[0] - g[0]) ** 2 + (t.out[1] - g[1]) ** 2, t.id))
         elig = elig[: cfg["basis_corners"]]
@@ -544,19 +696,26 @@ class ReferenceCore:
         for k in range(f):
             b = mot[2 * k : 2 * k + 2]
             info += b.T @ b / r
+        fitw = mot @ fac["structure"].T + fac["centroid"][:, None]
+        res2 = np.sum((w - fitw) ** 2, axis=0) / r  # each corner's fit residual
+        h = np.zeros((2, 4))
+        h[:, :3] = mot[2 * f - 2 : 2 * f]
+        h[:, 3] = fac["centroid"][2 * f - 2 : 2 * f]
+        s0 = self._origin_under_gaze(w[2 * f - 2 : 2 * f].T, fac["structure"], h, rank)
+        st = fac["structure"] - s0
+        h[:, 3] = h[:, 3] + h[:, :3] @ s0
         for col, t in enumerate(elig):
-            s = fac["structure"][col]
+            s = st[col]
             t.info = info.copy()
             t.ivec = info @ s
             t.s_count = f
+            t.zz = float(t.ivec @ s) + float(res2[col])
             sol = solve_structure(t.info, t.ivec, rank)
             if sol is not None:
                 t.s, t.s_cov = sol
                 t.s_known = True
+                t.admitted = True
         self.rank = rank
-        h = np.zeros((2, 4))
-        h[:, :3] = mot[2 * f - 2 : 2 * f]
-        h[:, 3] = fac["centroid"][2 * f - 2 : 2 * f]
         self.h = h
         self.h_valid = True
         self.mode = AFFINE
