@@ -23,6 +23,13 @@ pub struct Config {
     pub max_affine_residual: f64,
     pub structure_gate_chi2: f64,
     pub max_force_radius: f64,
+    pub admit_frames: u32,
+    pub admit_chi2: f64,
+    pub revoke_chi2: f64,
+    pub revoke_after: u32,
+    pub background_px: f64,
+    pub gaze_sigma: f64,
+    pub gaze_hull_px: f64,
     pub apply_structure: bool,
 }
 
@@ -46,6 +53,13 @@ impl Default for Config {
             max_affine_residual: 1.5,
             structure_gate_chi2: 9.21,
             max_force_radius: 20.0,
+            admit_frames: 3,
+            admit_chi2: 1.0,
+            revoke_chi2: 4.0,
+            revoke_after: 3,
+            background_px: 1.0,
+            gaze_sigma: 30.0,
+            gaze_hull_px: 20.0,
             apply_structure: true,
         }
     }
@@ -68,6 +82,9 @@ impl Config {
             ("max_affine_residual", self.max_affine_residual),
             ("structure_gate_chi2", self.structure_gate_chi2),
             ("max_force_radius", self.max_force_radius),
+            ("admit_chi2", self.admit_chi2),
+            ("revoke_chi2", self.revoke_chi2),
+            ("gaze_sigma", self.gaze_sigma),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -80,6 +97,20 @@ impl Config {
         }
         if !(self.degenerate_ratio.is_finite() && self.degenerate_ratio >= 1.0) {
             return bad("degenerate_ratio", "must be a finite number >= 1");
+        }
+        for (name, v) in [
+            ("background_px", self.background_px),
+            ("gaze_hull_px", self.gaze_hull_px),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(name, "must be a finite number >= 0");
+            }
+        }
+        if self.admit_frames < 2 || self.admit_frames > 100 {
+            return bad("admit_frames", "must be in [2, 100]");
+        }
+        if self.revoke_after < 1 {
+            return bad("revoke_after", "must be >= 1");
         }
         if self.history_frames < 2 || self.history_frames > 100 {
             return bad("history_frames", "must be in [2, 100]");

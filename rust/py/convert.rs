@@ -288,6 +288,13 @@ config_fields!(
     max_affine_residual,
     structure_gate_chi2,
     max_force_radius,
+    admit_frames,
+    admit_chi2,
+    revoke_chi2,
+    revoke_after,
+    background_px,
+    gaze_sigma,
+    gaze_hull_px,
     apply_structure,
 );
 

@@ -155,6 +155,8 @@ fn pack<'py>(py: Python<'py>, t: &Tracker, s: &FrameSummary) -> PyResult<Bound<'
     d.set_item("xy", PyArray1::from_vec(py, xy).reshape([n, 2])?)?;
     let codes: Vec<u8> = st.state.iter().map(|&c| c as u8).collect();
     d.set_item("state", PyArray1::from_vec(py, codes))?;
+    let members: Vec<u8> = st.member.iter().map(|&c| c as u8).collect();
+    d.set_item("member", PyArray1::from_vec(py, members))?;
     d.set_item("mode", s.mode as u8)?;
     d.set_item("gaze", PyArray1::from_slice(py, &s.gaze))?;
     d.set_item("com", PyArray1::from_slice(py, &s.com))?;

@@ -57,6 +57,12 @@ pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> Aff
         corners,
         &mut a.candidate_outlier,
     );
+    // consecutive frames as a structure outlier (an admitted corner leaves the object set
+    // after `revoke_after` of them, structure.rs)
+    for (k, &i) in a.candidates.iter().enumerate() {
+        let b = &mut st.store.bad_run[i];
+        *b = if a.candidate_outlier[k] { *b + 1 } else { 0 };
+    }
     out.rms_error = rms_error(st, &fit2, a, assign, corners);
     if st.cfg.apply_structure {
         out.n_rejected = reject(sc);
@@ -66,7 +72,8 @@ pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> Aff
 }
 
 /// Candidates (Kalman-matched, structure known, track order) and the basis set: the
-/// `basis_corners` of them with the longest structure history (ties: lower id).
+/// `basis_corners` admitted ones (the object set) with the longest structure history
+/// (ties: lower id).
 fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64]) {
     let s = &st.store;
     a.candidates.clear();
@@ -76,7 +83,8 @@ fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64]) {
         }
     }
     a.basis.clear();
-    a.basis.extend_from_slice(&a.candidates);
+    a.basis
+        .extend(a.candidates.iter().copied().filter(|&i| s.admitted[i]));
     a.basis
         .sort_by(|&x, &y| s.s_count[y].cmp(&s.s_count[x]).then(s.id[x].cmp(&s.id[y])));
     a.basis.truncate(st.cfg.basis_corners);

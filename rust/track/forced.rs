@@ -32,7 +32,7 @@ pub fn run(
     sc.forced.pairs.clear();
     if sc.assign.owner.iter().any(|&o| o < 0) {
         for i in 0..n {
-            if sc.assign.track[i] >= 0 || !s.s_known[i] {
+            if sc.assign.track[i] >= 0 || !s.admitted[i] {
                 continue;
             }
             let si = vec3(&s.s[i]);

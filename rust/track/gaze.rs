@@ -1,5 +1,6 @@
-//! SPEC steps 3 and 9, the gaze: the centre of mass of the Kalman-matched corners (KALMAN
-//! mode), or the basis' translation, the image of the affine origin (AFFINE mode).
+//! SPEC steps 3 and 9, the gaze: in AFFINE mode the basis' translation, the image of the
+//! affine origin; in KALMAN mode the affine method's fixation point moves with the corners
+//! around it (`follow`), the Kalman method's is the centre of mass of its matches.
 
 use crate::core::lstsq::BasisFit;
 use crate::track::state::{Mode, TrackerState};
@@ -42,11 +43,38 @@ pub fn centre_of_mass(st: &mut TrackerState, assign: &[i64], corners: &[[f64; 2]
     }
 }
 
-/// This frame's gaze: the translation of the fit when the structure is applied, else the
+/// The previous gaze `g` moved with the Kalman-matched, filtered corners around it:
+/// g + Σ w d / Σ w, d = a corner's displacement, w = exp(−|pos − g|² / (2 gaze_sigma²)) on
+/// its previous position; `g` when the weights vanish.
+pub fn follow(st: &TrackerState, assign: &[i64], corners: &[[f64; 2]], g: [f64; 2]) -> [f64; 2] {
+    let s = &st.store;
+    let sig2 = st.cfg.gaze_sigma * st.cfg.gaze_sigma;
+    let mut wsum = 0.0;
+    let mut acc = [0.0f64; 2];
+    for (i, &j) in assign.iter().enumerate() {
+        if j < 0 || !s.has_filter[i] {
+            continue;
+        }
+        let p = s.pos[i];
+        let dp = [p[0] - g[0], p[1] - g[1]];
+        let w = (-(dp[0] * dp[0] + dp[1] * dp[1]) / (2.0 * sig2)).exp();
+        let z = corners[j as usize];
+        wsum += w;
+        acc = [acc[0] + w * (z[0] - p[0]), acc[1] + w * (z[1] - p[1])];
+    }
+    if !(wsum > 1e-300) {
+        return g;
+    }
+    [g[0] + acc[0] / wsum, g[1] + acc[1] / wsum]
+}
+
+/// This frame's gaze: the translation of the fit when the structure is applied; else, for
+/// the affine method, `follow` (the KALMAN-mode fixation point); for the Kalman method the
 /// centre of mass.
-pub fn fixate(st: &mut TrackerState, fit: Option<&BasisFit>) -> [f64; 2] {
+pub fn fixate(st: &mut TrackerState, fit: Option<&BasisFit>, follow: [f64; 2]) -> [f64; 2] {
     let gaze = match fit {
         Some(f) if st.mode == Mode::Affine && st.cfg.apply_structure => [f.h[0][3], f.h[1][3]],
+        _ if st.cfg.apply_structure => follow,
         _ => st.com,
     };
     st.gaze = Some(gaze);

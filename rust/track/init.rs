@@ -3,12 +3,16 @@
 //! (corners the rank-r model misses are dropped and the rest re-factorised), seed their
 //! structure and switch to AFFINE mode.
 
-use nalgebra::{Matrix2x3, Matrix3, Vector3};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
 
 use crate::core::factor::{self, Factorization};
+use crate::track::background;
 use crate::track::scratch::InitScratch;
 use crate::track::state::{Mode, TrackState, TrackerState};
 use crate::track::structure;
+
+/// The affine origin goes under the mean structure of this many corners nearest the gaze.
+pub const GAZE_NEIGHBOURS: usize = 5;
 
 /// Try to initialise; on success the state is in AFFINE mode with a basis.
 pub fn run(st: &mut TrackerState, sc: &mut InitScratch) {
@@ -21,7 +25,7 @@ pub fn run(st: &mut TrackerState, sc: &mut InitScratch) {
     if fac.residual_rms > st.cfg.max_affine_residual {
         return;
     }
-    seed(st, &sc.eligible, &fac);
+    seed(st, sc, &fac);
 }
 
 /// The tracks matched in each of the last F frames, the `basis_corners` nearest the
@@ -38,6 +42,17 @@ fn select(st: &TrackerState, sc: &mut InitScratch) -> bool {
     }
     if sc.eligible.len() < st.cfg.min_affine_corners {
         return false;
+    }
+    // corners that moved with the background over the F frames are not the object (unless
+    // too few others are left: then nothing tells them apart)
+    let moving = sc
+        .eligible
+        .iter()
+        .filter(|&&i| background::moves_with_background(st, i, f) == Some(false))
+        .count();
+    if moving >= st.cfg.min_affine_corners {
+        sc.eligible
+            .retain(|&i| background::moves_with_background(st, i, f) == Some(false));
     }
     let g = st.gaze.unwrap_or(st.com);
     let d2 = |i: usize| (s.out[i][0] - g[0]).powi(2) + (s.out[i][1] - g[1]).powi(2);
@@ -101,12 +116,20 @@ fn factorise(st: &TrackerState, sc: &mut InitScratch) -> Option<Factorization> {
 }
 
 /// Seed the structure of the factorised tracks (their normal equations as if accumulated
-/// over the F frames), set the rank and the last frame's basis, switch to AFFINE.
-fn seed(st: &mut TrackerState, tracks: &[usize], fac: &Factorization) {
+/// over the F frames, the fit residual into `zz`), all admitted; set the rank and the last
+/// frame's basis with its origin moved under the gaze (`origin_under_gaze`), switch to
+/// AFFINE.
+fn seed(st: &mut TrackerState, sc: &mut InitScratch, fac: &Factorization) {
     let f = st.cfg.history_frames;
     let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
     st.store.clear_structure();
     let rank = fac.rank;
+    let p = sc.eligible.len();
+    let w = if p == sc.inlier.len() && sc.inlier.iter().all(|&k| k) {
+        &sc.w
+    } else {
+        &sc.w_in
+    };
     let mut info = Matrix3::zeros();
     for k in 0..f {
         let row = |rr: usize| &fac.motion[rr * 3..rr * 3 + 3];
@@ -114,25 +137,100 @@ fn seed(st: &mut TrackerState, tracks: &[usize], fac: &Factorization) {
         let b = Matrix2x3::new(mx[0], mx[1], mx[2], my[0], my[1], my[2]);
         info += structure::information(&b, r);
     }
-    for (col, &i) in tracks.iter().enumerate() {
-        let s = Vector3::new(
-            fac.structure[col * 3],
-            fac.structure[col * 3 + 1],
-            fac.structure[col * 3 + 2],
-        );
+    let last = 2 * f - 2;
+    let mut h = [[0.0; 4]; 2];
+    for a in 0..2 {
+        for c in 0..3 {
+            h[a][c] = fac.motion[(last + a) * 3 + c];
+        }
+        h[a][3] = fac.centroid[last + a];
+    }
+    sc.pos.clear();
+    for col in 0..p {
+        sc.pos.push([w[last * p + col], w[(last + 1) * p + col]]);
+    }
+    let g = st.gaze.unwrap_or(st.com);
+    let s0 = origin_under_gaze(&sc.pos, &fac.structure, &h, rank, g, st.cfg.gaze_hull_px);
+    for a in 0..2 {
+        h[a][3] += h[a][0] * s0[0] + h[a][1] * s0[1] + h[a][2] * s0[2];
+    }
+    for (col, &i) in sc.eligible.iter().enumerate() {
+        let sv = &fac.structure[col * 3..col * 3 + 3];
+        let s = Vector3::new(sv[0] - s0[0], sv[1] - s0[1], sv[2] - s0[2]);
+        // the corner's residual under the factorisation, Σ |w − fit|² / r over 2F rows
+        let mut res2 = 0.0;
+        for row in 0..2 * f {
+            let m = &fac.motion[row * 3..row * 3 + 3];
+            let fit = m[0] * sv[0] + m[1] * sv[1] + m[2] * sv[2] + fac.centroid[row];
+            res2 += (w[row * p + col] - fit).powi(2);
+        }
         st.store.info[i] = info;
         st.store.ivec[i] = info * s;
         st.store.s_count[i] = f as u32;
+        st.store.zz[i] = st.store.ivec[i].dot(&s) + res2 / r;
         structure::solve(st, i, rank);
+        if st.store.s_known[i] {
+            st.store.admitted[i] = true;
+        }
     }
     st.rank = rank;
-    let last = 2 * f - 2;
-    for a in 0..2 {
-        for c in 0..3 {
-            st.h[a][c] = fac.motion[(last + a) * 3 + c];
-        }
-        st.h[a][3] = fac.centroid[last + a];
-    }
+    st.h = h;
     st.h_valid = true;
     st.mode = Mode::Affine;
+}
+
+/// The structure s0 that becomes the new affine origin, h (s0, 1) = the gaze, so that the
+/// gaze does not jump at the switch. Depth from the mean structure s̄ of the
+/// `GAZE_NEIGHBOURS` corners nearest the gaze (last-frame positions `pos`, ties: lower
+/// column); the target is the gaze when the nearest is within `hull_px`, else those
+/// corners' mean position. s0 = s̄ + Bᵀ (B Bᵀ)⁻¹ (target − t − B s̄) for rank 3,
+/// s̄ + B⁻¹ (…) for rank 2 (B = the first `rank` columns of h); s̄ if that is singular.
+fn origin_under_gaze(
+    pos: &[[f64; 2]],
+    structure: &[f64],
+    h: &[[f64; 4]; 2],
+    rank: usize,
+    g: [f64; 2],
+    hull_px: f64,
+) -> [f64; 3] {
+    let d2 = |k: usize| (pos[k][0] - g[0]).powi(2) + (pos[k][1] - g[1]).powi(2);
+    let mut near: Vec<usize> = (0..pos.len()).collect();
+    near.sort_by(|&a, &b| d2(a).total_cmp(&d2(b)).then(a.cmp(&b)));
+    near.truncate(GAZE_NEIGHBOURS);
+    let m = near.len() as f64;
+    let mut target = g;
+    if d2(near[0]) > hull_px * hull_px {
+        let (mut sx, mut sy) = (0.0, 0.0);
+        for &k in &near {
+            sx += pos[k][0];
+            sy += pos[k][1];
+        }
+        target = [sx / m, sy / m];
+    }
+    let mut s0 = [0.0f64; 3];
+    for c in 0..3 {
+        let mut acc = 0.0;
+        for &k in &near {
+            acc += structure[k * 3 + c];
+        }
+        s0[c] = acc / m;
+    }
+    let bs = |a: usize| (0..rank).map(|c| h[a][c] * s0[c]).sum::<f64>();
+    let resid = Vector2::new(target[0] - h[0][3] - bs(0), target[1] - h[1][3] - bs(1));
+    if rank == 3 {
+        let b = Matrix2x3::new(h[0][0], h[0][1], h[0][2], h[1][0], h[1][1], h[1][2]);
+        if let Some(x) = (b * b.transpose()).lu().solve(&resid) {
+            let dx = b.transpose() * x;
+            for c in 0..3 {
+                s0[c] += dx[c];
+            }
+        }
+    } else {
+        let b = Matrix2::new(h[0][0], h[0][1], h[1][0], h[1][1]);
+        if let Some(x) = b.lu().solve(&resid) {
+            s0[0] += x[0];
+            s0[1] += x[1];
+        }
+    }
+    s0
 }

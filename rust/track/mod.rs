@@ -8,11 +8,12 @@
 //! follow docs/algorithm.md rule for rule. After warm-up nothing is allocated per corner
 //! per frame: every buffer is reused.
 //!
-//! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`affine`] (fit,
+//! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`background`] · [`affine`] (fit,
 //! outliers, refit) · [`forced`] · [`update`] (filters, new tracks, dropping) ·
 //! [`structure`] · [`gaze`] · [`init`]; shared: [`gate`], [`store`], [`state`].
 
 pub mod affine;
+pub mod background;
 pub mod corners;
 pub mod forced;
 pub mod gate;
@@ -121,14 +122,17 @@ impl Tracker {
         corners::prepare(&mut sc.det, img, corners, &st.cfg);
         predict::run(st, &mut sc.pred, u); // 2. predict
         match_::run(st, sc, corners); // 2. gate, correlate, assign one-to-one
-        gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. KALMAN-mode gaze
+        gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
+        sc.background =
+            background::displacement(st, &sc.assign.track, corners, u, &mut sc.surround);
+        let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();
         let n_forced = forced::run(st, sc, fit, corners); // 8. forced matches
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
         let n_new = update::spawn(st, sc, corners); // new tracks
         structure::run(st, fit); // 7. structure of every corner seen
-        let gaze = gaze::fixate(st, fit); // 9. gaze
+        let gaze = gaze::fixate(st, fit, follow); // 9. gaze
         let mode = if st.cfg.apply_structure {
             st.mode
         } else {
@@ -138,6 +142,7 @@ impl Tracker {
             init::run(st, &mut sc.init); // 3–4. initialise
         }
         update::drop_stale(st, &mut sc.keep);
+        background::classify(st); // membership of every track
         let mut summary = self.summary(mode, gaze, corners.len());
         summary.n_rejected = affine.n_rejected;
         summary.n_forced = n_forced;

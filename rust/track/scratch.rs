@@ -53,6 +53,8 @@ pub struct InitScratch {
     pub w: Vec<f64>,
     pub w_in: Vec<f64>,
     pub inlier: Vec<bool>,
+    /// The used tracks' last-frame positions.
+    pub pos: Vec<[f64; 2]>,
 }
 
 /// Every stage's buffers.
@@ -70,4 +72,8 @@ pub struct Scratch {
     pub init: InitScratch,
     /// `update.rs`: which tracks survive `drop_stale`.
     pub keep: Vec<bool>,
+    /// `background.rs`: this frame's background displacement (read by `update.rs`), and
+    /// the surround's displacements it is the median of.
+    pub background: [f64; 2],
+    pub surround: Vec<[f64; 2]>,
 }

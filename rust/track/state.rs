@@ -85,6 +85,35 @@ impl TryFrom<u8> for TrackState {
     }
 }
 
+/// A track's membership (FrameResult.member, tracks.csv); names in
+/// `affinetrack.codes.MEMBER_NAMES`.
+#[repr(u8)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Member {
+    /// Neither admitted nor moving with the background (yet).
+    Unknown = 0,
+    /// Admitted to the object set.
+    Object = 1,
+    /// Moved with the background over its recent frames.
+    Background = 2,
+}
+
+impl TryFrom<u8> for Member {
+    type Error = BadCode;
+    fn try_from(code: u8) -> Result<Self, BadCode> {
+        match code {
+            0 => Ok(Member::Unknown),
+            1 => Ok(Member::Object),
+            2 => Ok(Member::Background),
+            _ => Err(BadCode {
+                what: "members",
+                code,
+                max: 2,
+            }),
+        }
+    }
+}
+
 /// The tracker's mode (SPEC step 3); names in `affinetrack.codes.MODE_NAMES`.
 #[repr(u8)]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

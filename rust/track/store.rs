@@ -10,7 +10,7 @@
 use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 
 use crate::error::TrackError;
-use crate::track::state::TrackState;
+use crate::track::state::{Member, TrackState};
 
 /// How many cells of a column belong to one track.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -240,6 +240,25 @@ impl Cell for TrackState {
     }
 }
 
+impl Cell for Member {
+    const KIND: Kind = Kind::U8;
+    const SHAPE: &'static [usize] = &[];
+    fn zero() -> Self {
+        Member::Unknown
+    }
+    fn write(cells: &[Self]) -> Values {
+        Values::U8(cells.iter().map(|&s| s as u8).collect())
+    }
+    fn read(values: Values, name: &str) -> Result<Vec<Self>, TrackError> {
+        let Values::U8(v) = values else {
+            return Err(wrong_kind(name, Kind::U8));
+        };
+        v.into_iter()
+            .map(|c| Member::try_from(c).map_err(|e| invalid(format!("{name}: {e}"))))
+            .collect()
+    }
+}
+
 /// The shape of a column of `n` tracks: n, then the width if above one, then the cell's.
 fn shape_of(n: usize, w: Width, dims: Dims, cell: &[usize]) -> Vec<usize> {
     let mut shape = vec![n];
@@ -374,6 +393,16 @@ columns! {
     ivec: Vector3<f64> = One;
     /// Frames accumulated into the structure.
     s_count: u32 = One;
+    /// Σ |z − t|² / r over the frames accumulated (the structure fit's residual).
+    zz: f64 = One;
+    /// In the object set: basis set, forced matches, gaze.
+    admitted: bool = One;
+    /// Consecutive frames as a structure outlier.
+    bad_run: u32 = One;
+    /// Positions relative to the background's motion, oldest first.
+    bhist: [f64; 2] = History;
+    /// This frame's membership.
+    member: Member = One;
     /// This frame's state of the track.
     state: TrackState = One;
     /// This frame's output position (observed, rejected match, or prediction).
@@ -399,6 +428,9 @@ impl Store {
             self.info[i] = Matrix3::zeros();
             self.ivec[i] = Vector3::zeros();
             self.s_count[i] = 0;
+            self.zz[i] = 0.0;
+            self.admitted[i] = false;
+            self.bad_run[i] = 0;
         }
     }
 }

@@ -6,6 +6,7 @@
 use nalgebra::{Matrix2x3, Matrix3, Vector2};
 
 use crate::core::lstsq::{self, BasisFit};
+use crate::track::background;
 use crate::track::state::TrackerState;
 
 /// The 2 × 3 linear part B of a basis (γ column zeroed for a rank-2 structure).
@@ -32,7 +33,41 @@ pub fn solve(st: &mut TrackerState, i: usize, rank: usize) {
     }
 }
 
-/// Accumulate this frame's basis into every observed track (new ones included); the
+/// The structure fit's residual per degree of freedom, (zz − ivec·s) / (2 s_count − r).
+pub fn chi2(st: &TrackerState, i: usize) -> f64 {
+    let s = &st.store;
+    let dof = (2 * s.s_count[i] as i64 - st.rank as i64).max(1) as f64;
+    (s.zz[i] - s.ivec[i].dot(&s.s[i])).max(0.0) / dof
+}
+
+/// Admission to the object set after a solve: `admit_frames` frames of structure with a
+/// good fit (chi² ≤ `admit_chi2`) and a motion that is not the background's; an admitted
+/// track whose fit degrades (chi² > `revoke_chi2`) leaves the set.
+fn admit(st: &mut TrackerState, i: usize) {
+    let chi = chi2(st, i);
+    if st.store.admitted[i] {
+        if chi > st.cfg.revoke_chi2 {
+            demote(st, i);
+        }
+        return;
+    }
+    let a = st.cfg.admit_frames;
+    if st.store.s_count[i] >= a
+        && chi <= st.cfg.admit_chi2
+        && background::moves_with_background(st, i, a as usize) == Some(false)
+    {
+        st.store.admitted[i] = true;
+    }
+}
+
+/// Out of the object set; the structure stays, for outlier rejection.
+pub fn demote(st: &mut TrackerState, i: usize) {
+    st.store.admitted[i] = false;
+    st.store.bad_run[i] = 0;
+}
+
+/// Accumulate this frame's basis into every observed track (new ones included), after
+/// demoting the admitted tracks that were outliers `revoke_after` frames in a row; the
 /// basis becomes the tracker's `h`. Nothing without a fit.
 pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>) {
     let Some(fit) = fit else {
@@ -43,6 +78,9 @@ pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>) {
     let rank = st.rank;
     let b = linear_part(&h, rank);
     for i in 0..st.store.len() {
+        if st.store.admitted[i] && st.store.bad_run[i] >= st.cfg.revoke_after {
+            demote(st, i);
+        }
         if !st.store.state[i].observed() {
             continue;
         }
@@ -51,9 +89,15 @@ pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>) {
         let s = &mut st.store;
         s.info[i] += information(&b, r);
         s.ivec[i] += b.transpose() * d / r;
+        s.zz[i] += (d[0] * d[0] + d[1] * d[1]) / r;
         s.s_count[i] += 1;
         if s.s_count[i] >= 2 {
             solve(st, i, rank);
+            if st.store.s_known[i] {
+                admit(st, i);
+            } else {
+                st.store.admitted[i] = false;
+            }
         }
     }
     st.h = h;

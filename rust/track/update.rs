@@ -66,6 +66,16 @@ fn observe_one(
         s.p[i] = p;
         s.has_filter[i] = true;
     }
+    // position relative to the background: the run's own displacement minus the
+    // background's (only differences within a run of consecutive frames are used)
+    let bh = &mut s.bhist[i * f..(i + 1) * f];
+    let last = bh[f - 1];
+    let bg = sc.background;
+    bh.copy_within(1.., 0);
+    bh[f - 1] = [
+        last[0] + ((z[0] - s.pos[i][0]) - bg[0]),
+        last[1] + ((z[1] - s.pos[i][1]) - bg[1]),
+    ];
     s.pos[i] = z;
     s.tmpl[i * side2..(i + 1) * side2].copy_from_slice(&sc.det.patch[j * side2..(j + 1) * side2]);
     s.hits[i] += 1;

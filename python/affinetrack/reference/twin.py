@@ -647,10 +647,13 @@ class ReferenceCore:
         s0 = structure[near].mean(axis=0)
         b = h[:, :rank]
         resid = target - h[:, 3] - b @ s0[:rank]
-        if rank == 3:
-            s0[:3] = s0[:3] + b.T @ np.linalg.solve(b @ b.T, resid)
-        else:
-            s0[:2] = s0[:2] + np.linalg.solve(b, resid)
+        try:
+            if rank == 3:
+                s0[:3] = s0[:3] + b.T @ np.linalg.solve(b @ b.T, resid)
+            else:
+                s0[:2] = s0[:2] + np.linalg.solve(b, resid)
+        except np.linalg.LinAlgError:  # singular basis: the neighbours' mean structure
+            pass
         return s0
 
     def _try_initialise(self) -> None:
