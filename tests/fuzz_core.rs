@@ -824,5 +824,6 @@ fn assemble(a: ConfigA, b: ConfigB) -> Config {
         structure_gate_chi2: b.6,
         max_force_radius: b.7,
         apply_structure: b.8,
+        ..Config::default()
     }
 }

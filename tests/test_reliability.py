@@ -423,6 +423,13 @@ BAD_CONFIG = {
     "max_affine_residual": [0.0, 2e4, -1.0],
     "structure_gate_chi2": [0.0, 2e6, math.inf],
     "max_force_radius": [0.0, 2e4, math.nan],
+    "admit_frames": [1, 101, 3.0],
+    "admit_chi2": [0.0, -1.0, 2e6, math.nan],
+    "revoke_chi2": [0.0, 2e6, math.inf],
+    "revoke_after": [0, 10_001, 2.5],
+    "background_px": [-0.5, 2e4, math.nan],
+    "gaze_sigma": [0.0, 2e4, math.nan],
+    "gaze_hull_px": [-1.0, 2e4, math.inf],
     "harris_sigma_d": [0.0, 21.0, math.nan],
     "harris_sigma_i": [0.0, 21.0, -1.0],
     "harris_kappa": [0.0, 0.25, 0.3, math.nan],
@@ -776,6 +783,13 @@ def configs(draw):
         max_affine_residual=draw(st.floats(0.05, 5.0)),
         structure_gate_chi2=draw(st.floats(0.5, 40.0)),
         max_force_radius=draw(st.floats(0.5, 40.0)),
+        admit_frames=draw(st.integers(2, 8)),
+        admit_chi2=draw(st.floats(0.05, 10.0)),
+        revoke_chi2=draw(st.floats(0.5, 20.0)),
+        revoke_after=draw(st.integers(1, 6)),
+        background_px=draw(st.floats(0.0, 5.0)),
+        gaze_sigma=draw(st.floats(1.0, 100.0)),
+        gaze_hull_px=draw(st.floats(0.0, 50.0)),
     )
     return TrackerConfig(**kw)
 

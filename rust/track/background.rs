@@ -11,7 +11,7 @@ pub const MIN_SURROUND: usize = 8;
 pub const MIN_OBJECT_BOX: usize = 4;
 
 /// This frame's background displacement (px): in AFFINE mode the median displacement of
-/// the Kalman-matched, filtered, non-admitted corners outside the box of the admitted
+/// the Kalman-matched, non-admitted corners seen in the previous frame outside the box of the admitted
 /// ones' previous positions (≥ `MIN_SURROUND` of them, ≥ `MIN_OBJECT_BOX` admitted),
 /// else the static world moved by the ego-motion, −u. `buf` is scratch.
 pub fn displacement(
@@ -41,7 +41,7 @@ pub fn displacement(
     }
     buf.clear();
     for (i, &j) in assign.iter().enumerate() {
-        if j < 0 || s.admitted[i] || !s.has_filter[i] {
+        if j < 0 || s.admitted[i] || s.missed[i] != 0 {
             continue;
         }
         let p = s.pos[i];

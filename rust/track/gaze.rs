@@ -43,7 +43,8 @@ pub fn centre_of_mass(st: &mut TrackerState, assign: &[i64], corners: &[[f64; 2]
     }
 }
 
-/// The previous gaze `g` moved with the Kalman-matched, filtered corners around it:
+/// The previous gaze `g` moved with the Kalman-matched corners around it that were seen in
+/// the previous frame:
 /// g + Σ w d / Σ w, d = a corner's displacement, w = exp(−|pos − g|² / (2 gaze_sigma²)) on
 /// its previous position; `g` when the weights vanish.
 pub fn follow(st: &TrackerState, assign: &[i64], corners: &[[f64; 2]], g: [f64; 2]) -> [f64; 2] {
@@ -52,7 +53,7 @@ pub fn follow(st: &TrackerState, assign: &[i64], corners: &[[f64; 2]], g: [f64; 
     let mut wsum = 0.0;
     let mut acc = [0.0f64; 2];
     for (i, &j) in assign.iter().enumerate() {
-        if j < 0 || !s.has_filter[i] {
+        if j < 0 || s.missed[i] != 0 {
             continue;
         }
         let p = s.pos[i];

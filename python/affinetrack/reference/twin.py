@@ -345,7 +345,7 @@ class ReferenceCore:
 
     def _background(self, match: dict[int, int], z_all: np.ndarray, u) -> np.ndarray:
         """This frame's background displacement: in AFFINE mode the median displacement
-        of the Kalman-matched, filtered, non-admitted corners outside the box of the
+        of the Kalman-matched, non-admitted corners seen in the previous frame outside the box of the
         admitted ones (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX admitted), else the
         static world moved by the ego-motion, -u."""
         bg = -np.array(u, dtype=np.float64)
@@ -359,7 +359,7 @@ class ReferenceCore:
         d = []
         for i in sorted(match):
             t = self.tracks[i]
-            if t.admitted or not t.has_filter:
+            if t.admitted or t.missed != 0:
                 continue
             if (t.pos < lo).any() or (t.pos > hi).any():
                 d.append(z_all[match[i]] - t.pos)
@@ -369,15 +369,15 @@ class ReferenceCore:
 
     def _kalman_gaze(self, g: np.ndarray, match: dict[int, int], z_all: np.ndarray):
         """KALMAN-mode gaze of the affine method: the fixation point moves with the
-        corners around it, g += sum w d / sum w over the Kalman-matched filtered corners
-        (d = displacement, w = exp(-|pos - g|^2 / (2 gaze_sigma^2)) on their previous
+        corners around it, g += sum w d / sum w over the Kalman-matched corners seen in the
+        previous frame (d = displacement, w = exp(-|pos - g|^2 / (2 gaze_sigma^2)) on their previous
         positions); unchanged when the weights vanish."""
         sig2 = self.cfg["gaze_sigma"] ** 2
         wsum = 0.0
         acc = np.zeros(2)
         for i in sorted(match):
             t = self.tracks[i]
-            if not t.has_filter:
+            if t.missed != 0:  # not seen in the previous frame: no one-frame displacement
                 continue
             dp = t.pos - g
             w = math.exp(-float(dp @ dp) / (2.0 * sig2))
