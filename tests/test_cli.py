@@ -104,7 +104,7 @@ def check_outputs(tmp_path: Path, n_frames: int) -> tuple[np.ndarray, np.ndarray
     """The documented headers and state words; one row per track per frame; contiguous
     frames; counts consistent between the two files."""
     tpath, gpath = tmp_path / "tracks.csv", tmp_path / "gaze.csv"
-    assert header(tpath) == TRACKS_COLUMNS == ("frame", "id", "x", "y", "state")
+    assert header(tpath) == TRACKS_COLUMNS == ("frame", "id", "x", "y", "state", "member")
     assert header(gpath) == GAZE_COLUMNS
     assert GAZE_COLUMNS[:4] == ("frame", "x", "y", "mode")
     tracks, gaze = read_tracks(tpath), read_gaze(gpath)

@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--tracks",
         default="tracks.csv",
         metavar="CSV",
-        help="per-corner output: frame,id,x,y,state (default: %(default)s)",
+        help="per-corner output: frame,id,x,y,state,member (default: %(default)s)",
     )
     t.add_argument(
         "--gaze",

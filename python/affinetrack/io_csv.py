@@ -23,7 +23,13 @@ ends and a single header line.
                             false match was
                   predicted not observed in this frame; x, y is the filter's prediction
 
-Only ``new``, ``matched`` and ``forced`` rows claim the corner was seen at (x, y).
+    member word   object      in the object set (its affine structure admitted)
+                  background  moved with the background over its recent frames
+                  unknown     neither (yet): too new, or not told apart
+
+Only ``new``, ``matched`` and ``forced`` rows claim the corner was seen at (x, y). The
+``member`` column was added after the first release; `read_tracks` also reads files
+without it (their member is ``unknown``).
 
 ``gaze.csv`` -- one row per frame::
 
@@ -65,12 +71,14 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from affinetrack.codes import MODE_NAMES, STATE_NAMES
+from affinetrack.codes import MEMBER_NAMES, MODE_NAMES, STATE_NAMES
 
 __all__ = [
     "GAZE_COLUMNS",
     "GAZE_DTYPE",
     "STATE_WORDS",
+    "LEGACY_TRACKS_COLUMNS",
+    "MEMBER_WORDS",
     "TRACKS_COLUMNS",
     "TRACKS_DTYPE",
     "GazeWriter",
@@ -81,7 +89,11 @@ __all__ = [
 ]
 
 #: Column names of tracks.csv, in order.
-TRACKS_COLUMNS = ("frame", "id", "x", "y", "state")
+TRACKS_COLUMNS = ("frame", "id", "x", "y", "state", "member")
+#: tracks.csv as written before the member column (still read).
+LEGACY_TRACKS_COLUMNS = TRACKS_COLUMNS[:5]
+#: The member words of tracks.csv, indexed by the code of `FrameResult.member`.
+MEMBER_WORDS = tuple(MEMBER_NAMES)
 #: The state words of tracks.csv, indexed by the state code of `FrameResult.state`.
 STATE_WORDS = tuple(STATE_NAMES)
 #: Column names of gaze.csv, in order.
@@ -100,7 +112,7 @@ _H_COLUMNS = GAZE_COLUMNS[18:]
 
 TRACKS_DTYPE = np.dtype(
     [("frame", np.int64), ("id", np.int64), ("x", np.float64), ("y", np.float64),
-     ("state", "U9")]
+     ("state", "U9"), ("member", "U10")]
 )  # fmt: skip
 
 GAZE_DTYPE = np.dtype(
@@ -166,10 +178,11 @@ class _CsvWriter:
 
 
 class TracksWriter(_CsvWriter):
-    """Stream ``tracks.csv``: ``frame,id,x,y,state``, one row per track per frame.
+    """Stream ``tracks.csv``: ``frame,id,x,y,state,member``, one row per track per frame.
 
     ``with TracksWriter("tracks.csv") as w: w.write(result)`` for each `FrameResult`
-    (anything with ``frame_index``, ``ids``, ``xy`` and ``state`` codes). Each call writes
+    (anything with ``frame_index``, ``ids``, ``xy``, ``state`` and ``member`` codes; without
+    ``member`` the rows say ``unknown``). Each call writes
     the frame's rows and flushes them to the file.
     """
 
@@ -177,23 +190,33 @@ class TracksWriter(_CsvWriter):
 
     def write(self, result: Any) -> None:
         """Append the rows of one frame and flush."""
-        self.write_rows(result.frame_index, result.ids, result.xy, result.state)
+        member = getattr(result, "member", None)
+        self.write_rows(result.frame_index, result.ids, result.xy, result.state, member)
 
-    def write_rows(self, frame: int, ids: Any, xy: Any, state: Any) -> None:
-        """Append one frame given its arrays: ids (n,), xy (n, 2) px, state codes (n,)."""
+    def write_rows(self, frame: int, ids: Any, xy: Any, state: Any, member: Any = None) -> None:
+        """Append one frame given its arrays: ids (n,), xy (n, 2) px, state codes (n,),
+        member codes (n,) (None: all ``unknown``)."""
         ids = np.asarray(ids, dtype=np.int64).reshape(-1)
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
         codes = np.asarray(state).reshape(-1)
-        if not (len(ids) == len(xy) == len(codes)):
+        if member is None:
+            member = np.zeros(len(ids), dtype=np.int64)
+        mcodes = np.asarray(member).reshape(-1)
+        if not (len(ids) == len(xy) == len(codes) == len(mcodes)):
             raise ValueError(
-                f"frame {frame}: ids, xy and state differ in length "
-                f"({len(ids)}, {len(xy)}, {len(codes)})"
+                f"frame {frame}: ids, xy, state and member differ in length "
+                f"({len(ids)}, {len(xy)}, {len(codes)}, {len(mcodes)})"
             )
-        words = STATE_WORDS
+        words, mwords = STATE_WORDS, MEMBER_WORDS
         f = int(frame)
         lines = [
-            f"{f},{i},{_fmt(x, '.3f')},{_fmt(y, '.3f')},{words[s]}\n"
-            for i, (x, y), s in zip(ids.tolist(), xy.tolist(), codes.astype(np.int64).tolist())
+            f"{f},{i},{_fmt(x, '.3f')},{_fmt(y, '.3f')},{words[s]},{mwords[m]}\n"
+            for i, (x, y), s, m in zip(
+                ids.tolist(),
+                xy.tolist(),
+                codes.astype(np.int64).tolist(),
+                mcodes.astype(np.int64).tolist(),
+            )
         ]
         self._emit("".join(lines))
 
@@ -235,15 +258,21 @@ class GazeWriter(_CsvWriter):
 
 
 # ----------------------------------------------------------------------------- reading
-def _read_rows(path: str | os.PathLike[str], columns: tuple[str, ...]) -> list[list[str]]:
-    """Rows of a CSV written by the writers above; checks the header. A last line cut
-    short by an interrupted write (no newline, wrong field count) is dropped."""
+def _read_rows(
+    path: str | os.PathLike[str], columns: tuple[str, ...], *also: tuple[str, ...]
+) -> list[list[str]]:
+    """Rows of a CSV written by the writers above; checks the header (`columns`, or one of
+    the older layouts `also`). A last line cut short by an interrupted write (no newline,
+    wrong field count) is dropped."""
     p = Path(path)
     with open(p, encoding="utf-8", newline="") as fh:
         text = fh.read()
     lines = text.split("\n")
     header = lines[0].strip().split(",") if lines and lines[0].strip() else []
-    if tuple(h.strip() for h in header) != columns:
+    found = tuple(h.strip() for h in header)
+    if found in also:
+        columns = found
+    if found != columns:
         raise ValueError(
             f"{str(p)!r} does not look like an affinetrack {p.name}-style file: header "
             f"{','.join(header)!r}, expected {','.join(columns)!r}"
@@ -267,10 +296,11 @@ def _read_rows(path: str | os.PathLike[str], columns: tuple[str, ...]) -> list[l
 
 
 def read_tracks(path: str | os.PathLike[str]) -> np.ndarray:
-    """Read ``tracks.csv`` into a structured array with fields frame, id, x, y, state
-    (dtype `TRACKS_DTYPE`; ``state`` holds the words). Raises ValueError on a wrong header
-    or malformed row, FileNotFoundError if missing."""
-    rows = _read_rows(path, TRACKS_COLUMNS)
+    """Read ``tracks.csv`` into a structured array with fields frame, id, x, y, state,
+    member (dtype `TRACKS_DTYPE`; ``state`` and ``member`` hold the words; a file without
+    the member column reads as ``unknown``). Raises ValueError on a wrong header or
+    malformed row, FileNotFoundError if missing."""
+    rows = _read_rows(path, TRACKS_COLUMNS, LEGACY_TRACKS_COLUMNS)
     out = np.empty(len(rows), dtype=TRACKS_DTYPE)
     if rows:
         cols = list(zip(*rows))
@@ -282,6 +312,10 @@ def read_tracks(path: str | os.PathLike[str]) -> np.ndarray:
         bad = sorted(set(cols[4]) - set(STATE_WORDS))
         if bad:
             raise ValueError(f"{str(path)!r}: unknown state word(s) {bad}")
+        out["member"] = np.asarray(cols[5], dtype="U10") if len(cols) > 5 else "unknown"
+        bad = sorted(set(out["member"].tolist()) - set(MEMBER_WORDS))
+        if bad:
+            raise ValueError(f"{str(path)!r}: unknown member word(s) {bad}")
     return out
 
 
