@@ -7,7 +7,7 @@ reference) work even before the Rust extension is built.
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
@@ -27,6 +27,18 @@ _LAZY = {
     "DegenerateError": ("affinetrack.errors", "DegenerateError"),
     "NumericalError": ("affinetrack.errors", "NumericalError"),
 }
+
+if TYPE_CHECKING:  # what type checkers see; at run time `__getattr__` imports on first use
+    from affinetrack.config import TrackerConfig as TrackerConfig
+    from affinetrack.errors import AffineTrackError as AffineTrackError
+    from affinetrack.errors import ConfigError as ConfigError
+    from affinetrack.errors import DegenerateError as DegenerateError
+    from affinetrack.errors import FrameError as FrameError
+    from affinetrack.errors import NumericalError as NumericalError
+    from affinetrack.harris import detect_corners as detect_corners
+    from affinetrack.tracker import FrameResult as FrameResult
+    from affinetrack.tracker import Tracker as Tracker
+    from affinetrack.tracker import track as track
 
 __all__ = sorted([*_LAZY, "frames"]) + ["__version__"]
 

@@ -2,14 +2,17 @@
 
     affinetrack track SOURCE [--tracks tracks.csv] [--gaze gaze.csv] [--roi x0,y0,x1,y1]
                      [--method affine|kalman] [--max-frames N] [--report report.png]
-                     [--overlay out.mp4] [--config key=value ...] [--quiet]
+                     [--overlay out.mp4] [--rerun out.rrd] [--decoder opencv|pyav]
+                     [--force] [--config key=value ...] [--quiet]
     affinetrack demo [--out DIR] [--frames N] [--method affine|kalman|both] [--seed S]
                      [--quiet]
 
-Exit codes: 0 done; 1 a frame could not be read or processed mid-run (everything before it
-is kept); 2 bad arguments, missing source, bad roi or config value, unwritable output;
-130 interrupted (Ctrl-C; everything finished so far is kept). Errors are one line on
-stderr, without a traceback. See docs/cli.md.
+Exit codes: 0 done; 1 a frame could not be read or processed mid-run, or a video ended
+before the length it declares (everything before it is kept); 2 bad arguments, missing
+source, bad roi or config value, an output that cannot or may not (exists, no --force) be
+written -- all found before the first frame; 130 interrupted (Ctrl-C; everything finished
+so far is kept). Errors are one line on stderr, without a traceback. See docs/cli.md
+(installed with the package: `affinetrack --help` prints its path).
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +56,9 @@ def _note(msg: str) -> None:
 
 # ------------------------------------------------------------------------ argument parsing
 def parse_roi(text: str) -> tuple[float, float, float, float]:
-    """``"x0,y0,x1,y1"`` (px, x1/y1 exclusive) -> a 4-tuple; UsageError if malformed."""
+    """``"x0,y0,x1,y1"`` (px, x1/y1 exclusive) -> a 4-tuple; UsageError if malformed.
+    Negative or too large corners are allowed here: the box is clipped to the frame once
+    its size is known (`_fit_roi`)."""
     parts = [p.strip() for p in str(text).replace(" ", ",").split(",") if p.strip()]
     try:
         vals = tuple(float(p) for p in parts)
@@ -62,8 +67,8 @@ def parse_roi(text: str) -> tuple[float, float, float, float]:
     if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
         raise UsageError(f"bad --roi {text!r}: expected four numbers x0,y0,x1,y1 (px)")
     x0, y0, x1, y1 = vals
-    if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
-        raise UsageError(f"bad --roi {text!r}: need 0 <= x0 < x1 and 0 <= y0 < y1")
+    if x1 <= x0 or y1 <= y0:
+        raise UsageError(f"bad --roi {text!r}: need x0 < x1 and y0 < y1")
     return vals  # type: ignore[return-value]
 
 
@@ -132,8 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG,
         description="Real-time object tracking with Kalman corner filters and affine "
         "structure (Manku et al. 1997).",
-        epilog="See docs/cli.md for the file formats. Exit codes: 0 done, 1 stopped by a "
-        "bad frame, 2 bad arguments or inputs, 130 interrupted.",
+        epilog=f"The file formats, flags and exit codes are described in {docs_path()} . "
+        "Exit codes: 0 done, 1 stopped by a bad frame or a video that ended early, "
+        "2 bad arguments or inputs (found before the first frame), 130 interrupted.",
     )
     from affinetrack import __version__
 
@@ -150,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument(
         "source",
         metavar="SOURCE",
-        help="video file, folder of images, glob pattern (quote it), or camera index (0)",
+        help="video file, folder of images, glob pattern (quote it), camera index (0) or "
+        "device (/dev/video0), or stream URL (rtsp://..., http://...)",
     )
     t.add_argument(
         "--tracks",
@@ -162,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--gaze",
         default="gaze.csv",
         metavar="CSV",
-        help="per-frame output: gaze, mode, counts, errors, basis h (default: %(default)s)",
+        help="per-frame output: gaze, mode, counts, errors, basis h, time t (default: %(default)s)",
     )
     t.add_argument(
         "--roi",
@@ -191,7 +198,26 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="VIDEO",
         default=None,
         help="also write the frames with corners, fovea and gaze drawn on them "
-        "(.mp4/.avi video, or .png for a strip of 6 frames)",
+        "(.mp4/.mkv/.mov/.avi/.webm video, or .png/.jpg for a strip of 6 frames)",
+    )
+    t.add_argument(
+        "--rerun",
+        metavar="RRD",
+        default=None,
+        help="also write a Rerun recording (frames, tracks by state, fovea, gaze); "
+        "needs pip install 'affinetrack[rerun]'",
+    )
+    t.add_argument(
+        "--decoder",
+        choices=frames_mod.BACKENDS,
+        default="opencv",
+        help="video decoder: opencv (default) or pyav (pip install 'affinetrack[pyav]')",
+    )
+    t.add_argument(
+        "--force",
+        "-f",
+        action="store_true",
+        help="overwrite existing output files and create missing output folders",
     )
     t.add_argument(
         "--config",
@@ -247,6 +273,33 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------------------ helpers
+def docs_path() -> str:
+    """Where docs/cli.md is: installed inside the package, else the source tree's."""
+    here = Path(__file__).resolve().parent
+    for p in (here / "docs" / "cli.md", here.parents[1] / "docs" / "cli.md"):
+        if p.is_file():
+            return str(p)
+    return "docs/cli.md in the source distribution"
+
+
+def _roi_values_glued(argv: list[str]) -> list[str]:
+    """``--roi -10,0,100,80`` -> ``--roi=-10,0,100,80``: argparse would take a value
+    starting with '-' for an option."""
+    out: list[str] = []
+    k = 0
+    while k < len(argv):
+        a = argv[k]
+        if a == "--roi" and k + 1 < len(argv) and argv[k + 1].startswith("-"):
+            nxt = argv[k + 1]
+            if len(nxt) > 1 and (nxt[1].isdigit() or nxt[1] == "."):
+                out.append(f"--roi={nxt}")
+                k += 2
+                continue
+        out.append(a)
+        k += 1
+    return out
+
+
 def _make_tracker(method: str, roi: Any, backend: str, config: dict[str, Any]):
     from affinetrack.tracker import Tracker
 
@@ -337,23 +390,13 @@ class _Stats:
         )
 
 
-def _source_fps(source: str) -> float:
-    """The frame rate of a video file (for the overlay video); 25 if unknown."""
-    p = Path(source)
-    if p.is_file() and p.suffix.lower() not in frames_mod.IMAGE_EXTENSIONS:
-        import cv2
+# ------------------------------------------------------------------------------ outputs
+def check_outputs(paths: dict[str, str | None], force: bool) -> None:
+    """Validate the output files before any frame is read: distinct names, not folders,
+    a folder that exists (``--force`` creates it) and can be written to, and no existing
+    file unless ``--force``. UsageError (exit 2) with the reason otherwise."""
+    import tempfile
 
-        cap = cv2.VideoCapture(str(p))
-        try:
-            fps = float(cap.get(cv2.CAP_PROP_FPS))
-        finally:
-            cap.release()
-        if math.isfinite(fps) and 1.0 <= fps <= 1000.0:
-            return fps
-    return 25.0
-
-
-def _check_outputs(paths: dict[str, str | None]) -> None:
     seen: dict[str, str] = {}
     for opt, p in paths.items():
         if p is None:
@@ -362,8 +405,110 @@ def _check_outputs(paths: dict[str, str | None]) -> None:
         if key in seen:
             raise UsageError(f"--{seen[key]} and --{opt} name the same file {p!r}")
         seen[key] = opt
-        if Path(p).is_dir():
+        path = Path(p)
+        if path.is_dir():
             raise UsageError(f"--{opt} {p!r} is a folder; give a file name")
+        folder = path.parent
+        if not folder.exists():
+            if not force:
+                raise UsageError(
+                    f"--{opt} {p!r}: folder {str(folder)!r} does not exist "
+                    "(create it, or pass --force to create it)"
+                )
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UsageError(f"--{opt} {p!r}: cannot create its folder: {exc}") from None
+        elif not folder.is_dir():
+            raise UsageError(f"--{opt} {p!r}: {str(folder)!r} is not a folder")
+        if path.exists() and not force:
+            raise UsageError(f"--{opt} {p!r} exists; pass --force to overwrite it")
+        try:
+            fd, probe = tempfile.mkstemp(prefix=".affinetrack-probe-", dir=folder)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            reason = exc.strerror or str(exc)
+            raise UsageError(f"--{opt} {p!r}: cannot write in {str(folder)!r}: {reason}") from None
+
+
+def _check_report_path(p: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    kinds = Figure().canvas.get_supported_filetypes()
+    suffix = Path(p).suffix.lower().lstrip(".")
+    if suffix not in kinds:
+        what = "has no extension" if not suffix else f"has an unknown extension .{suffix}"
+        raise UsageError(f"--report {p!r} {what}: use .png (or .{', .'.join(sorted(kinds))})")
+
+
+def _native_notes(lines: list[str], limit: int = 12) -> None:
+    """Show the video libraries' captured messages, each once, after our own message."""
+    if not lines:
+        return
+    _note("messages from the video libraries (OpenCV/FFmpeg), each shown once:")
+    for line in lines[:limit]:
+        print(f"    {line}", file=sys.stderr)
+    if len(lines) > limit:
+        print(f"    ... and {len(lines) - limit} more", file=sys.stderr)
+
+
+def _fit_roi(
+    roi: tuple[float, float, float, float], shape: tuple[int, ...]
+) -> tuple[int, int, int, int]:
+    """The --roi box clipped to the frame (a note when clipped); UsageError when it is
+    outside the frame or larger than it."""
+    h, w = int(shape[0]), int(shape[1])
+    x0, y0, x1, y1 = (int(round(v)) for v in roi)
+    text = ",".join(str(int(round(v))) for v in roi)
+    if x1 - x0 > w or y1 - y0 > h:
+        raise UsageError(
+            f"--roi {text} ({x1 - x0}x{y1 - y0} px) is larger than the {w}x{h} frame; "
+            f"give a box inside 0,0,{w},{h}"
+        )
+    if x0 >= w or y0 >= h or x1 <= 0 or y1 <= 0:
+        raise UsageError(f"--roi {text} lies outside the {w}x{h} frame")
+    box = (max(x0, 0), max(y0, 0), min(x1, w), min(y1, h))
+    if box != (x0, y0, x1, y1):
+        _note(f"--roi {text} reaches past the {w}x{h} frame; using {','.join(map(str, box))}")
+    return box
+
+
+class _Progress:
+    """A progress bar on a terminal (percentage when the length is known, the rate for a
+    live source); when stderr is not a terminal, one plain line every `every` seconds
+    instead of a bar redrawn with carriage returns."""
+
+    def __init__(self, total: int | None, quiet: bool, desc: str, every: float = 30.0):
+        self.quiet = quiet
+        self.total = total
+        self.n = 0
+        self.every = every
+        self._t0 = time.perf_counter()
+        self._next = self._t0 + every
+        isatty = getattr(sys.stderr, "isatty", lambda: False)
+        self.tty = bool(isatty())
+        self.bar = _progress(total, quiet or not self.tty, desc)
+
+    def update(self, postfix: str) -> None:
+        self.n += 1
+        if self.tty and not self.quiet:
+            self.bar.set_postfix_str(postfix, refresh=False)
+            self.bar.update(1)
+            return
+        now = time.perf_counter()
+        if self.quiet or now < self._next:
+            return
+        self._next = now + self.every
+        rate = self.n / (now - self._t0)
+        of = f"/{self.total} ({100.0 * self.n / self.total:.0f}%)" if self.total else ""
+        print(f"{PROG}: {self.n}{of} frames, {rate:.1f} fps", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        self.bar.close()
 
 
 # ------------------------------------------------------------------------------ track
@@ -374,83 +519,101 @@ def cmd_track(args: argparse.Namespace) -> int:
 
     roi = parse_roi(args.roi) if args.roi is not None else None
     config = parse_config(args.config)
-    _check_outputs(
-        {"tracks": args.tracks, "gaze": args.gaze, "report": args.report, "overlay": args.overlay}
-    )
-    tracker = _make_tracker(args.method, roi, args.backend, config)
+    outputs = {
+        "tracks": args.tracks,
+        "gaze": args.gaze,
+        "report": args.report,
+        "overlay": args.overlay,
+        "rerun": args.rerun,
+    }
+    if args.overlay is not None:
+        from affinetrack.report import check_overlay_path
+
+        try:
+            check_overlay_path(args.overlay)
+        except ValueError as exc:
+            raise UsageError(f"--overlay: {exc}") from None
+    if args.report is not None:
+        _check_report_path(args.report)
+    if args.rerun is not None:
+        from affinetrack.rerun_log import import_rerun
+
+        try:
+            import_rerun()
+        except ImportError as exc:
+            raise UsageError(str(exc)) from None
+        if Path(args.rerun).suffix.lower() != ".rrd":
+            raise UsageError(f"--rerun {args.rerun!r}: a Rerun recording ends in .rrd")
+    _make_tracker(args.method, None, args.backend, config)  # a bad --config fails here
+    check_outputs(outputs, args.force)
 
     source = args.source
+    want_colour = args.overlay is not None or args.rerun is not None
     try:
-        stream = frames_mod.frames(source, max_frames=args.max_frames)
-    except (OSError, ValueError, TypeError) as exc:
-        raise UsageError(str(exc)) from None
-    try:
-        total = frames_mod.frame_count(source)
-    except (OSError, ValueError, TypeError):
-        total = None
-    if total is not None and args.max_frames is not None:
-        total = min(total, args.max_frames)
+        src = frames_mod.open_source(
+            source, max_frames=args.max_frames, backend=args.decoder, colour=want_colour
+        )
+    except (OSError, ValueError, TypeError, ImportError) as exc:
+        _err(str(exc))
+        _native_notes(getattr(exc, "messages", []))
+        return EXIT_USAGE
 
     stats = _Stats()
     stopped: tuple[int, str] | None = None
-    bar = _progress(total, args.quiet, "tracking")
     t_start = time.perf_counter()
-    it: Iterator[np.ndarray] = iter(stream)
-
-    def close_stream() -> None:
-        bar.close()
-        close_fn = getattr(it, "close", None)
-        if callable(close_fn):
-            try:
-                close_fn()
-            except Exception:
-                pass
+    writers: list[Any] = []
+    overlay_w = rerun_w = None
 
     # Frame 0 is processed before any output file is opened: a source whose first frame
     # cannot be used, or a roi outside the frame, is a usage error and leaves no files.
     try:
         try:
-            frame = next(it)
+            first = next(src)
         except StopIteration:
             raise UsageError(f"{source!r} yields no frames") from None
         except (AffineTrackError, ValueError, OSError, cv2.error) as exc:
             raise UsageError(str(exc)) from None
+        box = _fit_roi(roi, first.image.shape) if roi is not None else None
+        tracker = _make_tracker(args.method, box, args.backend, config)
         t0 = time.perf_counter()
         try:
-            result = tracker.step(frame)
+            result = tracker.step(first.image)
         except (AffineTrackError, ValueError, TypeError) as exc:
             raise UsageError(f"frame 0: {exc}") from None
-        pending: tuple[np.ndarray, Any, float] | None = (
-            frame,
-            result,
-            time.perf_counter() - t0,
-        )
-        tracks_w = gaze_w = None
+        pending: tuple[Any, Any, float] | None = (first, result, time.perf_counter() - t0)
         try:
-            tracks_w = TracksWriter(args.tracks)
-            gaze_w = GazeWriter(args.gaze)
-        except OSError as exc:
-            if tracks_w is not None:  # leave no half set of files behind
-                tracks_w.close()
-                Path(args.tracks).unlink(missing_ok=True)
-            raise UsageError(f"cannot write output: {exc}") from None
-        overlay_w = None
-        if args.overlay is not None:
-            from affinetrack.report import OverlayWriter
+            tracks_w = TracksWriter(args.tracks, atomic=True)
+            writers.append(tracks_w)
+            gaze_w = GazeWriter(args.gaze, atomic=True)
+            writers.append(gaze_w)
+            if args.overlay is not None:
+                from affinetrack.report import OverlayWriter
 
-            try:
-                overlay_w = OverlayWriter(args.overlay, fps=_source_fps(source))
-            except OSError as exc:
-                for w, p in ((tracks_w, args.tracks), (gaze_w, args.gaze)):
-                    w.close()
-                    Path(p).unlink(missing_ok=True)
-                raise UsageError(f"cannot write --overlay: {exc}") from None
+                overlay_w = OverlayWriter(args.overlay, fps=src.fps or 25.0)
+                writers.append(overlay_w)
+            if args.rerun is not None:
+                from affinetrack.rerun_log import RerunRecorder
+
+                rerun_w = RerunRecorder(args.rerun)
+                writers.append(rerun_w)
+        except (OSError, ValueError, RuntimeError) as exc:
+            raise UsageError(f"cannot write output: {exc}") from None
     except BaseException:
-        close_stream()
+        for w in writers:  # leave no half set of files behind
+            w.discard()
+        src.close()
+        lines = src.messages.lines()
+        if lines:
+            exc = sys.exc_info()[1]
+            if isinstance(exc, UsageError):
+                _err(str(exc))
+                _native_notes(lines)
+                return EXIT_USAGE
         raise
 
+    bar = _Progress(None if src.live else src.length, args.quiet, "tracking")
     try:
-        with tracks_w, gaze_w, _Interrupt() as intr:
+        with _Interrupt() as intr:
             while True:
                 if pending is not None:
                     frame, result, dt = pending
@@ -459,29 +622,37 @@ def cmd_track(args: argparse.Namespace) -> int:
                     if intr.requested:
                         raise KeyboardInterrupt
                     try:
-                        frame = next(it)
+                        frame = next(src)
                     except StopIteration:
                         break
                     t0 = time.perf_counter()
-                    result = tracker.step(frame)
+                    result = tracker.step(frame.image)
                     dt = time.perf_counter() - t0
                 tracks_w.write(result)
-                gaze_w.write(result)
+                gaze_w.write(result, frame.t)
+                shown = frame.colour if frame.colour is not None else frame.image
                 if overlay_w is not None:
-                    overlay_w.write(frame, result)
+                    overlay_w.write(shown, result)
+                if rerun_w is not None:
+                    rerun_w.log(shown, result, frame.t)
                 stats.add(result, dt)
-                bar.set_postfix_str(
-                    f"{result.mode} {result.n_matched + result.n_forced} matches", refresh=False
-                )
-                bar.update(1)
+                bar.update(f"{result.mode} {result.n_matched + result.n_forced} matches")
     except KeyboardInterrupt:
         stopped = (EXIT_INTERRUPT, "interrupted")
     except (AffineTrackError, ValueError, TypeError, OSError, cv2.error) as exc:
         stopped = (EXIT_RUNTIME, str(exc) or type(exc).__name__)
     finally:
-        close_stream()
+        bar.close()
+        src.close()
     wall = time.perf_counter() - t_start
 
+    expected = src.length
+    if stopped is None and expected is not None and not src.live and stats.frames < expected:
+        stopped = (
+            EXIT_RUNTIME,
+            f"the {src.kind} ended after {stats.frames} of the {expected} frames it declares "
+            "(truncated or damaged?)",
+        )
     code = EXIT_OK
     if stopped is not None:
         code = stopped[0]
@@ -489,24 +660,43 @@ def cmd_track(args: argparse.Namespace) -> int:
             f"{PROG}: stopped at frame {stats.frames}: {' '.join(stopped[1].split())}",
             file=sys.stderr,
         )
-    written = [args.tracks, args.gaze]
+    written: list[str] = []
     try:
+        for w in (tracks_w, gaze_w):
+            w.close()
+            written.append(str(w.path))
         if overlay_w is not None:
             out = overlay_w.close()
             if out is not None:
-                written.append(str(out))
+                written.append(f"{out} ({overlay_w.codec_name})")
                 if overlay_w.fallback_reason:
                     _note(f"overlay: {overlay_w.fallback_reason}; wrote a strip {out} instead")
+                elif overlay_w.codec_note:
+                    _note(f"overlay: {overlay_w.codec_note}")
+        if rerun_w is not None:
+            out = rerun_w.close()
+            if out is not None:
+                written.append(str(out))
         if args.report is not None and stats.frames > 0:
+            from affinetrack.io_csv import part_path
             from affinetrack.report import plot_report
 
-            plot_report(args.gaze, args.report)
+            part = part_path(args.report)
+            try:
+                plot_report(args.gaze, part)
+                os.replace(part, args.report)
+            finally:
+                part.unlink(missing_ok=True)
             written.append(args.report)
     except KeyboardInterrupt:
         return EXIT_INTERRUPT
     except (OSError, ValueError) as exc:
         _err(f"cannot write the report/overlay: {exc}")
         code = code or EXIT_RUNTIME
+    native = src.messages.lines()
+    if overlay_w is not None:
+        native += [ln for ln in overlay_w.messages.lines() if ln not in native]
+    _native_notes(native)
     if not args.quiet:
         print(f"{PROG}: {stats.summary(wall)}")
         print(f"{PROG}: wrote {', '.join(written)}")
@@ -655,6 +845,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         written.append(str(ow.path))
     if ow.fallback_reason:
         _note(f"overlay: {ow.fallback_reason}; wrote {ow.path} instead")
+    elif ow.codec_note:
+        _note(f"overlay: {ow.codec_note}")
 
     wall = time.perf_counter() - t_all
     change = f", abrupt change at frame {scene.change_frames[0]}" if scene.change_frames else ""
@@ -683,8 +875,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (0, 1, 2 or 130)."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = parser.parse_args(None if argv is None else list(argv))
+        args = parser.parse_args(_roi_values_glued([str(a) for a in argv]))
     except SystemExit as exc:  # --help, --version, or a usage error
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     if getattr(args, "func", None) is None:

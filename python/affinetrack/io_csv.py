@@ -2,7 +2,10 @@
 
 Both writers stream: the header is written when the file is opened and each frame's rows
 are written and flushed as soon as that frame has been processed, so an interrupted run
-keeps every finished frame. Both are context managers. Column names and state words are
+keeps every finished frame. Both are context managers. With ``atomic=True`` (what the
+command line uses) the rows stream into a temporary file next to the target,
+``.NAME.part-PID``, which `close()` renames onto the target: an existing file is replaced
+in one step, never left half written. Column names and state words are
 part of the interface (SPEC "Files others read"); they are documented here and in
 ``docs/cli.md`` and must stay stable.
 
@@ -51,6 +54,11 @@ Only ``new``, ``matched`` and ``forced`` rows claim the corner was seen at (x, y
                                gamma, 1); columns 1-3 are the basis vectors as image
                                vectors (px per affine unit), column 4 the translation (px);
                                nan when h_valid is 0
+    t                   float  time of the frame in seconds (its timestamp in the video
+                               or stream; arrival time since opening for a camera); nan
+                               when unknown (image files). Appended last so readers that
+                               go by position keep working; `read_gaze` also reads files
+                               written before it existed (t = nan).
 
 `read_tracks` and `read_gaze` return NumPy structured arrays with these field names
 (``state`` and ``mode`` as strings, ``h_valid`` as bool).
@@ -69,6 +77,7 @@ from affinetrack.reference import MODE_NAMES, STATE_NAMES
 
 __all__ = [
     "GAZE_COLUMNS",
+    "GAZE_COLUMNS_V1",
     "GAZE_DTYPE",
     "STATE_WORDS",
     "TRACKS_COLUMNS",
@@ -76,6 +85,7 @@ __all__ = [
     "GazeWriter",
     "TracksWriter",
     "gaze_array",
+    "part_path",
     "read_gaze",
     "read_tracks",
 ]
@@ -89,14 +99,16 @@ GAZE_COLUMNS = (
     "frame", "x", "y", "mode", "com_x", "com_y",
     "n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted",
     "n_tracks", "n_total", "rms_error", "structure_variance", "gaze_speed", "h_valid",
-    "h11", "h12", "h13", "h14", "h21", "h22", "h23", "h24",
+    "h11", "h12", "h13", "h14", "h21", "h22", "h23", "h24", "t",
 )  # fmt: skip
+#: The columns of gaze.csv files written before the ``t`` column was appended.
+GAZE_COLUMNS_V1 = GAZE_COLUMNS[:-1]
 
 _COUNT_COLUMNS = (
     "n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted",
     "n_tracks", "n_total",
 )  # fmt: skip
-_H_COLUMNS = GAZE_COLUMNS[18:]
+_H_COLUMNS = GAZE_COLUMNS[18:26]
 
 TRACKS_DTYPE = np.dtype(
     [("frame", np.int64), ("id", np.int64), ("x", np.float64), ("y", np.float64),
@@ -110,6 +122,7 @@ GAZE_DTYPE = np.dtype(
     + [("rms_error", np.float64), ("structure_variance", np.float64),
        ("gaze_speed", np.float64), ("h_valid", np.bool_)]
     + [(c, np.float64) for c in _H_COLUMNS]
+    + [("t", np.float64)]
 )  # fmt: skip
 
 
@@ -122,19 +135,38 @@ def _fmt(value: float, spec: str) -> str:
     return format(v, spec)
 
 
+def part_path(path: str | os.PathLike[str]) -> Path:
+    """The temporary name a file is written under before it replaces `path`: a hidden
+    ``.NAME.part-PID`` + the same suffix, in the same folder (so the rename is atomic and
+    a writer that goes by the suffix, like OpenCV's, still sees it)."""
+    p = Path(path)
+    return p.with_name(f".{p.stem}.part-{os.getpid()}{p.suffix}")
+
+
 class _CsvWriter:
-    """Common part: open (creating parent folders), header, flush per frame, close."""
+    """Common part: open, header, flush per frame, close (and rename when atomic).
+
+    path: the file to write. Its folder must exist (FileNotFoundError otherwise; the
+    command line checks and explains before the first frame). atomic: stream into
+    `part_path(path)` and rename it onto `path` at `close()`; `discard()` instead removes
+    the temporary file and leaves `path` untouched.
+    """
 
     columns: tuple[str, ...] = ()
 
-    def __init__(self, path: str | os.PathLike[str]):
+    def __init__(self, path: str | os.PathLike[str], *, atomic: bool = False):
         self.path = Path(path)
-        if self.path.parent and not self.path.parent.exists():
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh: TextIO | None = open(self.path, "w", encoding="utf-8", newline="\n")
+        self.atomic = bool(atomic)
+        self._target = part_path(self.path) if self.atomic else self.path
+        self._fh: TextIO | None = open(self._target, "w", encoding="utf-8", newline="\n")
         self._fh.write(",".join(self.columns) + "\n")
         self._fh.flush()
         self.frames_written = 0
+
+    @property
+    def writing_to(self) -> Path:
+        """The file the rows are going to now (the temporary file while atomic)."""
+        return self._target
 
     def _emit(self, text: str) -> None:
         if self._fh is None:
@@ -148,9 +180,20 @@ class _CsvWriter:
         return self._fh is None
 
     def close(self) -> None:
+        """Flush and close; when atomic, rename the temporary file onto `path`."""
         if self._fh is not None:
             self._fh.close()
             self._fh = None
+            if self.atomic:
+                os.replace(self._target, self.path)
+
+    def discard(self) -> None:
+        """Close without keeping anything: an atomic writer removes its temporary file
+        (an existing `path` is untouched); a plain writer removes `path`."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        self._target.unlink(missing_ok=True)
 
     def __enter__(self):
         return self
@@ -160,7 +203,10 @@ class _CsvWriter:
 
     def __del__(self) -> None:
         try:
-            self.close()
+            if self.atomic:
+                self.discard()  # never rename a file nobody closed
+            else:
+                self.close()
         except Exception:
             pass
 
@@ -204,8 +250,9 @@ class GazeWriter(_CsvWriter):
 
     columns = GAZE_COLUMNS
 
-    def write(self, result: Any) -> None:
-        """Append the row of one `FrameResult` and flush."""
+    def write(self, result: Any, t: float = math.nan) -> None:
+        """Append the row of one `FrameResult` and flush; `t` is the frame's time in
+        seconds (nan when unknown)."""
         mode = result.mode if isinstance(result.mode, str) else MODE_NAMES[int(result.mode)]
         h_valid = bool(result.h_valid)
         h = np.asarray(result.h, dtype=np.float64).reshape(2, 4)
@@ -231,19 +278,26 @@ class GazeWriter(_CsvWriter):
             "1" if h_valid else "0",
         ]
         fields += [_fmt(v, ".6f") if h_valid else "nan" for v in h.reshape(-1).tolist()]
+        fields.append(_fmt(t, ".6f"))
         self._emit(",".join(fields) + "\n")
 
 
 # ----------------------------------------------------------------------------- reading
-def _read_rows(path: str | os.PathLike[str], columns: tuple[str, ...]) -> list[list[str]]:
-    """Rows of a CSV written by the writers above; checks the header. A last line cut
-    short by an interrupted write (no newline, wrong field count) is dropped."""
+def _read_rows(
+    path: str | os.PathLike[str], columns: tuple[str, ...], *older: tuple[str, ...]
+) -> list[list[str]]:
+    """Rows of a CSV written by the writers above; checks the header (`columns`, or one
+    of the `older` column lists). A last line cut short by an interrupted write (no
+    newline, wrong field count) is dropped."""
     p = Path(path)
     with open(p, encoding="utf-8", newline="") as fh:
         text = fh.read()
     lines = text.split("\n")
     header = lines[0].strip().split(",") if lines and lines[0].strip() else []
-    if tuple(h.strip() for h in header) != columns:
+    got = tuple(h.strip() for h in header)
+    if got != columns and got in older:
+        columns = got
+    if got != columns:
         raise ValueError(
             f"{str(p)!r} does not look like an affinetrack {p.name}-style file: header "
             f"{','.join(header)!r}, expected {','.join(columns)!r}"
@@ -288,12 +342,14 @@ def read_tracks(path: str | os.PathLike[str]) -> np.ndarray:
 def read_gaze(path: str | os.PathLike[str]) -> np.ndarray:
     """Read ``gaze.csv`` into a structured array with one record per frame (dtype
     `GAZE_DTYPE`, field names = `GAZE_COLUMNS`; ``mode`` is the word, ``h_valid`` a bool).
+    A file written before the ``t`` column existed reads with ``t`` = nan.
     Raises ValueError on a wrong header or malformed row, FileNotFoundError if missing."""
-    rows = _read_rows(path, GAZE_COLUMNS)
+    rows = _read_rows(path, GAZE_COLUMNS, GAZE_COLUMNS_V1)
     out = np.empty(len(rows), dtype=GAZE_DTYPE)
+    out["t"] = math.nan
     if rows:
         cols = list(zip(*rows))
-        for j, name in enumerate(GAZE_COLUMNS):
+        for j, name in enumerate(GAZE_COLUMNS[: len(cols)]):
             if name == "mode":
                 out[name] = np.asarray(cols[j], dtype="U6")
             elif name == "h_valid":
@@ -325,4 +381,5 @@ def gaze_array(results: Any) -> np.ndarray:
         rec["h_valid"] = h_valid
         for c, v in zip(_H_COLUMNS, h.tolist()):
             rec[c] = v if h_valid else math.nan
+        rec["t"] = float(getattr(r, "t", math.nan))
     return out

@@ -8,8 +8,10 @@ structure variance, and the affine basis h over time (its three basis vectors' x
 components, and its translation). Frames in KALMAN mode are shaded grey.
 
 `draw_overlay(frame, result)` draws one frame's corners coloured by state, the fovea, the
-gaze and the centre of mass; `OverlayWriter` / `write_overlay` stream those into a video
-(``.mp4``/``.avi``) or, when no video can be written, a strip of ~6 frames (``.png``).
+gaze and the centre of mass on the (colour or grey) frame, with a band above the image for
+the frame's numbers and the colour key; `OverlayWriter` / `write_overlay` stream those
+into a video (H.264 when PyAV or OpenCV can encode it, else MPEG-4 part 2 / MJPG / VP8,
+see `OverlayWriter`) or a strip of ~6 frames (``.png``/``.jpg``).
 """
 
 from __future__ import annotations
@@ -28,7 +30,10 @@ from affinetrack.reference import STATE_NAMES
 
 __all__ = [
     "STATE_COLOURS",
+    "OVERLAY_IMAGE_SUFFIXES",
+    "OVERLAY_VIDEO_SUFFIXES",
     "OverlayWriter",
+    "check_overlay_path",
     "draw_overlay",
     "load_run",
     "plot_report",
@@ -44,7 +49,7 @@ def load_run(run: Any) -> np.ndarray:
     if isinstance(run, (str, os.PathLike)):
         return read_gaze(run)
     if isinstance(run, np.ndarray) and run.dtype.names is not None:
-        missing = [n for n in GAZE_DTYPE.names if n not in run.dtype.names]
+        missing = [n for n in GAZE_DTYPE.names if n not in run.dtype.names and n != "t"]
         if missing:
             raise ValueError(f"run records lack field(s) {missing}")
         return run
@@ -260,11 +265,12 @@ STATE_COLOURS = {
     "matched": (0, 210, 0),  # green
     "forced": (255, 200, 0),  # cyan-blue
     "rejected": (40, 40, 255),  # red
-    "predicted": (170, 170, 170),  # grey, hollow
+    "predicted": (150, 150, 150),  # grey, small hollow, only inside the fovea
 }
 _FOVEA_COLOUR = (255, 0, 255)  # magenta
 _GAZE_COLOUR = (255, 0, 255)  # magenta cross
 _COM_COLOUR = (0, 140, 255)  # orange circle
+_BAND_COLOUR = (32, 32, 32)  # the text band above the image
 _SHIFT = 4  # sub-pixel drawing: coordinates in 1/16 px
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
@@ -282,37 +288,38 @@ def _pt(x: float, y: float, scale: int) -> tuple[int, int]:
     )
 
 
-def _text_lines(words: list[str], width: int, font_scale: float, thick: int) -> list[str]:
-    lines: list[str] = []
-    cur = ""
-    for w in words:
-        trial = w if not cur else cur + "  " + w
-        if cur and cv2.getTextSize(trial, _FONT, font_scale, thick)[0][0] > width - 8:
-            lines.append(cur)
-            cur = w
-        else:
-            cur = trial
-    if cur:
-        lines.append(cur)
-    return lines
-
-
-def _put_block(img, lines, origin_y, font_scale, thick, colours=None, bottom=False) -> None:
-    """Text lines on a dark band at the top (or bottom) of the image."""
-    h_line = cv2.getTextSize("Ag", _FONT, font_scale, thick)[0][1] + int(8 * font_scale + 4)
-    band = h_line * len(lines) + 4
-    y0 = img.shape[0] - band if bottom else origin_y
-    roi = img[y0 : y0 + band]
-    roi[:] = (roi * 0.35).astype(np.uint8)
-    for i, line in enumerate(lines):
-        y = y0 + (i + 1) * h_line - 2
-        if colours is None:
-            cv2.putText(img, line, (5, y), _FONT, font_scale, (255, 255, 255), thick, cv2.LINE_AA)
-        else:
+def _rows(items: list[tuple[str, tuple[int, int, int]]], width: int, fs: float) -> list[list]:
+    """Split coloured text items into rows that fit `width` px."""
+    rows: list[list[tuple[str, tuple[int, int, int]]]] = [[]]
+    x = 5
+    for text, col in items:
+        wdt = cv2.getTextSize(text + "  ", _FONT, fs, 1)[0][0]
+        if rows[-1] and x + wdt > width - 5:
+            rows.append([])
             x = 5
-            for text, col in line:
-                cv2.putText(img, text, (x, y), _FONT, font_scale, col, thick, cv2.LINE_AA)
-                x += cv2.getTextSize(text + "  ", _FONT, font_scale, thick)[0][0]
+        rows[-1].append((text, col))
+        x += wdt
+    return rows
+
+
+def _band(rows: list[list], width: int, fs: float) -> np.ndarray:
+    """A dark band holding the text rows, `width` px wide."""
+    h_line = cv2.getTextSize("Ag", _FONT, fs, 1)[0][1] + int(8 * fs + 4)
+    band = np.full((h_line * len(rows) + 4, width, 3), _BAND_COLOUR, dtype=np.uint8)
+    for i, row in enumerate(rows):
+        y = (i + 1) * h_line - 2
+        x = 5
+        for text, col in row:
+            cv2.putText(band, text, (x, y), _FONT, fs, col, 1, cv2.LINE_AA)
+            x += cv2.getTextSize(text + "  ", _FONT, fs, 1)[0][0]
+    return band
+
+
+def _inside(xy: np.ndarray, box: Any) -> np.ndarray:
+    if box is None:
+        return np.ones(len(xy), dtype=bool)
+    x0, y0, x1, y1 = (float(v) for v in box)
+    return (xy[:, 0] >= x0) & (xy[:, 0] < x1) & (xy[:, 1] >= y0) & (xy[:, 1] < y1)
 
 
 def draw_overlay(
@@ -320,11 +327,15 @@ def draw_overlay(
 ) -> np.ndarray:
     """One frame with the tracker's state drawn on it; returns a new BGR uint8 image.
 
+    frame: the frame as read, (H, W) grey or (H, W, 3|4) BGR(A) colour -- pass the colour
+    frame to get a colour overlay (`affinetrack.frames.open_source(..., colour=True)`).
     Corners by state: matched green dot, forced cyan-blue dot, rejected red x, new yellow
-    dot, predicted grey hollow circle. The fovea (magenta rectangle), the gaze (magenta
-    cross) and the centre of mass (orange circle); a text line with frame, mode and counts
-    at the top and a colour key at the bottom (legend=False leaves it out). Small frames
-    are enlarged by an integer `scale` (default: enough for ~480 px).
+    dot, predicted small grey circle (only those inside the fovea: the others are not
+    being looked for). The fovea (magenta rectangle), the gaze (magenta cross) and the
+    centre of mass (orange circle). Above the image, never over it, a band with the frame
+    number, the mode and the counts, and the colour key (legend=False leaves the key
+    out). Small frames are enlarged by an integer `scale` (default: enough for ~480 px).
+    The result is (band + s*H, s*W, 3).
     """
     img = np.asarray(frame)
     if img.dtype != np.uint8:
@@ -338,16 +349,13 @@ def draw_overlay(
     s = _auto_scale(img.shape) if scale is None else max(1, int(scale))
     if s > 1:
         img = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST)
-    else:
-        img = img.copy()
-    img = cv2.convertScaleAbs(img, alpha=0.8)  # dim a little so the markers stand out
+    img = cv2.convertScaleAbs(img, alpha=0.8)  # a new array, dimmed so the markers stand out
     h_img, w_img = img.shape[:2]
     base = max(h_img, w_img)
     r_dot = max(2, int(round(base / 260)))
     lw = 1 if base < 900 else 2
     one = 1 << _SHIFT
 
-    # Fovea.
     fov = getattr(result, "fovea", None)
     if fov is not None:
         x0, y0, x1, y1 = (float(v) for v in fov)
@@ -363,40 +371,27 @@ def draw_overlay(
 
     xy = np.asarray(result.xy, dtype=np.float64).reshape(-1, 2)
     codes = np.asarray(result.state).reshape(-1).astype(np.int64)
+    finite = np.isfinite(xy).all(axis=1)
     # Draw predicted first, then new, rejected, forced, matched on top.
-    order = {4: 0, 0: 1, 3: 2, 2: 3, 1: 4}
-    for code in sorted(order, key=order.get):
+    for code in (4, 0, 3, 2, 1):
         col = STATE_COLOURS[STATE_NAMES[code]]
-        for x, y in xy[codes == code].tolist():
-            if not (math.isfinite(x) and math.isfinite(y)):
-                continue
+        keep = (codes == code) & finite
+        if code == 4:
+            keep &= _inside(xy, fov)
+        for x, y in xy[keep].tolist():
             p = _pt(x, y, s)
             if code == 4:
-                cv2.circle(img, p, (r_dot + 1) * one, col, 1, cv2.LINE_AA, _SHIFT)
+                cv2.circle(img, p, r_dot * one, col, 1, cv2.LINE_AA, _SHIFT)
             elif code == 3:
                 d = (r_dot + 1) * one
-                cv2.line(
-                    img,
-                    (p[0] - d, p[1] - d),
-                    (p[0] + d, p[1] + d),
-                    col,
-                    lw + 1,
-                    cv2.LINE_AA,
-                    _SHIFT,
-                )
-                cv2.line(
-                    img,
-                    (p[0] - d, p[1] + d),
-                    (p[0] + d, p[1] - d),
-                    col,
-                    lw + 1,
-                    cv2.LINE_AA,
-                    _SHIFT,
-                )
+                for q0, q1 in (
+                    ((p[0] - d, p[1] - d), (p[0] + d, p[1] + d)),
+                    ((p[0] - d, p[1] + d), (p[0] + d, p[1] - d)),
+                ):
+                    cv2.line(img, q0, q1, col, lw + 1, cv2.LINE_AA, _SHIFT)
             else:
                 cv2.circle(img, p, r_dot * one, col, -1, cv2.LINE_AA, _SHIFT)
 
-    # Centre of mass and gaze.
     com = np.asarray(result.com, dtype=np.float64).reshape(-1)
     if com.size == 2 and np.isfinite(com).all():
         cv2.circle(
@@ -416,9 +411,8 @@ def draw_overlay(
             cv2.line(img, q0, q1, (0, 0, 0), lw + 3, cv2.LINE_AA, _SHIFT)
             cv2.line(img, q0, q1, _GAZE_COLOUR, lw + 1, cv2.LINE_AA, _SHIFT)
 
-    # Text: frame, mode, counts.
     fs = 0.45 if base < 900 else 0.7
-    thick = 1
+    white = (255, 255, 255)
     n_total = int(result.n_matched) + int(result.n_forced)
     words = [
         f"frame {int(result.frame_index)}",
@@ -430,35 +424,107 @@ def draw_overlay(
         f"new {int(result.n_new)}",
         f"predicted {int(result.n_predicted)}",
     ]
-    _put_block(img, _text_lines(words, w_img, fs, thick), 0, fs, thick)
+    rows = _rows([(w, white) for w in words], w_img, fs)
     if legend:
-        fs_l = fs * 0.9
-        items = [(name, STATE_COLOURS[name]) for name in STATE_NAMES]
+        items = [(name, STATE_COLOURS[name]) for name in STATE_NAMES[:4]]
+        items += [("o predicted (in fovea)", STATE_COLOURS["predicted"])]
         items += [("+ gaze", _GAZE_COLOUR), ("o centre of mass", _COM_COLOUR)]
-        rows: list[list[tuple[str, tuple[int, int, int]]]] = [[]]
-        x = 5
-        for text, col in items:
-            wdt = cv2.getTextSize(text + "  ", _FONT, fs_l, thick)[0][0]
-            if rows[-1] and x + wdt > w_img - 5:
-                rows.append([])
-                x = 5
-            rows[-1].append((text, col))
-            x += wdt
-        _put_block(img, rows, 0, fs_l, thick, colours=True, bottom=True)
-    return img
+        rows += _rows(items, w_img, fs * 0.9)
+    return np.vstack([_band(rows, w_img, fs), img])
+
+
+# --------------------------------------------------------------------- overlay files
+#: Overlay file suffixes and what they hold.
+OVERLAY_VIDEO_SUFFIXES = (".mp4", ".m4v", ".mov", ".mkv", ".avi", ".webm")
+OVERLAY_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+# OpenCV fourcc codes tried in order per suffix (the first that opens is used).
+_CV_CODECS = {
+    ".mp4": ("avc1", "mp4v"),
+    ".m4v": ("avc1", "mp4v"),
+    ".mov": ("avc1", "mp4v"),
+    ".mkv": ("avc1", "mp4v"),
+    ".avi": ("MJPG",),
+    ".webm": ("VP80",),
+}
+_CODEC_NAMES = {
+    "avc1": "H.264",
+    "libx264": "H.264",
+    "mp4v": "MPEG-4 part 2 (mp4v)",
+    "MJPG": "Motion JPEG",
+    "VP80": "VP8",
+}
+_H264_SUFFIXES = (".mp4", ".m4v", ".mov", ".mkv")
+
+
+def check_overlay_path(path: str | os.PathLike[str]) -> str:
+    """The kind of overlay `path` asks for, "video" or "strip"; ValueError naming the
+    accepted suffixes when the suffix is missing or unknown."""
+    suffix = Path(path).suffix.lower()
+    if suffix in OVERLAY_VIDEO_SUFFIXES:
+        return "video"
+    if suffix in OVERLAY_IMAGE_SUFFIXES:
+        return "strip"
+    what = "has no extension" if not suffix else f"has an unknown extension {suffix!r}"
+    raise ValueError(
+        f"overlay file {str(path)!r} {what}: use {', '.join(OVERLAY_VIDEO_SUFFIXES)} for a "
+        f"video or {', '.join(OVERLAY_IMAGE_SUFFIXES)} for a strip of frames"
+    )
+
+
+def _pyav_h264() -> bool:
+    try:
+        import av
+    except ImportError:
+        return False
+    return "libx264" in av.codecs_available
+
+
+class _PyAvVideo:
+    """H.264 (libx264, yuv420p, even frame size) through PyAV."""
+
+    def __init__(self, path: Path, fps: float, size: tuple[int, int]):
+        import av
+
+        self._av = av
+        w, h = size
+        self.size = (w + w % 2, h + h % 2)
+        self._c = av.open(str(path), mode="w")
+        rate = max(1, int(round(fps)))
+        self._s = self._c.add_stream("libx264", rate=rate)
+        self._s.width, self._s.height = self.size
+        self._s.pix_fmt = "yuv420p"
+        self._s.options = {"crf": "23", "preset": "veryfast"}
+
+    def write(self, img: np.ndarray) -> None:
+        h, w = img.shape[:2]
+        if (w, h) != self.size:
+            img = cv2.copyMakeBorder(img, 0, self.size[1] - h, 0, self.size[0] - w,
+                                     cv2.BORDER_CONSTANT, value=_BAND_COLOUR)  # fmt: skip
+        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="bgr24")
+        for packet in self._s.encode(frame):
+            self._c.mux(packet)
+
+    def release(self) -> None:
+        for packet in self._s.encode():
+            self._c.mux(packet)
+        self._c.close()
 
 
 class OverlayWriter:
     """Stream overlay frames into a video, or a strip of ~`n_strip` frames as an image.
 
-    The kind follows `path`'s suffix: ``.mp4``/``.m4v``/``.mov`` (codec 'mp4v'), ``.avi``
-    ('MJPG'), or an image suffix (``.png``, ``.jpg``) for the strip. The video is opened at
-    the first frame; if OpenCV cannot write it, the writer falls back to a strip next to it
-    (``path`` with suffix ``.png``) and says why in `fallback_reason`. `path` is always the
-    file actually written. Use as a context manager or call `close()`.
+    The kind follows `path`'s suffix (`check_overlay_path`; ValueError for anything else):
+    ``.mp4``/``.m4v``/``.mov``/``.mkv`` are H.264 when PyAV with libx264 is installed
+    (``pip install 'affinetrack[pyav]'``) or OpenCV can encode it ('avc1'), else MPEG-4
+    part 2 ('mp4v', which most browsers do not play); ``.avi`` is Motion JPEG, ``.webm``
+    VP8; ``.png``/``.jpg`` a strip of frames. The codec is chosen (and the folder's
+    writability tried) when the writer is made, so a bad path fails before any frame:
+    `codec` names it and `codec_note` says why it is not H.264 when that was wanted. The
+    file is written under a temporary name in the same folder and renamed onto `path` by
+    `close()` (`discard()` drops it). If a video cannot be opened at the first frame after
+    all, the writer falls back to a strip next to it (``path`` with suffix ``.png``) and
+    says why in `fallback_reason`; `path` is always the file actually written.
     """
-
-    _VIDEO = {".mp4": "mp4v", ".m4v": "mp4v", ".mov": "mp4v", ".avi": "MJPG"}
 
     def __init__(
         self,
@@ -468,43 +534,101 @@ class OverlayWriter:
         n_strip: int = 6,
         scale: int | None = None,
     ):
+        from affinetrack.frames import NativeMessages
+
         self.path = Path(path)
+        kind = check_overlay_path(self.path)
         self.fps = float(fps) if fps and math.isfinite(fps) and fps > 0 else 25.0
         self.n_strip = max(1, int(n_strip))
         self.scale = scale
         self.fallback_reason: str | None = None
+        self.codec_note: str | None = None
         self.frames_written = 0
-        self._video: cv2.VideoWriter | None = None
-        self._strip = self.path.suffix.lower() not in self._VIDEO
+        self.messages = NativeMessages()
+        self._video: Any = None
+        self._strip = kind == "strip"
         self._kept: list[tuple[int, np.ndarray]] = []
         self._stride = 1
         self._last: tuple[int, np.ndarray] | None = None
         self._closed = False
-        if not self.path.parent.exists():
-            self.path.parent.mkdir(parents=True, exist_ok=True)
+        if not self.path.parent.is_dir():
+            raise FileNotFoundError(f"folder {str(self.path.parent)!r} does not exist")
+        self.codec = "PNG strip" if self._strip else self._choose_codec()
+        if self._strip:
+            self._probe_folder()
+
+    @property
+    def _part(self) -> Path:
+        from affinetrack.io_csv import part_path
+
+        return part_path(self.path)
+
+    def _probe_folder(self) -> None:
+        try:
+            with open(self._part, "wb"):
+                pass
+        finally:
+            self._part.unlink(missing_ok=True)
+
+    def _choose_codec(self) -> str:
+        suffix = self.path.suffix.lower()
+        if suffix in _H264_SUFFIXES and _pyav_h264():
+            self._probe_folder()
+            return "libx264"
+        for fourcc in _CV_CODECS[suffix]:
+            try:
+                with self.messages.capture():
+                    vw = cv2.VideoWriter(
+                        str(self._part), cv2.VideoWriter_fourcc(*fourcc), self.fps, (64, 64)
+                    )
+                    ok = vw.isOpened()
+                    vw.release()
+            except cv2.error:
+                ok = False
+            finally:
+                self._part.unlink(missing_ok=True)
+            if ok:
+                if suffix in _H264_SUFFIXES and fourcc != "avc1":
+                    self.codec_note = (
+                        f"written as {_CODEC_NAMES[fourcc]}: this OpenCV cannot encode H.264 "
+                        f"and PyAV is not installed (pip install 'affinetrack[pyav]' "
+                        "for H.264, which browsers play)"
+                    )
+                return fourcc
+        self._probe_folder()  # a clear OSError when the folder is the problem
+        raise OSError(
+            f"no codec can write {suffix} video here (tried {', '.join(_CV_CODECS[suffix])}); "
+            "use .avi, or .png for a strip"
+        )
+
+    @property
+    def codec_name(self) -> str:
+        """A readable name of the codec, e.g. "H.264"."""
+        return _CODEC_NAMES.get(self.codec, self.codec)
 
     def _open_video(self, shape: tuple[int, ...]) -> None:
-        fourcc = cv2.VideoWriter_fourcc(*self._VIDEO[self.path.suffix.lower()])
         h, w = shape[:2]
         try:
-            vw = cv2.VideoWriter(str(self.path), fourcc, self.fps, (w, h), True)
-            ok = vw.isOpened()
-        except cv2.error as exc:  # pragma: no cover - depends on the OpenCV build
-            vw, ok = None, False
-            self.fallback_reason = f"cv2.VideoWriter failed: {exc}"
-        if ok:
-            self._video = vw
-            return
-        if vw is not None:
+            with self.messages.capture():
+                if self.codec == "libx264":
+                    self._video = _PyAvVideo(self._part, self.fps, (w, h))
+                    return
+                fourcc = cv2.VideoWriter_fourcc(*self.codec)
+                vw = cv2.VideoWriter(str(self._part), fourcc, self.fps, (w, h), True)
+            if vw.isOpened():
+                self._video = vw
+                return
             vw.release()
-        self.fallback_reason = self.fallback_reason or (
-            f"OpenCV cannot write {self.path.suffix} video here"
-        )
+            self.fallback_reason = f"OpenCV cannot write {self.path.suffix} video here"
+        except (cv2.error, OSError, ValueError) as exc:
+            self.fallback_reason = f"the video writer failed: {exc}"
+        self._part.unlink(missing_ok=True)
         self._strip = True
         self.path = self.path.with_suffix(".png")
+        self.codec = "PNG strip"
 
     def write(self, frame: np.ndarray, result: Any) -> None:
-        """Draw `result` on `frame` and append it."""
+        """Draw `result` on `frame` (grey or BGR colour) and append it."""
         self.write_image(draw_overlay(frame, result, scale=self.scale))
 
     def write_image(self, img: np.ndarray) -> None:
@@ -516,7 +640,8 @@ class OverlayWriter:
         k = self.frames_written
         self.frames_written += 1
         if not self._strip:
-            self._video.write(img)
+            with self.messages.capture():
+                self._video.write(img)
             return
         if img.shape[1] > 640:  # keep strip tiles small
             f = 640.0 / img.shape[1]
@@ -528,14 +653,31 @@ class OverlayWriter:
                 self._stride *= 2
                 self._kept = [(i, im) for i, im in self._kept if i % self._stride == 0]
 
+    def discard(self) -> None:
+        """Stop and keep nothing (the temporary file is removed, `path` untouched)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._video is not None:
+            try:
+                with self.messages.capture():
+                    self._video.release()
+            finally:
+                self._video = None
+        self._part.unlink(missing_ok=True)
+        self._kept = []
+
     def close(self) -> Path | None:
-        """Finish the file; returns its path (None when no frame was written)."""
+        """Finish the file and rename it onto `path`; returns the path (None when no
+        frame was written)."""
         if self._closed:
             return self.path if self.frames_written else None
         self._closed = True
         if self._video is not None:
-            self._video.release()
+            with self.messages.capture():
+                self._video.release()
             self._video = None
+            os.replace(self._part, self.path)
             return self.path
         if not self.frames_written:
             return None
@@ -556,8 +698,11 @@ class OverlayWriter:
         for i, t in enumerate(tiles):
             r, c = divmod(i, cols)
             sheet[r * (th + gap) : r * (th + gap) + th, c * (tw + gap) : c * (tw + gap) + tw] = t
-        if not cv2.imwrite(str(self.path), sheet):
-            raise OSError(f"cannot write overlay image {str(self.path)!r}")
+        ok, data = cv2.imencode(self.path.suffix.lower(), sheet)
+        if not ok:
+            raise OSError(f"cannot encode overlay image {str(self.path)!r}")
+        data.tofile(self._part)
+        os.replace(self._part, self.path)
         self._kept = []
         return self.path
 

@@ -71,6 +71,18 @@ class FrameResult:
     fovea: tuple[int, int, int, int]
     corners: np.ndarray = field(repr=False)
 
+    def __repr__(self) -> str:
+        """One line: frame, mode, counts, gaze and error; the per-corner arrays are left
+        out (look at `ids`, `xy`, `state`)."""
+        g = np.asarray(self.gaze, dtype=float).reshape(-1)
+        gaze = f"({g[0]:.1f}, {g[1]:.1f})" if g.size == 2 else "?"
+        return (
+            f"FrameResult(frame={self.frame_index}, mode={self.mode!r}, "
+            f"tracks={self.n_tracks}, matched={self.n_matched}, forced={self.n_forced}, "
+            f"rejected={self.n_rejected}, new={self.n_new}, predicted={self.n_predicted}, "
+            f"gaze={gaze}, rms_error={float(self.rms_error):.3g})"
+        )
+
     @property
     def n_total(self) -> int:
         """Matches this frame: Kalman-matched (kept) plus forced."""
