@@ -25,6 +25,8 @@ from affinetrack.io_csv import (
 )
 from affinetrack.synthetic import Scene
 
+from .conftest import DATA
+
 frames_mod = importlib.import_module("affinetrack.frames")
 
 try:  # the Rust core when it is built, else the (slow) NumPy reference
@@ -33,7 +35,7 @@ try:  # the Rust core when it is built, else the (slow) NumPy reference
 except ImportError:
     BACKEND = "reference"
 
-PEPSI = Path(__file__).resolve().parents[2] / "shared" / "data" / "pepsi_can" / "images"
+PEPSI = DATA / "pepsi_can" / "images"  # honours AFFINETRACK_DATA (tests/conftest.py)
 N_FRAMES = 6
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -161,6 +163,7 @@ def test_track_config_and_report_and_overlay(png_dir, tmp_path, roi_arg, capsys)
     args = track_args(
         png_dir,
         tmp_path,
+        "--force",  # creates the missing folder out/
         "--roi",
         roi_arg,
         "--report",
@@ -238,13 +241,21 @@ def test_empty_folder_and_non_image(tmp_path, capsys):
     assert code == 2 and "error" in err and "Traceback" not in err
 
 
-def _fake_frames(frames, exc):
-    def fake(source, max_frames=None):
-        def gen():
-            yield from frames
-            raise exc
+def _fake_source(frames, exc=None):
+    """A stand-in for `affinetrack.frames.open_source` yielding `frames`, then raising
+    `exc` (if given)."""
 
-        return gen()
+    def fake(source, max_frames=None, backend="opencv", colour=False):
+        def gen():
+            for k, f in enumerate(frames):
+                yield frames_mod.Frame(k, float("nan"), f, None)
+            if exc is not None:
+                raise exc
+
+        return frames_mod.FrameSource(
+            "fake source", "images", "opencv", gen(), length=None, live=False, fps=None,
+            messages=frames_mod.NativeMessages(),
+        )  # fmt: skip
 
     return fake
 
@@ -252,7 +263,9 @@ def _fake_frames(frames, exc):
 def test_interrupted_run_keeps_finished_frames(
     monkeypatch, png_dir, tmp_path, scene_frames, capsys
 ):
-    monkeypatch.setattr(frames_mod, "frames", _fake_frames(scene_frames[:3], KeyboardInterrupt()))
+    monkeypatch.setattr(
+        frames_mod, "open_source", _fake_source(scene_frames[:3], KeyboardInterrupt())
+    )
     report = tmp_path / "report.png"
     code, out, err = run(track_args(png_dir, tmp_path, "--report", report), capsys)
     assert code == 130
@@ -264,7 +277,7 @@ def test_interrupted_run_keeps_finished_frames(
 
 def test_decode_error_mid_run_exit_1(monkeypatch, png_dir, tmp_path, scene_frames, capsys):
     bad = FrameError("cannot decode image file 'f2.png': corrupt")
-    monkeypatch.setattr(frames_mod, "frames", _fake_frames(scene_frames[:2], bad))
+    monkeypatch.setattr(frames_mod, "open_source", _fake_source(scene_frames[:2], bad))
     code, out, err = run(track_args(png_dir, tmp_path), capsys)
     assert code == 1
     assert "stopped at frame 2: cannot decode image file" in err and "Traceback" not in err
@@ -281,9 +294,7 @@ def test_corrupt_image_in_folder_exit_1(png_dir, tmp_path, capsys):
 
 def test_frame_size_change_exit_1(monkeypatch, png_dir, tmp_path, scene_frames, capsys):
     small = np.zeros((60, 80), np.uint8)
-    monkeypatch.setattr(
-        frames_mod, "frames", lambda s, max_frames=None: iter([*scene_frames[:2], small])
-    )
+    monkeypatch.setattr(frames_mod, "open_source", _fake_source([*scene_frames[:2], small]))
     code, out, err = run(track_args(png_dir, tmp_path), capsys)
     assert code == 1 and "stopped at frame 2" in err and "size" in err
     check_outputs(tmp_path, 2)
@@ -297,7 +308,7 @@ def test_pepsi_can(tmp_path, capsys):
     assert code == 0, err
     _, gaze = check_outputs(tmp_path, n)
     assert gaze["n_matched"][1:].mean() > 10
-    code, _, err = run(track_args(PEPSI, tmp_path, "--max-frames", 5), capsys)
+    code, _, err = run(track_args(PEPSI, tmp_path, "--max-frames", 5, "--force"), capsys)
     assert code == 0, err
     check_outputs(tmp_path, 5)
 

@@ -225,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="extend",
         metavar="KEY=VALUE",
         default=[],
-        help="tracker parameters, e.g. max_corners=400 min_correlation=0.85 (see docs/cli.md)",
+        help="tracker parameters, e.g. max_corners=400 min_correlation=0.85 (see the docs below)",
     )
     t.add_argument(
         "--quiet",
@@ -274,12 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # ------------------------------------------------------------------------------ helpers
 def docs_path() -> str:
-    """Where docs/cli.md is: installed inside the package, else the source tree's."""
-    here = Path(__file__).resolve().parent
-    for p in (here / "docs" / "cli.md", here.parents[1] / "docs" / "cli.md"):
-        if p.is_file():
-            return str(p)
-    return "docs/cli.md in the source distribution"
+    """The installed copy of docs/cli.md (shipped inside the package as docs/cli.md)."""
+    return str(Path(__file__).resolve().parent / "docs" / "cli.md")
 
 
 def _roi_values_glued(argv: list[str]) -> list[str]:
@@ -464,13 +460,13 @@ def _fit_roi(
     h, w = int(shape[0]), int(shape[1])
     x0, y0, x1, y1 = (int(round(v)) for v in roi)
     text = ",".join(str(int(round(v))) for v in roi)
+    if x0 >= w or y0 >= h or x1 <= 0 or y1 <= 0:
+        raise UsageError(f"--roi {text} lies outside the {w}x{h} frame")
     if x1 - x0 > w or y1 - y0 > h:
         raise UsageError(
             f"--roi {text} ({x1 - x0}x{y1 - y0} px) is larger than the {w}x{h} frame; "
             f"give a box inside 0,0,{w},{h}"
         )
-    if x0 >= w or y0 >= h or x1 <= 0 or y1 <= 0:
-        raise UsageError(f"--roi {text} lies outside the {w}x{h} frame")
     box = (max(x0, 0), max(y0, 0), min(x1, w), min(y1, h))
     if box != (x0, y0, x1, y1):
         _note(f"--roi {text} reaches past the {w}x{h} frame; using {','.join(map(str, box))}")
