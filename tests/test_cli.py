@@ -302,7 +302,7 @@ def test_frame_size_change_exit_1(monkeypatch, png_dir, tmp_path, scene_frames, 
 
 def test_pepsi_can(tmp_path, capsys):
     if not PEPSI.is_dir():
-        pytest.skip(f"pepsi_can data not found at {PEPSI} (../shared/data is absent)")
+        pytest.skip(f"pepsi_can data not found at {PEPSI} (set AFFINETRACK_DATA)")
     n = len(list(PEPSI.glob("*.pgm")))
     code, out, err = run(track_args(PEPSI, tmp_path, "--roi", "40,40,160,160"), capsys)
     assert code == 0, err
