@@ -311,11 +311,14 @@ def _make_tracker(method: str, roi: Any, backend: str, config: dict[str, Any]):
 
 
 def _progress(total: int | None, quiet: bool, desc: str):
+    """A tqdm bar on stderr; disabled when quiet or when stderr is not a terminal (a log
+    file would fill with carriage-return redraws)."""
     from tqdm import tqdm
 
+    isatty = getattr(sys.stderr, "isatty", lambda: False)
     return tqdm(
         total=total,
-        disable=quiet,
+        disable=quiet or not isatty(),
         file=sys.stderr,
         unit="frame",
         desc=desc,
