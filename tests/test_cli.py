@@ -340,6 +340,7 @@ def test_demo_single_method(tmp_path, capsys):
     )
     assert code == 0, err
     assert read_gaze(tmp_path / "gaze.csv")["frame"].tolist() == [0, 1, 2]
+    assert "\r" not in err  # no progress-bar redraws when stderr is not a terminal
     assert not (tmp_path / "gaze_kalman.csv").exists()
 
 
