@@ -152,6 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Track the corners of an object through SOURCE and write one row per "
         "corner per frame (--tracks) and one row per frame (--gaze). Rows are written as "
         "each frame finishes: an interrupted run keeps every finished frame.",
+        epilog=f"Flags, file formats and exit codes: {docs_path()}",
     )
     t.add_argument(
         "source",
