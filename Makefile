@@ -16,10 +16,10 @@ test: test-rust test-python ## the suite: cargo test, then pytest on the install
 
 # `--release` shares the dependencies maturin built for `pip install .` (same profile, and
 # the release profile has no LTO, so nothing but pyo3 and proptest is compiled again).
-test-rust: ## Rust unit and property tests; the fuzz at 100 cases (make test-slow: 300)
-	PROPTEST_CASES=100 cargo test --release --lib --tests
+test-rust: ## Rust unit and property tests (the fuzz is in make test-slow)
+	cargo test --release --lib
 
-test-slow: ## the Rust property tests and fuzz at their full case counts (~3x longer)
+test-slow: ## Rust unit and property tests plus the 300-case fuzz (tests/fuzz_core.rs)
 	cargo test --release --lib --tests
 
 test-python: ## Python tests (needs `pip install '.[test]'` first)

@@ -167,9 +167,10 @@ def test_3_type_checkers_see_the_real_types(tmp_path):
         "    return r.n_tracks\n"
         "ok: affinetrack.Tracker = affinetrack.Tracker()\n"
     )
-    env_root = str(Path(affinetrack.__file__).resolve().parents[1])
+    env_root = Path(affinetrack.__file__).resolve().parents[1]
     old = os.environ.get("MYPYPATH")
-    os.environ["MYPYPATH"] = env_root
+    if env_root.name not in ("site-packages", "dist-packages"):  # a source tree
+        os.environ["MYPYPATH"] = str(env_root)
     try:
         stdout, _, status = mypy_api.run(
             [
