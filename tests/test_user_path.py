@@ -281,6 +281,18 @@ def test_5_live_source_progress_shows_rate_not_percentage(monkeypatch):
     assert "3" in text and "frame" in text and "%" not in text
 
 
+def test_9_progress_in_a_log_is_plain_lines(monkeypatch):
+    buf = io.StringIO()  # not a terminal
+    monkeypatch.setattr(sys, "stderr", buf)
+    bar = _Progress(6, False, "tracking", every=0.0)
+    for _ in range(3):
+        bar.update("affine 10 matches")
+    bar.close()
+    lines = buf.getvalue().splitlines()
+    assert "\r" not in buf.getvalue() and len(lines) == 3
+    assert lines[-1].startswith("affinetrack: 3/6 (50%) frames,") and "fps" in lines[-1]
+
+
 # ------------------------------------------------------------------- 6. packaging
 def test_6_extension_is_abi3():
     core = pytest.importorskip("affinetrack._core", reason="the Rust core is not built")
