@@ -479,6 +479,19 @@ def test_9_overlay_video_codec_is_h264_or_named(png_dir, tmp_path, capsys):
         assert "H.264" in err or "(H.264)" in out
 
 
+def test_9_without_pyav_the_codec_used_is_named_and_probing_is_quiet(
+    monkeypatch, png_dir, tmp_path, capsys
+):
+    monkeypatch.setitem(sys.modules, "av", None)
+    ov = tmp_path / "ov.mp4"
+    code, out, err = run(track(png_dir, tmp_path, "--overlay", ov), capsys)
+    assert code == 0, err
+    assert ov.stat().st_size > 1000
+    if "(H.264)" not in out:  # this OpenCV has no H.264 encoder: say what was used instead
+        assert "MPEG-4 part 2" in out and "pip install 'affinetrack[pyav]'" in err
+    assert "[ERROR" not in err and "Could not" not in err  # trying codecs is not news
+
+
 def test_9_overlay_from_a_colour_source_is_in_colour(colour_dir, tmp_path, capsys):
     ov = tmp_path / "strip.png"
     code, out, err = run(track(colour_dir, tmp_path, "--overlay", ov), capsys)

@@ -575,9 +575,12 @@ class OverlayWriter:
         if suffix in _H264_SUFFIXES and _pyav_h264():
             self._probe_folder()
             return "libx264"
+        from affinetrack.frames import NativeMessages
+
+        probe = NativeMessages()  # what trying a codec prints is not worth showing
         for fourcc in _CV_CODECS[suffix]:
             try:
-                with self.messages.capture():
+                with probe.capture():
                     vw = cv2.VideoWriter(
                         str(self._part), cv2.VideoWriter_fourcc(*fourcc), self.fps, (64, 64)
                     )
