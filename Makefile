@@ -3,7 +3,7 @@
 # feature, which maturin and build-dev switch on), so no LD_LIBRARY_PATH is needed.
 PY ?= python3
 
-.PHONY: help build-dev test test-rust test-python lint bench compare demo soak docs
+.PHONY: help build-dev test test-rust test-python test-slow lint bench compare demo soak docs
 
 help: ## show this help
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -12,9 +12,14 @@ build-dev: ## build the extension in place (release) for PYTHONPATH=python work
 	cargo build --release --features extension-module
 	cp target/release/libaffinetrack.so python/affinetrack/_core.abi3.so
 
-test: test-rust test-python ## the whole suite: cargo test, then pytest on the installed package
+test: test-rust test-python ## the suite: cargo test, then pytest on the installed package
 
-test-rust: ## Rust unit and property tests (pure Rust: no Python needed)
+# `--release` shares the dependencies maturin built for `pip install .` (same profile, and
+# the release profile has no LTO); the core needs no Python, so pyo3 is not built again.
+test-rust: ## Rust unit and property tests (pure Rust; the fuzz is in make test-slow)
+	cargo test --release --lib
+
+test-slow: ## Rust unit and property tests plus the 300-case fuzz (tests/fuzz_core.rs)
 	cargo test --release --lib --tests
 
 test-python: ## Python tests (needs `pip install '.[test]'` first)
@@ -22,13 +27,13 @@ test-python: ## Python tests (needs `pip install '.[test]'` first)
 
 lint: ## rustfmt, clippy (core, and with the bindings), ruff
 	cargo fmt --check
-	cargo clippy --release --all-targets -- -D warnings
+	cargo clippy --release --all-targets --features bench -- -D warnings
 	cargo clippy --release --lib --features python -- -D warnings
 	$(PY) -m ruff check python tests benches
 	$(PY) -m ruff format --check python tests benches
 
 bench: ## criterion benches of the core against the 25 Hz budget
-	cargo bench --bench core
+	cargo bench --features bench --bench core
 
 compare: ## affinetrack vs OpenCV KLT on the built-in scene and ../shared/data
 	$(PY) benches/compare.py
