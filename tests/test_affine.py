@@ -691,20 +691,20 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
     """Every AFFINE frame of the Rust core is consistent with z ≈ h (s, 1).
 
     With s the structure before the step and h this frame's basis: `rms_error` equals the
-    RMS of |z − h (s, 1)| over the kept Kalman matches with known structure (1e-9); every
+    RMS of |z − h (s, 1)| over the kept Kalman matches of the object set (admitted before
+    the step; 1e-9); every
     rejected match lies > √(9.21 R) = 4.55 px from h (s, 1) (C ⪰ R I); every forced match
     within max_force_radius; gaze = translation column of h. Counts agree with the states
     (#rejected ≤ n_rejected ≤ #rejected + #forced: a rejected track may be forced elsewhere),
     observed positions are detected corners, one track each; KALMAN frames have no rejected
     or forced rows. AFFINE from frame ≤ 10.
 
-    Measured rms_error (history_frames = 6, AFFINE from frame 6):
-    - object corners only: 0.52–2.01 px, median 0.84 px (required max < 2.5, median < 1.2);
-    - whole frame: 0.89–3.56 px, median 1.8 px (required < 4.5, median < 2.5). Here the
-      static background's corners, born during AFFINE mode, get structure from their first
-      two frames and are not rejected: 150–200 of them with structure against 25–95 object
-      corners, off-object RMS 0.4–3.9 px, and they enter the basis set as their structure
-      history grows; the RMS then grows with the frame number.
+    Measured rms_error (history_frames = 6, AFFINE from frame 6), object set only:
+    - object corners only: 0.63–1.47 px, median 0.85 px (required max < 2.5, median < 1.2);
+    - whole frame: 0.74–2.19 px, median 1.33 px (required < 4.5, median < 2.5). Before the
+      object set (issue "Object-selective structure") the static background's corners got
+      structure from two frames, entered the basis set and the whole-frame RMS reached
+      3.56 px; now a corner enters the basis only once admitted.
     """
     frames, corner_sets = scene_run
     log = _run_core(frames, corner_sets[which])
@@ -736,7 +736,9 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
         s = np.zeros((len(prior), 3))
         s[known] = pre["s"][prior[known]]
         miss = np.hypot(*(out["xy"] - _predict(h, s)).T)
-        kept = known & (state == MATCHED)
+        admitted = np.zeros(len(prior), dtype=bool)  # the object set, before this frame
+        admitted[prior >= 0] = pre["admitted"][prior[prior >= 0]]
+        kept = known & (state == MATCHED) & admitted
         assert kept.any(), where
         assert math.sqrt(float(np.mean(miss[kept] ** 2))) == pytest.approx(
             out["rms_error"], rel=1e-9

@@ -46,7 +46,8 @@ class FrameResult:
         mode "kalman" | "affine"; gaze (2,) the fixation point; com (2,) the centre of mass
         of the Kalman-matched corners; h (2, 4) the affine basis of this frame (columns
         alpha, beta, gamma, translation; valid when h_valid); rank 2 or 3; counts;
-        rms_error: RMS px error of the structure prediction over matched corners (NaN
+        rms_error: RMS px error of the structure prediction over the matched corners of
+        the object set (NaN
         without a basis); structure_variance: mean variance of the affine coordinates
         (NaN when no structure is known); gaze_speed px/frame; fovea (x0, y0, x1, y1).
     """

@@ -151,7 +151,7 @@ fn rms_error(
     let mut acc = 0.0;
     let mut cnt = 0usize;
     for (k, &i) in a.candidates.iter().enumerate() {
-        if a.candidate_outlier[k] {
+        if a.candidate_outlier[k] || !st.store.admitted[i] {
             continue;
         }
         let z = corners[assign[i] as usize];

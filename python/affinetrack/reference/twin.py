@@ -483,8 +483,9 @@ class ReferenceCore:
                 for i in cand:  # consecutive frames as a structure outlier
                     t = self.tracks[i]
                     t.bad_run = t.bad_run + 1 if i in bad else 0
-                if good:
-                    res = [z_all[match[i]] - predict_xy(h_frame, self.tracks[i].s) for i in good]
+                kept = [i for i in good if self.tracks[i].admitted]  # the object set's
+                if kept:
+                    res = [z_all[match[i]] - predict_xy(h_frame, self.tracks[i].s) for i in kept]
                     rms_error = math.sqrt(float(np.mean(np.sum(np.square(res), axis=1))))
                 if cfg["apply_structure"]:
                     for i in sorted(bad):
