@@ -34,6 +34,7 @@ def _compare_runs(frame_list, roi=None, **kwargs):
             assert getattr(a, c) == getattr(b, c), f"{where}: {c}"
         np.testing.assert_array_equal(a.ids, b.ids, err_msg=where)
         np.testing.assert_array_equal(a.state, b.state, err_msg=where)
+        np.testing.assert_array_equal(a.member, b.member, err_msg=f"{where}: member")
         np.testing.assert_allclose(a.xy, b.xy, rtol=0, atol=1e-9, err_msg=where)
         np.testing.assert_allclose(a.gaze, b.gaze, rtol=0, atol=1e-9, err_msg=where)
         np.testing.assert_allclose(a.com, b.com, rtol=0, atol=1e-9, err_msg=where)

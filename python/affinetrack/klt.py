@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 
 from affinetrack.evaluate import RunRecord
+from affinetrack.grey import to_grey
 
 __all__ = ["KLT_CONFIGS", "klt_config", "run_klt"]
 
@@ -99,15 +100,9 @@ def klt_config(kind: str, tracker_config: Any = None) -> dict[str, Any]:
 
 
 def _grey_uint8(frame: np.ndarray) -> np.ndarray:
-    """A 2-D uint8 image for OpenCV; colour (BGR) is converted, other dtypes clipped."""
-    img = np.asarray(frame)
-    if img.ndim == 3:
-        img = cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_BGR2GRAY)
-    if img.ndim != 2:
-        raise ValueError(f"frame must be 2-D grey or (H, W, 3) colour; got shape {img.shape}")
-    if img.dtype != np.uint8:
-        img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(img)
+    """A 2-D uint8 image for OpenCV (`affinetrack.grey.to_grey`: colour BGR to luma, uint16
+    by v/257, floats as grey levels on the 0-255 scale, rounded and clipped)."""
+    return np.ascontiguousarray(to_grey(frame, dtype=np.uint8))
 
 
 def _centred(box, centre, shape):

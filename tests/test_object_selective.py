@@ -1,0 +1,130 @@
+"""Object-selective structure: the affine model holds the object when the fovea is full of
+background (admission to the object set, the background's motion, init without
+background corners, the gaze continuous at the switch and fixed on one object point)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from affinetrack.codes import MEMBER_NAMES, MEMBER_OBJECT
+from affinetrack.evaluate import (
+    ReferenceTracks,
+    RunRecord,
+    SceneTruth,
+    load_suspect_ids,
+    score,
+    switch_jumps,
+)
+from affinetrack.frames import frames
+from affinetrack.synthetic import SURFACE_OBJECT, Scene
+from affinetrack.tracker import Tracker
+
+from .conftest import DATA, need_data
+
+
+def _track(scene: Scene):
+    tr = Tracker(roi=scene.object_roi(0))
+    return [tr.step(scene.frame(k)) for k in range(scene.n_frames)]
+
+
+@pytest.fixture(scope="module", params=[1.0, 2.0], ids=["old-density", "twice-old"])
+def cluttered(request):
+    """The built-in scene with the background of before commit cd90001 (clutter 1.0: 14
+    rectangles per unit², checker patches 0.6) and twice that, tracked from the object's
+    box in frame 0."""
+    scene = Scene(clutter=request.param)
+    return request.param, scene, _track(scene)
+
+
+def test_gaze_never_leaves_the_object(cluttered):
+    """The gaze stays on the object in every frame (not only in the mean).
+
+    "On the object": within 3 px of the object's pixels (the occluder is left out of the
+    mask, so a gaze point hidden behind it still counts as on the object: the same scene
+    with occluder=False has the same object and motion). Measured: the gaze is on the
+    object's pixels in all 120 frames at both densities (largest distance 0 px), gaze
+    fixity 0.50 px (old density) and 0.75 px (twice); before this issue the old density
+    gave 353 px. Asserted: at most 3 frames more than 3 px off, none more than 10 px off,
+    fixity <= 3 px."""
+    clutter, scene, res = cluttered
+    clear = Scene(clutter=clutter, occluder=False)
+    dist = []
+    for k, r in enumerate(res):
+        outside = (~clear.object_mask(k)).astype(np.uint8)
+        dt = cv2.distanceTransform(outside, cv2.DIST_L2, 5)
+        x, y = int(round(r.gaze[0])), int(round(r.gaze[1]))
+        inside = 0 <= x < scene.width and 0 <= y < scene.height
+        dist.append(float(dt[y, x]) if inside else np.inf)
+    dist = np.array(dist)
+    assert int((dist > 3.0).sum()) <= 3, np.round(dist, 1)
+    assert dist.max() <= 10.0, np.round(dist, 1)
+    fixity = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))["gaze_fixity"]
+    assert fixity <= 3.0, fixity
+
+
+def test_object_set_is_mostly_the_object(cluttered):
+    """Rows reported as members of the object set belong to tracks born on the object.
+
+    Measured (120 frames): 10.5 % (old density) and 13.9 % (twice) of the member=object
+    rows belong to tracks born elsewhere — corners on the object's silhouette, whose
+    birth point lies just off it, and background corners next to the object that
+    moved with it for a few frames. Asserted: <= 20 %."""
+    _clutter, scene, res = cluttered
+    truth = SceneTruth(scene)
+    birth: dict[int, int] = {}
+    rows = off = 0
+    for k, r in enumerate(res):
+        for i, xy, st, member in zip(r.ids.tolist(), r.xy, r.state, r.member):
+            if i not in birth and st <= 2:
+                birth[i] = int(truth.bind(k, xy[None])[0][0][0])
+            if member == MEMBER_OBJECT and i in birth:
+                rows += 1
+                off += birth[i] != SURFACE_OBJECT
+    assert rows > 1000, rows
+    assert off <= 0.2 * rows, (off, rows)
+
+
+def test_gaze_jump_at_the_switch_is_within_the_objects_motion():
+    """At the KALMAN -> AFFINE switch the affine origin is put under the gaze, so the gaze
+    moves by no more than the object did that frame. Measured on the demo scene: one
+    switch (frame 6), jump 1.99 px against the object's 3.51 px (before: 13.3 px)."""
+    scene = Scene()
+    res = _track(scene)
+    jumps = switch_jumps(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))
+    assert jumps, "no KALMAN -> AFFINE switch"
+    for j in jumps:
+        assert j["jump"] <= j["object_motion"], j
+
+
+@need_data("cmu_hotel")
+def test_gaze_jump_at_the_switch_on_cmu_hotel():
+    """The same on real video: measured one switch (frame 6), jump 0.25 px against the
+    reference points' 1.88 px (95th percentile; before: 9.97 px); gaze fixity 0.20 px
+    (before 3.66). Asserted: jump <= the reference points' motion; fixity <= 1 px."""
+    ref_dir = DATA / "cmu_hotel" / "reference_tracks"
+    truth = ReferenceTracks(
+        ref_dir / "reference_tracks.csv",
+        ignore=load_suspect_ids(ref_dir / "reference_tracks_quality.csv"),
+    )
+    tr = Tracker()
+    res = [tr.step(f) for f in frames(DATA / "cmu_hotel" / "images")]
+    rec = RunRecord.from_results("affine", res, 1.0)
+    jumps = switch_jumps(rec, truth)
+    assert jumps, "no KALMAN -> AFFINE switch"
+    for j in jumps:
+        assert j["jump"] <= j["object_motion"], j
+    assert score(rec, truth)["gaze_fixity"] <= 1.0
+
+
+def test_membership_is_reported_per_corner():
+    """FrameResult.member holds a code per row; admitted corners appear once AFFINE mode is
+    reached (at initialisation the factorised corners are admitted: >= min_affine_corners)."""
+    scene = Scene(n_frames=20)
+    res = _track(scene)
+    for r in res:
+        assert r.member.shape == r.ids.shape and r.member.dtype == np.uint8
+        assert set(r.member_names) <= set(MEMBER_NAMES)
+    assert any(r.mode == "affine" for r in res)
+    assert (res[-1].member == MEMBER_OBJECT).sum() >= 8
