@@ -345,9 +345,9 @@ class ReferenceCore:
 
     def _background(self, match: dict[int, int], z_all: np.ndarray, u) -> np.ndarray:
         """This frame's background displacement: in AFFINE mode the median displacement
-        of the Kalman-matched, non-admitted corners seen in the previous frame outside the box of the
-        admitted ones (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX admitted), else the
-        static world moved by the ego-motion, -u."""
+        of the Kalman-matched, non-admitted corners seen in the previous frame outside the
+        box of the admitted ones (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX admitted),
+        else the static world moved by the ego-motion, -u."""
         bg = -np.array(u, dtype=np.float64)
         if self.mode != AFFINE:
             return bg
