@@ -63,7 +63,7 @@ pub fn follow(st: &TrackerState, assign: &[i64], corners: &[[f64; 2]], g: [f64; 
         wsum += w;
         acc = [acc[0] + w * (z[0] - p[0]), acc[1] + w * (z[1] - p[1])];
     }
-    if !(wsum > 1e-300) {
+    if wsum.is_nan() || wsum <= 1e-300 {
         return g;
     }
     [g[0] + acc[0] / wsum, g[1] + acc[1] / wsum]

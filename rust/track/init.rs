@@ -139,11 +139,9 @@ fn seed(st: &mut TrackerState, sc: &mut InitScratch, fac: &Factorization) {
     }
     let last = 2 * f - 2;
     let mut h = [[0.0; 4]; 2];
-    for a in 0..2 {
-        for c in 0..3 {
-            h[a][c] = fac.motion[(last + a) * 3 + c];
-        }
-        h[a][3] = fac.centroid[last + a];
+    for (a, row) in h.iter_mut().enumerate() {
+        row[..3].copy_from_slice(&fac.motion[(last + a) * 3..(last + a) * 3 + 3]);
+        row[3] = fac.centroid[last + a];
     }
     sc.pos.clear();
     for col in 0..p {
@@ -151,8 +149,8 @@ fn seed(st: &mut TrackerState, sc: &mut InitScratch, fac: &Factorization) {
     }
     let g = st.gaze.unwrap_or(st.com);
     let s0 = origin_under_gaze(&sc.pos, &fac.structure, &h, rank, g, st.cfg.gaze_hull_px);
-    for a in 0..2 {
-        h[a][3] += h[a][0] * s0[0] + h[a][1] * s0[1] + h[a][2] * s0[2];
+    for row in &mut h {
+        row[3] += row[0] * s0[0] + row[1] * s0[1] + row[2] * s0[2];
     }
     for (col, &i) in sc.eligible.iter().enumerate() {
         let sv = &fac.structure[col * 3..col * 3 + 3];
