@@ -46,7 +46,8 @@ import numpy as np
 
 from affinetrack import harris
 from affinetrack.config import TrackerConfig
-from affinetrack.evaluate import (
+from affinetrack.eval.klt import KLT_LABELS, klt_config, run_klt
+from affinetrack.eval.metrics import (
     FlowTruth,
     ReferenceTracks,
     RunRecord,
@@ -55,9 +56,8 @@ from affinetrack.evaluate import (
     score,
     score_local_motion,
 )
+from affinetrack.eval.synthetic import Scene
 from affinetrack.frames import frames as read_frames
-from affinetrack.klt import KLT_LABELS, klt_config, run_klt
-from affinetrack.synthetic import Scene
 from affinetrack.tracker import Tracker
 
 REPO = Path(__file__).resolve().parents[1]
@@ -437,7 +437,7 @@ def details_table(named: list[tuple[str, dict[str, dict[str, float]]]]) -> str:
 
 
 LEGEND = """\
-Rules (`python/affinetrack/evaluate.py`, module docstring):
+Rules (`python/affinetrack/eval/metrics.py`, module docstring):
 - correct/frame: mean number, over frames 1..F-1, of observed rows within 2 px of their
   truth point (visible there). *All tracks*: every reported track, bound at its birth to the
   surface point under it (object, background or occluder) and scored against that point's
@@ -517,7 +517,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def run_family(seeds, n_frames, limit, backend, log) -> dict[str, dict[str, list[dict]]]:
-    from affinetrack.synthetic import scene_family
+    from affinetrack.eval.synthetic import scene_family
 
     fam: dict[str, dict[str, list[dict]]] = {}
     for label, scene in scene_family(seeds=seeds, n_frames=n_frames):

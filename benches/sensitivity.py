@@ -27,7 +27,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import compare  # noqa: E402  (benches/compare.py, the same runners and metrics)
 from affinetrack.config import TrackerConfig  # noqa: E402
-from affinetrack.evaluate import (  # noqa: E402
+from affinetrack.eval.klt import klt_config, run_klt  # noqa: E402
+from affinetrack.eval.metrics import (  # noqa: E402
     ReferenceTracks,
     RunRecord,
     SceneTruth,
@@ -35,7 +36,6 @@ from affinetrack.evaluate import (  # noqa: E402
     score,
     score_local_motion,
 )
-from affinetrack.klt import klt_config, run_klt  # noqa: E402
 from affinetrack.tracker import Tracker  # noqa: E402
 
 #: parameter -> values tried (the default is marked in the table).
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.docs and args.quick:
         ap.error("--docs writes the published table: run it without --quick")
-    from affinetrack.synthetic import scene_family
+    from affinetrack.eval.synthetic import scene_family
 
     seeds = compare.parse_seeds(args.seeds)[: 1 if args.quick else None]
     n_frames = 20 if args.quick else 120

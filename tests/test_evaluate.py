@@ -440,3 +440,21 @@ def test_local_motion_self_test_on_cmu_hotel():
     assert res["false_rate"] <= 0.005, res["false_rate"]
     assert res["median_error"] <= 0.4, res["median_error"]
     assert res["scored"] >= 0.9 * res["eligible"], (res["scored"], res["eligible"])
+
+
+def test_old_import_paths_are_the_eval_modules():
+    """affinetrack.evaluate / .synthetic / .klt are kept for one release as the very modules
+    of the shipped affinetrack.eval subpackage (private names included)."""
+    import affinetrack
+    import affinetrack.eval.klt
+    import affinetrack.eval.metrics
+    import affinetrack.eval.synthetic
+    import affinetrack.evaluate
+    import affinetrack.klt
+    import affinetrack.synthetic
+
+    assert affinetrack.evaluate is affinetrack.eval.metrics
+    assert affinetrack.synthetic is affinetrack.eval.synthetic
+    assert affinetrack.klt is affinetrack.eval.klt
+    assert affinetrack.synthetic.Scene is Scene
+    assert hasattr(affinetrack.evaluate, "_aggregate")

@@ -752,7 +752,7 @@ def _demo_metrics(results, seconds, scene) -> dict[str, Any]:
         "affine_pct": 100.0 * sum(r.mode == "affine" for r in results) / n,
     }
     try:
-        from affinetrack.evaluate import RunRecord, SceneTruth, score
+        from affinetrack.eval.metrics import RunRecord, SceneTruth, score
     except ImportError as exc:
         m["_note"] = f"accuracy not available ({exc})"
         return m
@@ -796,9 +796,9 @@ def _demo_table(metrics: dict[str, dict[str, Any]]) -> str:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from affinetrack.eval.synthetic import Scene
     from affinetrack.io_csv import GazeWriter, TracksWriter
     from affinetrack.report import OverlayWriter, plot_report
-    from affinetrack.synthetic import Scene
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
