@@ -22,8 +22,8 @@ test-rust: ## Rust unit and property tests (pure Rust; the fuzz is in make test-
 test-slow: ## Rust unit and property tests plus the 300-case fuzz (tests/fuzz_core.rs)
 	cargo test --release --lib --tests
 
-test-python: ## Python tests (needs `pip install '.[test]'` first)
-	$(PY) -m pytest -q tests
+test-python: ## Python tests, one worker per core (needs `pip install '.[test]'` first)
+	$(PY) -m pytest -q -n auto tests
 
 lint: ## rustfmt, clippy (core, and with the bindings), ruff
 	cargo fmt --check
