@@ -45,14 +45,15 @@ fn select(st: &TrackerState, sc: &mut InitScratch) -> bool {
     }
     // corners that moved with the background over the F frames are not the object (unless
     // too few others are left: then nothing tells them apart)
-    let moving = sc
-        .eligible
-        .iter()
-        .filter(|&&i| background::moves_with_background(st, i, f) == Some(false))
-        .count();
-    if moving >= st.cfg.min_affine_corners {
+    sc.moving.clear();
+    sc.moving.extend(
         sc.eligible
-            .retain(|&i| background::moves_with_background(st, i, f) == Some(false));
+            .iter()
+            .copied()
+            .filter(|&i| background::moves_with_background(st, i, f) == Some(false)),
+    );
+    if sc.moving.len() >= st.cfg.min_affine_corners {
+        std::mem::swap(&mut sc.eligible, &mut sc.moving);
     }
     let g = st.gaze.unwrap_or(st.com);
     let d2 = |i: usize| (s.out[i][0] - g[0]).powi(2) + (s.out[i][1] - g[1]).powi(2);

@@ -55,6 +55,8 @@ pub struct InitScratch {
     pub inlier: Vec<bool>,
     /// The used tracks' last-frame positions.
     pub pos: Vec<[f64; 2]>,
+    /// The eligible tracks that did not move with the background.
+    pub moving: Vec<usize>,
 }
 
 /// Every stage's buffers.

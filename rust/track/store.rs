@@ -221,43 +221,32 @@ impl Cell for bool {
     }
 }
 
-impl Cell for TrackState {
-    const KIND: Kind = Kind::U8;
-    const SHAPE: &'static [usize] = &[];
-    fn zero() -> Self {
-        TrackState::New
-    }
-    fn write(cells: &[Self]) -> Values {
-        Values::U8(cells.iter().map(|&s| s as u8).collect())
-    }
-    fn read(values: Values, name: &str) -> Result<Vec<Self>, TrackError> {
-        let Values::U8(v) = values else {
-            return Err(wrong_kind(name, Kind::U8));
-        };
-        v.into_iter()
-            .map(|c| TrackState::try_from(c).map_err(|e| invalid(format!("{name}: {e}"))))
-            .collect()
-    }
+/// Codes (`#[repr(u8)]` enums with `TryFrom<u8>`): uint8 in the state dict, range-checked.
+macro_rules! code_cell {
+    ($ty:ty, $zero:expr) => {
+        impl Cell for $ty {
+            const KIND: Kind = Kind::U8;
+            const SHAPE: &'static [usize] = &[];
+            fn zero() -> Self {
+                $zero
+            }
+            fn write(cells: &[Self]) -> Values {
+                Values::U8(cells.iter().map(|&s| s as u8).collect())
+            }
+            fn read(values: Values, name: &str) -> Result<Vec<Self>, TrackError> {
+                let Values::U8(v) = values else {
+                    return Err(wrong_kind(name, Kind::U8));
+                };
+                v.into_iter()
+                    .map(|c| <$ty>::try_from(c).map_err(|e| invalid(format!("{name}: {e}"))))
+                    .collect()
+            }
+        }
+    };
 }
 
-impl Cell for Member {
-    const KIND: Kind = Kind::U8;
-    const SHAPE: &'static [usize] = &[];
-    fn zero() -> Self {
-        Member::Unknown
-    }
-    fn write(cells: &[Self]) -> Values {
-        Values::U8(cells.iter().map(|&s| s as u8).collect())
-    }
-    fn read(values: Values, name: &str) -> Result<Vec<Self>, TrackError> {
-        let Values::U8(v) = values else {
-            return Err(wrong_kind(name, Kind::U8));
-        };
-        v.into_iter()
-            .map(|c| Member::try_from(c).map_err(|e| invalid(format!("{name}: {e}"))))
-            .collect()
-    }
-}
+code_cell!(TrackState, TrackState::New);
+code_cell!(Member, Member::Unknown);
 
 /// The shape of a column of `n` tracks: n, then the width if above one, then the cell's.
 fn shape_of(n: usize, w: Width, dims: Dims, cell: &[usize]) -> Vec<usize> {
