@@ -428,3 +428,19 @@ def test_report_and_overlay_from_results(tmp_path, scene_frames, scene):
     assert img.shape[0] >= scene_frames[2].shape[0]
     strip = write_overlay(scene_frames, res["affine"], tmp_path / "s.png")
     assert strip is not None and cv2.imread(str(strip)) is not None
+
+
+@pytest.mark.parametrize("width", ["40", "80", "200"])
+def test_help_never_breaks_the_docs_path(monkeypatch, capsys, width):
+    # CI installs into .../lib/python3.11/site-packages/...: argparse's default wrapping broke
+    # the path at the hyphen ("site-" / "packages/affinetrack/docs/cli.md"), so the path a
+    # user copies from --help did not exist. Every terminal width must keep it whole.
+    import affinetrack.cli as cli
+
+    long = "/opt/some-venv/lib/python3.11/site-packages/affinetrack/docs/cli.md"
+    monkeypatch.setattr(cli, "docs_path", lambda: long)
+    monkeypatch.setenv("COLUMNS", width)
+    for argv in (["--help"], ["track", "--help"]):
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert long in out.split(), f"{argv} at COLUMNS={width}: {out[-300:]}"
