@@ -23,7 +23,13 @@ import numpy as np
 import pytest
 
 from affinetrack.cli import _Progress, main
-from affinetrack.io_csv import GAZE_COLUMNS, GAZE_COLUMNS_V1, read_gaze, read_tracks
+from affinetrack.io_csv import (
+    GAZE_COLUMNS,
+    GAZE_COLUMNS_V1,
+    GAZE_COLUMNS_V2,
+    read_gaze,
+    read_tracks,
+)
 from affinetrack.synthetic import Scene
 
 frames_mod = importlib.import_module("affinetrack.frames")
@@ -529,8 +535,9 @@ def test_gaze_csv_t_column(avi_path, tmp_path, capsys, decoder):
     code, _, err = run(track(avi_path, tmp_path, "--decoder", decoder), capsys)
     assert code == 0, err
     header = (tmp_path / "gaze.csv").read_text().splitlines()[0].split(",")
-    assert header == list(GAZE_COLUMNS) and header[-1] == "t"
-    assert header[:-1] == list(GAZE_COLUMNS_V1)  # appended, not reordered
+    assert header == list(GAZE_COLUMNS) and header[-4] == "t"
+    # appended, not reordered: t after the first columns, the ego-motion columns after t
+    assert header[:-4] == list(GAZE_COLUMNS_V1) and header[:-3] == list(GAZE_COLUMNS_V2)
     t = read_gaze(tmp_path / "gaze.csv")["t"]
     np.testing.assert_allclose(t, np.arange(N) / 25.0, atol=1e-3)
 
@@ -541,6 +548,11 @@ def test_old_gaze_files_still_read(tmp_path):
     old.write_text(",".join(GAZE_COLUMNS_V1) + "\n" + ",".join(row) + "\n")
     g = read_gaze(old)
     assert len(g) == 1 and g["x"][0] == 1.0 and math.isnan(g["t"][0])
+    assert g["ego_dx"][0] == 0.0 and math.isnan(g["ego_conf"][0])
+    v2 = tmp_path / "v2.csv"
+    v2.write_text(",".join(GAZE_COLUMNS_V2) + "\n" + ",".join(row + ["0.04"]) + "\n")
+    g = read_gaze(v2)
+    assert g["t"][0] == 0.04 and g["ego_dy"][0] == 0.0 and math.isnan(g["ego_conf"][0])
 
 
 # ---------------------------------------------------------------------------- Rerun

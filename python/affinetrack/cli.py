@@ -255,6 +255,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="no progress bar and no summary (errors are still printed)",
     )
+    t.add_argument(
+        "--ego-motion",
+        choices=("none", "auto"),
+        default="none",
+        help="auto: estimate the camera's motion every frame from the surround of the fovea "
+        "and subtract it in the prediction (hand-held or moving cameras); written to gaze.csv "
+        "as ego_dx, ego_dy, ego_conf (default: %(default)s)",
+    )
     t.add_argument("--backend", choices=BACKENDS, default="rust", help=argparse.SUPPRESS)
     t.set_defaults(func=cmd_track)
 
@@ -318,11 +326,14 @@ def _roi_values_glued(argv: list[str]) -> list[str]:
     return out
 
 
-def _make_tracker(method: str, roi: Any, backend: str, config: dict[str, Any]):
+def _make_tracker(
+    method: str, roi: Any, backend: str, config: dict[str, Any], ego_motion: str = "none"
+):
     from affinetrack.tracker import Tracker
 
+    ego = None if ego_motion == "none" else ego_motion
     try:
-        return Tracker(method=method, roi=roi, backend=backend, **config)
+        return Tracker(method=method, roi=roi, backend=backend, ego_motion=ego, **config)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     except ImportError as exc:
@@ -595,7 +606,7 @@ def cmd_track(args: argparse.Namespace) -> int:
         except (AffineTrackError, ValueError, OSError, cv2.error) as exc:
             raise UsageError(str(exc)) from None
         box = _fit_roi(roi, first.image.shape) if roi is not None else None
-        tracker = _make_tracker(args.method, box, args.backend, config)
+        tracker = _make_tracker(args.method, box, args.backend, config, args.ego_motion)
         t0 = time.perf_counter()
         try:
             result = tracker.step(first.image)

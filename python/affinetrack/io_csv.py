@@ -65,6 +65,14 @@ without it (their member is ``unknown``).
                                when unknown (image files). Appended last so readers that
                                go by position keep working; `read_gaze` also reads files
                                written before it existed (t = nan).
+    ego_dx, ego_dy      float  the camera displacement (px) the prediction used this frame
+                               (the image moves by minus it): given per frame, estimated
+                               (``--ego-motion auto``), or 0
+    ego_conf            float  confidence of the estimate, the fraction of the voting
+                               blocks that agreed (0 when there was no estimate and 0 was
+                               used); nan when nothing was estimated (no ``auto``, or the
+                               first frame). Appended after ``t``; files without these
+                               three columns read with ego_dx = ego_dy = 0, ego_conf = nan.
 
 `read_tracks` and `read_gaze` return NumPy structured arrays with these field names
 (``state`` and ``mode`` as strings, ``h_valid`` as bool).
@@ -84,6 +92,7 @@ from affinetrack.codes import MEMBER_NAMES, MODE_NAMES, STATE_NAMES
 __all__ = [
     "GAZE_COLUMNS",
     "GAZE_COLUMNS_V1",
+    "GAZE_COLUMNS_V2",
     "GAZE_DTYPE",
     "STATE_WORDS",
     "LEGACY_TRACKS_COLUMNS",
@@ -112,9 +121,12 @@ GAZE_COLUMNS = (
     "n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted",
     "n_tracks", "n_total", "rms_error", "structure_variance", "gaze_speed", "h_valid",
     "h11", "h12", "h13", "h14", "h21", "h22", "h23", "h24", "t",
+    "ego_dx", "ego_dy", "ego_conf",
 )  # fmt: skip
+#: The columns of gaze.csv files written before the ego-motion columns were appended.
+GAZE_COLUMNS_V2 = GAZE_COLUMNS[:-3]
 #: The columns of gaze.csv files written before the ``t`` column was appended.
-GAZE_COLUMNS_V1 = GAZE_COLUMNS[:-1]
+GAZE_COLUMNS_V1 = GAZE_COLUMNS_V2[:-1]
 
 _COUNT_COLUMNS = (
     "n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted",
@@ -135,6 +147,7 @@ GAZE_DTYPE = np.dtype(
        ("gaze_speed", np.float64), ("h_valid", np.bool_)]
     + [(c, np.float64) for c in _H_COLUMNS]
     + [("t", np.float64)]
+    + [("ego_dx", np.float64), ("ego_dy", np.float64), ("ego_conf", np.float64)]
 )  # fmt: skip
 
 
@@ -302,6 +315,9 @@ class GazeWriter(_CsvWriter):
         ]
         fields += [_fmt(v, ".6f") if h_valid else "nan" for v in h.reshape(-1).tolist()]
         fields.append(_fmt(t, ".6f"))
+        ego = getattr(result, "ego_motion", (0.0, 0.0))
+        fields += [_fmt(ego[0], ".3f"), _fmt(ego[1], ".3f")]
+        fields.append(_fmt(getattr(result, "ego_confidence", math.nan), ".4f"))
         self._emit(",".join(fields) + "\n")
 
 
@@ -370,11 +386,14 @@ def read_tracks(path: str | os.PathLike[str]) -> np.ndarray:
 def read_gaze(path: str | os.PathLike[str]) -> np.ndarray:
     """Read ``gaze.csv`` into a structured array with one record per frame (dtype
     `GAZE_DTYPE`, field names = `GAZE_COLUMNS`; ``mode`` is the word, ``h_valid`` a bool).
-    A file written before the ``t`` column existed reads with ``t`` = nan.
+    A file written before the ``t`` column existed reads with ``t`` = nan, one written
+    before the ego-motion columns with ego_dx = ego_dy = 0 and ego_conf = nan.
     Raises ValueError on a wrong header or malformed row, FileNotFoundError if missing."""
-    rows = _read_rows(path, GAZE_COLUMNS, GAZE_COLUMNS_V1)
+    rows = _read_rows(path, GAZE_COLUMNS, GAZE_COLUMNS_V2, GAZE_COLUMNS_V1)
     out = np.empty(len(rows), dtype=GAZE_DTYPE)
     out["t"] = math.nan
+    out["ego_dx"] = out["ego_dy"] = 0.0
+    out["ego_conf"] = math.nan
     if rows:
         cols = list(zip(*rows))
         for j, name in enumerate(GAZE_COLUMNS[: len(cols)]):
@@ -410,4 +429,7 @@ def gaze_array(results: Any) -> np.ndarray:
         for c, v in zip(_H_COLUMNS, h.tolist()):
             rec[c] = v if h_valid else math.nan
         rec["t"] = float(getattr(r, "t", math.nan))
+        ego = getattr(r, "ego_motion", (0.0, 0.0))
+        rec["ego_dx"], rec["ego_dy"] = float(ego[0]), float(ego[1])
+        rec["ego_conf"] = float(getattr(r, "ego_confidence", math.nan))
     return out

@@ -21,6 +21,8 @@ from affinetrack.errors import ConfigError, FrameError
 from affinetrack.grey import to_grey
 
 BACKENDS = ("rust", "reference")
+#: The values of `Tracker(ego_motion=...)`: none (given per frame, else zero) or estimated.
+EGO_MODES = (None, "auto")
 #: Harris keeps corners this far (px) from the edges (`detect_corners(border=6)`), so a
 #: frame needs more than twice that in each direction.
 _HARRIS_BORDER = 6
@@ -75,6 +77,8 @@ class FrameResult:
     gaze_speed: float
     fovea: tuple[int, int, int, int]
     corners: np.ndarray = field(repr=False)
+    ego_motion: tuple[float, float] = (0.0, 0.0)
+    ego_confidence: float = math.nan
 
     def __repr__(self) -> str:
         """One line: frame, mode, counts, gaze and error; the per-corner arrays are left
@@ -123,9 +127,12 @@ def min_frame_side(config: TrackerConfig) -> int:
 class Tracker:
     """Track an object's corners through a stream of frames.
 
-    Tracker(method="affine", roi=None, backend="rust", **config): `roi=(x0, y0, x1, y1)`
-    sets the initial fovea (px, x1/y1 exclusive); the fovea then follows the gaze. Without
-    roi the whole frame is searched. Config keywords are `TrackerConfig` fields
+    Tracker(method="affine", roi=None, backend="rust", ego_motion=None, **config):
+    `roi=(x0, y0, x1, y1)` sets the initial fovea (px, x1/y1 exclusive); the fovea then
+    follows the gaze. Without roi the whole frame is searched. `ego_motion="auto"`
+    estimates the camera's image motion every frame from the surround of the fovea
+    (`affinetrack._core.EgoMotion`, block matching) and subtracts it in the prediction; an
+    ego-motion given to `step` still wins. Config keywords are `TrackerConfig` fields
     (`max_corners`, `patch_size`, `min_correlation`, ...). Bad values raise ConfigError.
     """
 
@@ -135,15 +142,31 @@ class Tracker:
         roi: tuple[int, int, int, int] | None = None,
         *,
         backend: str = "rust",
+        ego_motion: str | None = None,
         **config: Any,
     ):
         self.config = TrackerConfig.from_kwargs(method=method, **config)
         if backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {BACKENDS}; got {backend!r}")
+        if ego_motion not in EGO_MODES:
+            raise ConfigError(f"ego_motion must be one of {EGO_MODES}; got {ego_motion!r}")
         self.backend = backend
+        self.ego_motion = ego_motion
         self.roi = _check_roi(roi)
         self._core = self._make_core()
+        self._ego = self._make_ego()
         self.reset()
+
+    def _make_ego(self):
+        if self.ego_motion != "auto":
+            return None
+        if self.backend == "reference":
+            from affinetrack.reference.egomotion import ReferenceEgoMotion
+
+            return ReferenceEgoMotion()
+        from affinetrack._core import EgoMotion
+
+        return EgoMotion()
 
     def _make_core(self, config: TrackerConfig | None = None):
         cfg = (config or self.config).core_dict()
@@ -158,6 +181,8 @@ class Tracker:
     def reset(self) -> None:
         """Forget every track and the frame size: the next frame starts a new stream."""
         self._core.reset()
+        if self._ego is not None:
+            self._ego.reset()
         self._shape: tuple[int, int] | None = None
         self._fovea: tuple[int, int, int, int] | None = None
         self.frame_index = -1
@@ -179,7 +204,8 @@ class Tracker:
         """Process one frame; returns its FrameResult.
 
         ego_motion: the camera's displacement (dx, dy) in px since the last frame (the
-        image moves by minus that); default zero. corners: optional (n, 2) float64 corner
+        image moves by minus that); default zero, or the estimate with
+        `Tracker(ego_motion="auto")`. corners: optional (n, 2) float64 corner
         positions to use instead of the built-in Harris detector. A frame that is rejected
         (TypeError/ValueError) leaves the tracker exactly as it was.
         """
@@ -201,15 +227,30 @@ class Tracker:
         fovea_before = self._fovea
         if self._fovea is None and self.roi is not None:
             self._fovea = _clip_box(self.roi, shape)
+        estimated = False
         try:
             pts = self._corners(grey, corners)
+            conf = math.nan
+            if self._ego is not None:
+                est = self._ego.estimate(grey, self._fovea)
+                estimated = True
+                if self._shape is not None:  # not the stream's first frame
+                    conf = float(est["confidence"])
+                if ego_motion is None and est["valid"]:
+                    # 0.0 - m, not -m: no "-0.000" in gaze.csv for a zero estimate
+                    u = (0.0 - float(est["motion"][0]), 0.0 - float(est["motion"][1]))
             out = self._core.step(grey, np.ascontiguousarray(pts, dtype=np.float64), u)
         except BaseException:
             self._fovea = fovea_before
+            if estimated:
+                self._ego.undo()
             raise
         self._shape = shape
         self.frame_index += 1
-        return self._result(out, pts, shape)
+        result = self._result(out, pts, shape)
+        result.ego_motion = u
+        result.ego_confidence = conf
+        return result
 
     def _corners(self, grey: np.ndarray, corners: Any) -> np.ndarray:
         """The frame's corners: `corners` checked, or Harris in the fovea plus margin."""
@@ -267,8 +308,9 @@ class Tracker:
     # -- saving and restoring a run
     def save_state(self) -> dict[str, Any]:
         """Everything needed to resume this run exactly, as a dict of plain values and NumPy
-        arrays: the config, roi, fovea, frame size and index, and the core's tracks
-        (`core`, the layout of `CoreTracker.get_state()`, the same for both backends).
+        arrays: the config, roi, fovea, frame size and index, the core's tracks (`core`,
+        the layout of `CoreTracker.get_state()`, the same for both backends), and the
+        ego-motion mode and estimator (`ego`: `EgoMotion.get_state()`, or None).
 
         `Tracker.load_state(state)` on any Tracker (either backend) continues the run with
         identical results; pickling a Tracker goes through these two methods.
@@ -289,6 +331,8 @@ class Tracker:
             "fovea": self._fovea,
             "frame_index": self.frame_index,
             "core": core,
+            "ego_motion": self.ego_motion,
+            "ego": None if self._ego is None else self._ego.get_state(),
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -326,6 +370,23 @@ class Tracker:
         if (shape is None) != (frame_index < 0):
             raise ValueError("tracker state: shape must be set exactly when a frame was seen")
         core_state = check_state(state["core"], config.core_dict())
+        ego_mode = state.get("ego_motion")  # absent in states saved before "auto" existed
+        if ego_mode not in EGO_MODES:
+            raise ValueError(
+                f"tracker state: ego_motion must be one of {EGO_MODES}; got {ego_mode!r}"
+            )
+        ego_state = state.get("ego")
+        if (ego_mode == "auto") != isinstance(ego_state, dict):
+            raise ValueError(
+                "tracker state: ego must be the estimator's dict exactly when ego_motion is 'auto'"
+            )
+        mode_before, self.ego_motion = getattr(self, "ego_motion", None), ego_mode
+        try:
+            ego = self._make_ego()
+            if ego is not None:
+                ego.set_state(ego_state)
+        finally:
+            self.ego_motion = mode_before
         core = self._make_core(config)
         if self.backend == "reference":
             reference_set_state(core, core_state)
@@ -335,6 +396,8 @@ class Tracker:
         self.config = config
         self.roi = roi
         self._core = core
+        self.ego_motion = ego_mode
+        self._ego = ego
         self._shape = shape
         self._fovea = fovea
         self.frame_index = int(frame_index)

@@ -7,8 +7,10 @@
 //! - [`factor`]: Tomasi–Kanade factorisation of a measurement matrix.
 //! - [`lstsq`]: basis and structure least squares and the prediction covariance.
 //! - [`assign`]: scored (track, corner) pairs and the one-to-one assignment by score.
+//! - [`egomotion`]: the camera's image motion from block matching on a small pyramid.
 
 pub mod assign;
+pub mod egomotion;
 pub mod factor;
 pub mod grid;
 pub mod kalman;

@@ -18,7 +18,7 @@ use crate::py::state;
 use crate::track::{FrameSummary, Tracker};
 
 /// The frame borrowed, or TypeError (not an array, wrong dtype) / FrameError (not 2-D).
-fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<convert::Frame<'py>> {
+pub(crate) fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<convert::Frame<'py>> {
     let want = "frame must be a 2-D (H, W) numpy array of dtype uint8 or float32";
     convert::frame(obj).map_err(|fault| match fault {
         FrameFault::Borrow(e) => e,

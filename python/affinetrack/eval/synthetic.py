@@ -90,6 +90,11 @@ _CLUTTER_MAX = 4.0
 # (frames) of the x and y offsets, offset = A * sin(2*pi*k/T + phase).
 _PAN_X = (50.0, 140.0)
 _PAN_Y = (20.0, 90.0)
+# camera="shake": the image-plane offset of frame k is a slow pan plus a hand-held jitter
+_CAM_PAN_X = (60.0, 160.0)  # amplitude (px at 640x480), period (frames)
+_CAM_PAN_Y = (25.0, 110.0)
+_CAM_JITTER = 30.0  # jitter offset uniform in [-30, 30] px per axis: jumps up to +-60 px
+_CAM_JITTER_P = 0.5  # chance per frame that the jitter takes a new value
 
 # motion_seed: each rotation and translation amplitude is today's times U(0.6, 1.4) and each
 # period today's times U(0.7, 1.3).
@@ -397,6 +402,14 @@ class Scene:
         ``oy = 20 s sin(2 pi k / 90 + phy)``, s = focal / 1200 (1 at 640x480); phases from
         ``motion_seed`` when given, else from ``seed``. Its texture covers the image plus
         the pan range, so the frames never show a replicated border.
+    camera : ``"still"`` or ``"shake"``. With ``"shake"`` the camera moves: every image
+        point of frame k is displaced by ``camera_offset(k)`` = pan + jitter (px), the pan
+        ``60 s sin(2 pi k / 160 + phx)``, ``25 s sin(2 pi k / 110 + phy)`` and the jitter,
+        with probability 1/2 per frame, a new uniform value in [-30, 30]^2 s (else the
+        last one): frame-to-frame jumps of up to 60 s px per axis (s = focal / 1200). An
+        image-plane motion (a sensor shift; for a distant scene the same as small pan and
+        tilt rotations), so the truth stays exact and the camera's own displacement of
+        frame k is ``ego_motion(k)`` (the image moves by minus it). No roll.
     motion_seed : None: the object motion of ``seed`` (rotation phases from the seed, fixed
         amplitudes, periods and translation phases). A non-negative integer: the phases of
         all three rotations and three translations are uniform in [0, 2 pi), every
@@ -409,6 +422,8 @@ class Scene:
     CLUTTER_LEVELS: dict[str, float | None] = {"sparse": None, "old": 1.0, "dense": 2.0}
     #: Values of the ``background`` argument.
     BACKGROUNDS = ("static", "pan")
+    #: Values of the ``camera`` argument.
+    CAMERAS = ("still", "shake")
 
     def __init__(
         self,
@@ -424,6 +439,7 @@ class Scene:
         clutter: float | str | None = None,
         background: str = "static",
         motion_seed: int | None = None,
+        camera: str = "still",
     ) -> None:
         self.n_frames = _check_int("n_frames", n_frames, 2, 1_000_000)
         self.width = _check_int("width", width, 64, 4096)
@@ -443,6 +459,9 @@ class Scene:
         if not isinstance(background, str) or background not in self.BACKGROUNDS:
             raise ValueError(f"background must be 'static' or 'pan', got {background!r}")
         self.background = background
+        if not isinstance(camera, str) or camera not in self.CAMERAS:
+            raise ValueError(f"camera must be 'still' or 'shake', got {camera!r}")
+        self.camera = camera
         self.motion_seed = (
             None if motion_seed is None else _check_int("motion_seed", motion_seed, 0)
         )
@@ -494,6 +513,26 @@ class Scene:
             pan_phase = rng_m.uniform(0.0, 2.0 * math.pi, 2)
         self._pan_phase = (float(pan_phase[0]), float(pan_phase[1]))
         self._pan_scale = self.focal / _REF_FOCAL
+        self._cam = np.zeros((n, 2))
+        cam_margin = 0.0
+        if camera == "shake":  # its own stream: the other draws are those of camera="still"
+            rng_c = np.random.default_rng(
+                np.random.SeedSequence([self.seed if motion_seed is None else motion_seed, 0xCA3])
+            )
+            ph = rng_c.uniform(0.0, 2.0 * math.pi, 2)
+            sc = self._pan_scale
+            jit = np.zeros(2)
+            for k in range(n):
+                if k == 0 or rng_c.random() < _CAM_JITTER_P:
+                    jit = rng_c.uniform(-_CAM_JITTER, _CAM_JITTER, 2) * sc
+                self._cam[k, 0] = (
+                    sc * _CAM_PAN_X[0] * math.sin(2 * math.pi * k / _CAM_PAN_X[1] + ph[0])
+                )
+                self._cam[k, 1] = (
+                    sc * _CAM_PAN_Y[0] * math.sin(2 * math.pi * k / _CAM_PAN_Y[1] + ph[1])
+                )
+                self._cam[k] += jit
+            cam_margin = float(np.abs(self._cam).max()) + 2.0
 
         # Object faces and their textures.
         obj_rho = _TEXEL_PER_PX * self.focal / _DISTANCE
@@ -535,7 +574,7 @@ class Scene:
         self.background_checker_points = np.zeros((0, 3))
         if self.distractors:
             bg_rho = _TEXEL_PER_PX * self.focal / _Z_BACKGROUND
-            mx, my = 8.0, 8.0
+            mx, my = 8.0 + cam_margin, 8.0 + cam_margin
             if self.background == "pan":
                 mx += _PAN_X[0] * self._pan_scale
                 my += _PAN_Y[0] * self._pan_scale
@@ -557,11 +596,11 @@ class Scene:
         # Occluder: a bar of width _OCCLUDER_WIDTH at z = _Z_OCCLUDER spanning the image height.
         occ_rho = _TEXEL_PER_PX * self.focal / _Z_OCCLUDER
         self._occ_rho = occ_rho
-        self._occ_y0 = -(self.cy + 8.0) * _Z_OCCLUDER / self.focal
+        self._occ_y0 = -(self.cy + 8.0 + cam_margin) * _Z_OCCLUDER / self.focal
         self._occ_tex = _occluder_texture(rng_occ, _OCCLUDER_WIDTH, -2.0 * self._occ_y0, occ_rho)
         half_px = 0.5 * _OCCLUDER_WIDTH * self.focal / _Z_OCCLUDER
-        self._occ_xa = (-0.5 - half_px - 2.0 - self.cx) * _Z_OCCLUDER / self.focal
-        self._occ_xb = (w - 0.5 + half_px + 2.0 - self.cx) * _Z_OCCLUDER / self.focal
+        self._occ_xa = (-0.5 - half_px - 2.0 - cam_margin - self.cx) * _Z_OCCLUDER / self.focal
+        self._occ_xb = (w - 0.5 + half_px + 2.0 + cam_margin - self.cx) * _Z_OCCLUDER / self.focal
 
         # The renderer paints background, object, occluder in this order: the constants keep
         # occluder < object < background in depth for every pose (tests/test_synthetic.py).
@@ -574,7 +613,7 @@ class Scene:
             f"seed={self.seed}, occluder={self.occluder}, distractors={self.distractors}, "
             f"noise_sigma={self.noise_sigma}, abrupt_change={self.abrupt_change}, "
             f"clutter={self.clutter}, background={self.background!r}, "
-            f"motion_seed={self.motion_seed})"
+            f"motion_seed={self.motion_seed}, camera={self.camera!r})"
         )
 
     def _check_k(self, k) -> int:
@@ -585,6 +624,23 @@ class Scene:
         if self.change_frames and k > self._kc:
             return float(2 * self._kc - k)
         return float(k)
+
+    def camera_offset(self, k: int) -> np.ndarray:
+        """(2,) px: the image-plane displacement of frame k by the camera's motion (zero
+        with camera="still"); every image point of frame k is its still-camera image plus
+        this."""
+        k = self._check_k(k)
+        return self._cam[k].copy()
+
+    def ego_motion(self, k: int) -> tuple[float, float]:
+        """The camera's displacement (dx, dy) px from frame k - 1 to frame k, in the
+        convention of ``Tracker.step(frame, ego_motion=...)`` (the image moves by minus
+        it); (0, 0) for frame 0."""
+        k = self._check_k(k)
+        if k == 0:
+            return (0.0, 0.0)
+        d = self._cam[k] - self._cam[k - 1]
+        return (-float(d[0]), -float(d[1]))
 
     def pose(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Object-to-camera pose of frame k: (R (3, 3), t (3,)), ``p_cam = R @ p_obj + t``."""
@@ -670,8 +726,9 @@ class Scene:
         occluded: the ray hits the occluder, which is always nearer than the object).
         """
         rot, t = self._pose(k)
-        dx = (x - self.cx) / self.focal
-        dy = (y - self.cy) / self.focal
+        ox, oy = self._cam[k]
+        dx = (x - ox - self.cx) / self.focal
+        dy = (y - oy - self.cy) / self.focal
         z_obj = np.full(x.shape, np.inf)
         face_id = np.full(x.shape, -1, dtype=np.int64)
         fa = np.full(x.shape, np.nan)
@@ -737,8 +794,12 @@ class Scene:
         with np.errstate(invalid="ignore", divide="ignore"):
             front = z > 1e-9
             zs = np.where(front, z, 1.0)
+            ox, oy = self._cam[k]
             xy = np.column_stack(
-                (self.focal * p[:, 0] / zs + self.cx, self.focal * p[:, 1] / zs + self.cy)
+                (
+                    self.focal * p[:, 0] / zs + self.cx + ox,
+                    self.focal * p[:, 1] / zs + self.cy + oy,
+                )
             )
         xy[~front] = np.nan
         ok = front & self._in_image(xy[:, 0], xy[:, 1])
@@ -783,8 +844,8 @@ class Scene:
             face = self._faces[int(i)]
             coords[sel] = face.origin + fa[sel, None] * face.eu + fb[sel, None] * face.ev
         surface[on_obj] = SURFACE_OBJECT
-        dx = (xs - self.cx) / self.focal
-        dy = (ys - self.cy) / self.focal
+        dx = (xs - self._cam[k, 0] - self.cx) / self.focal
+        dy = (ys - self._cam[k, 1] - self.cy) / self.focal
         bx, by = self._pan(k)
         coords[on_bg, 0] = dx[on_bg] * _Z_BACKGROUND - bx
         coords[on_bg, 1] = dy[on_bg] * _Z_BACKGROUND - by
@@ -829,8 +890,8 @@ class Scene:
                 on = p[:, 2] == 0.0
             q = np.column_stack(
                 (
-                    self.focal * (p[:, 0] + bx) / _Z_BACKGROUND + self.cx,
-                    self.focal * (p[:, 1] + by) / _Z_BACKGROUND + self.cy,
+                    self.focal * (p[:, 0] + bx) / _Z_BACKGROUND + self.cx + self._cam[k, 0],
+                    self.focal * (p[:, 1] + by) / _Z_BACKGROUND + self.cy + self._cam[k, 1],
                 )
             )
             q[~on] = np.nan
@@ -845,8 +906,8 @@ class Scene:
                 on = (p[:, 2] == 0.0) & (np.abs(p[:, 0]) <= 0.5 * _OCCLUDER_WIDTH)
             q = np.column_stack(
                 (
-                    self.focal * (p[:, 0] + xc) / _Z_OCCLUDER + self.cx,
-                    self.focal * p[:, 1] / _Z_OCCLUDER + self.cy,
+                    self.focal * (p[:, 0] + xc) / _Z_OCCLUDER + self.cx + self._cam[k, 0],
+                    self.focal * p[:, 1] / _Z_OCCLUDER + self.cy + self._cam[k, 1],
                 )
             )
             q[~on] = np.nan
@@ -869,7 +930,10 @@ class Scene:
         """(2,) image position of the object-frame origin (centre of the large box)."""
         k = self._check_k(k)
         _, t = self._pose(k)
-        return np.array([self.focal * t[0] / t[2] + self.cx, self.focal * t[1] / t[2] + self.cy])
+        ox, oy = self._cam[k]
+        return np.array(
+            [self.focal * t[0] / t[2] + self.cx + ox, self.focal * t[1] / t[2] + self.cy + oy]
+        )
 
     def object_mask(self, k: int) -> np.ndarray:
         """(H, W) bool: pixels whose centre sees the object (not background or occluder)."""
@@ -911,8 +975,9 @@ class Scene:
         if pts is None:
             rot, t = self._pose(k)
             pts = self._verts @ rot.T + t
-        x = (self.focal * pts[:, 0] / pts[:, 2] + self.cx + 0.5) * scale - 0.5
-        y = (self.focal * pts[:, 1] / pts[:, 2] + self.cy + 0.5) * scale - 0.5
+        ox, oy = self._cam[k]
+        x = (self.focal * pts[:, 0] / pts[:, 2] + self.cx + ox + 0.5) * scale - 0.5
+        y = (self.focal * pts[:, 1] / pts[:, 2] + self.cy + oy + 0.5) * scale - 0.5
         x0 = max(int(math.floor(x.min())), 0)
         y0 = max(int(math.floor(y.min())), 0)
         x1 = min(int(math.ceil(x.max())) + 1, self.width * scale)
@@ -931,8 +996,9 @@ class Scene:
         f32 = np.float32
         # Sample (I, J) of the fine grid sits at image point (J + 0.5) / s - 0.5.
         inv = 1.0 / (s * self.focal)
-        off_x = (0.5 / s - 0.5 - self.cx) / self.focal
-        off_y = (0.5 / s - 0.5 - self.cy) / self.focal
+        # (still-camera image point = image point - camera_offset(k))
+        off_x = (0.5 / s - 0.5 - self.cx - self._cam[k, 0]) / self.focal
+        off_y = (0.5 / s - 0.5 - self.cy - self._cam[k, 1]) / self.focal
 
         # 1. Background plane: an affine map of its texture (fronto-parallel; static or
         #    translated by the pan).

@@ -1,0 +1,370 @@
+"""The twin of the Rust ego-motion estimator (`rust/core/egomotion.rs`), rule for rule.
+
+Same pyramid, same search order, same tie-breaking: for 8-bit frames every grey level and
+every sum is exact in both, so the estimates agree bit for bit (tests/test_egomotion.py).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from affinetrack.errors import ConfigError
+
+LEVEL1_WIDTH = 320
+BLOCK = 16
+LEVELS = 4
+REGIONS = 4
+EARLY_STOP = 0.5
+MIN_TEXTURE = 1.0
+MAX_DIAMOND_STEPS = 64
+LDSP = [(0, -2), (-1, -1), (1, -1), (-2, 0), (2, 0), (-1, 1), (1, 1), (0, 2)]
+SDSP = [(0, -1), (-1, 0), (1, 0), (0, 1)]
+HALF = [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)]
+
+
+def level1_stride(cols: int) -> int:
+    s = 1
+    while cols // s > LEVEL1_WIDTH:
+        s *= 2
+    return s
+
+
+def level1(img: np.ndarray, s: int) -> np.ndarray:
+    rows, cols = img.shape
+    h, w = rows // s, cols // s
+    a = img.astype(np.float64)
+    if s == 1:
+        return a[:h, :w].astype(np.float32)
+    o = s // 2 - 1
+    y0 = s * np.arange(h) + o
+    x0 = s * np.arange(w) + o
+    v = a[np.ix_(y0, x0)] + a[np.ix_(y0, x0 + 1)]
+    v = v + a[np.ix_(y0 + 1, x0)] + a[np.ix_(y0 + 1, x0 + 1)]
+    return (v * 0.25).astype(np.float32)
+
+
+def halve(lv: np.ndarray) -> np.ndarray:
+    h, w = lv.shape[0] // 2, lv.shape[1] // 2
+    a = lv.astype(np.float64)
+    v = a[0 : 2 * h : 2, 0 : 2 * w : 2] + a[0 : 2 * h : 2, 1 : 2 * w : 2]
+    v = v + a[1 : 2 * h : 2, 0 : 2 * w : 2] + a[1 : 2 * h : 2, 1 : 2 * w : 2]
+    return (v * 0.25).astype(np.float32)
+
+
+def pyramid(l1: np.ndarray) -> list[np.ndarray]:
+    levels = [l1]
+    for _ in range(1, LEVELS):
+        levels.append(halve(levels[-1]))
+    return levels
+
+
+def _scaled(box, stride: float):
+    if box is None:
+        return None
+    return (
+        math.floor(box[0] / stride),
+        math.floor(box[1] / stride),
+        math.ceil(box[2] / stride),
+        math.ceil(box[3] / stride),
+    )
+
+
+def _outside_mask(h: int, w: int, ex) -> np.ndarray:
+    m = np.ones((h, w), dtype=bool)
+    if ex is not None:
+        x0, y0, x1, y1 = (max(0, v) for v in ex)
+        m[min(y0, h) : min(max(y1, 0), h), min(x0, w) : min(max(x1, 0), w)] = False
+    return m
+
+
+def _count_outside(lv: np.ndarray, ex) -> int:
+    return int(_outside_mask(*lv.shape, ex).sum())
+
+
+def _global_mad(prev, cur, d, ex, min_count):
+    h, w = prev.shape
+    xa, xb = max(0, -d[0]), min(w, w - d[0])
+    ya, yb = max(0, -d[1]), min(h, h - d[1])
+    if xb <= xa or yb <= ya:
+        return None
+    a = prev[ya:yb, xa:xb].astype(np.float64)
+    b = cur[ya + d[1] : yb + d[1], xa + d[0] : xb + d[0]].astype(np.float64)
+    m = _outside_mask(h, w, ex)[ya:yb, xa:xb]
+    n = int(m.sum())
+    if n < min_count or n == 0:
+        return None
+    return float(np.abs(a - b)[m].sum()) / n
+
+
+def _min_count(lv: np.ndarray) -> int:
+    return max(-(-(lv.shape[0] * lv.shape[1]) // 4), 16)
+
+
+def _refine(prev, cur, lev, c, exclude, use_ex, stride):
+    p, q = prev[lev], cur[lev]
+    ex = _scaled(exclude, stride * (1 << lev)) if use_ex else None
+    mc = _min_count(p)
+    best, bd = math.inf, c
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            d = (c[0] + dx, c[1] + dy)
+            m = _global_mad(p, q, d, ex, mc)
+            if m is not None and m < best:
+                best, bd = m, d
+    return bd
+
+
+def _texture(lv: np.ndarray, bx: int, by: int, side: int) -> float:
+    b = lv[by : by + side, bx : bx + side].astype(np.float64)
+    return float(np.abs(np.diff(b, axis=1)).sum() + np.abs(np.diff(b, axis=0)).sum())
+
+
+def _overlaps(e, x0, y0, x1, y1) -> bool:
+    return x0 < e[2] and x1 > e[0] and y0 < e[3] and y1 > e[1]
+
+
+def _select_blocks(p1: np.ndarray, p2: np.ndarray, ex, n_blocks: int, min_inliers: int):
+    b, m = BLOCK, BLOCK // 2
+    h, w = p1.shape
+    blocks: list[tuple[float, int, int]] = []
+    for pass_ in range(2):
+        e = ex if pass_ == 0 else None
+        blocks = []
+        by = m
+        while by + b + m <= h:
+            bx = m
+            while bx + b + m <= w:
+                if e is None or not _overlaps(e, bx, by, bx + b, by + b):
+                    h2 = b // 2  # texture measured on level 2
+                    t = _texture(p2, bx // 2, by // 2, h2)
+                    if t >= MIN_TEXTURE * (2 * h2 * (h2 - 1)):
+                        blocks.append((t, bx, by))
+                bx += b
+            by += b
+        if len(blocks) >= min_inliers or e is None:
+            break
+    order = sorted(range(len(blocks)), key=lambda k: (-blocks[k][0], k))
+    count = [0] * (REGIONS * REGIONS)
+    ranked = []
+    for k in order:
+        _, bx, by = blocks[k]
+        r = (by * REGIONS // max(h, 1)) * REGIONS + bx * REGIONS // max(w, 1)
+        ranked.append((count[r], len(ranked), blocks[k]))
+        count[r] += 1
+    ranked.sort(key=lambda t: (t[0], t[1]))
+    return [t[2] for t in ranked[:n_blocks]]
+
+
+def _sad(p, c, bx, by, d, rmax) -> float:
+    if abs(d[0]) > rmax or abs(d[1]) > rmax:
+        return math.inf
+    x0, y0 = bx + d[0], by + d[1]
+    h, w = c.shape
+    if x0 < 0 or y0 < 0 or x0 + BLOCK > w or y0 + BLOCK > h:
+        return math.inf
+    a = p[by : by + BLOCK, bx : bx + BLOCK].astype(np.float64)
+    q = c[y0 : y0 + BLOCK, x0 : x0 + BLOCK].astype(np.float64)
+    return float(np.abs(a - q).sum())
+
+
+def _sad_half(p, c, bx, by, d, hv) -> float:
+    x0, y0 = bx + d[0], by + d[1]
+    xl, xh = x0 + min(hv[0], 0), x0 + BLOCK - 1 + max(hv[0], 0)
+    yl, yh = y0 + min(hv[1], 0), y0 + BLOCK - 1 + max(hv[1], 0)
+    h, w = c.shape
+    if xl < 0 or yl < 0 or xh >= w or yh >= h:
+        return math.inf
+    cf = c.astype(np.float64)
+    base = cf[y0 : y0 + BLOCK, x0 : x0 + BLOCK]
+    ox = cf[y0 : y0 + BLOCK, x0 + hv[0] : x0 + hv[0] + BLOCK]
+    oy = cf[y0 + hv[1] : y0 + hv[1] + BLOCK, x0 : x0 + BLOCK]
+    oxy = cf[y0 + hv[1] : y0 + hv[1] + BLOCK, x0 + hv[0] : x0 + hv[0] + BLOCK]
+    if hv[0] != 0 and hv[1] == 0:
+        v = (base + ox) * 0.5
+    elif hv[0] == 0 and hv[1] != 0:
+        v = (base + oy) * 0.5
+    else:
+        v = (base + ox + oy + oxy) * 0.25
+    a = p[by : by + BLOCK, bx : bx + BLOCK].astype(np.float64)
+    return float(np.abs(a - v).sum())
+
+
+def _block_vector(p, c, bx, by, starts, rmax):
+    best, bd = math.inf, (0, 0)
+    for d in starts:
+        v = _sad(p, c, bx, by, d, rmax)
+        if v < best:
+            best, bd = v, d
+    if not math.isfinite(best):
+        return None
+    if best > EARLY_STOP * BLOCK * BLOCK:
+        for _ in range(MAX_DIAMOND_STEPS):
+            centre = bd
+            for dx, dy in LDSP:
+                d = (centre[0] + dx, centre[1] + dy)
+                v = _sad(p, c, bx, by, d, rmax)
+                if v < best:
+                    best, bd = v, d
+            if bd == centre:
+                break
+        centre = bd
+        for dx, dy in SDSP:
+            d = (centre[0] + dx, centre[1] + dy)
+            v = _sad(p, c, bx, by, d, rmax)
+            if v < best:
+                best, bd = v, d
+    half = (0, 0)
+    if best > 0.0:
+        b = best
+        for hv in HALF:
+            v = _sad_half(p, c, bx, by, bd, hv)
+            if v < b:
+                b, half = v, hv
+    return (bd[0] + 0.5 * half[0], bd[1] + 0.5 * half[1])
+
+
+def _invalid(n_blocks: int = 0, n_inliers: int = 0) -> dict[str, Any]:
+    return {
+        "motion": (0.0, 0.0),
+        "confidence": 0.0,
+        "n_blocks": n_blocks,
+        "n_inliers": n_inliers,
+        "valid": False,
+    }
+
+
+class ReferenceEgoMotion:
+    """`affinetrack._core.EgoMotion` in NumPy: the same constructor, estimate, reset,
+    get_state and set_state."""
+
+    def __init__(self, max_shift=96.0, n_blocks=32, inlier_px=1.0, min_inliers=6):
+        if not (math.isfinite(max_shift) and 1.0 <= max_shift <= 4096.0):
+            raise ConfigError(f"EgoMotion: max_shift must be in [1, 4096] px; got {max_shift}")
+        if not 1 <= n_blocks <= 4096:
+            raise ConfigError(f"EgoMotion: n_blocks must be in [1, 4096]; got {n_blocks}")
+        if not (math.isfinite(inlier_px) and 0.0 < inlier_px <= 64.0):
+            raise ConfigError(f"EgoMotion: inlier_px must be in (0, 64]; got {inlier_px}")
+        if not 1 <= min_inliers <= n_blocks:
+            raise ConfigError(
+                f"EgoMotion: min_inliers must be in [1, n_blocks={n_blocks}]; got {min_inliers}"
+            )
+        self.params = {
+            "max_shift": float(max_shift),
+            "n_blocks": int(n_blocks),
+            "inlier_px": float(inlier_px),
+            "min_inliers": int(min_inliers),
+        }
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev: list[np.ndarray] | None = None
+        self._stride: int | None = None
+        self._vector = (0.0, 0.0)
+        self._undo: tuple | None = None
+
+    def undo(self) -> None:
+        if self._undo is not None:
+            self._prev, self._stride, self._vector = self._undo
+            self._undo = None
+
+    def get_state(self) -> dict[str, Any]:
+        return {
+            "params": dict(self.params),
+            "stride": self._stride,
+            "level1": None if self._prev is None else self._prev[0].copy(),
+            "vector": self._vector,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        other = ReferenceEgoMotion(**state["params"])
+        if state["level1"] is not None:
+            other._prev = pyramid(np.asarray(state["level1"], dtype=np.float32))
+            other._stride = int(state["stride"])
+        other._vector = (float(state["vector"][0]), float(state["vector"][1]))
+        self.__dict__.update(other.__dict__)
+
+    def estimate(self, frame: np.ndarray, exclude=None) -> dict[str, Any]:
+        self._undo = (self._prev, self._stride, self._vector)
+        s = level1_stride(frame.shape[1])
+        cur = pyramid(level1(frame, s))
+        prev, pstride = self._prev, self._stride
+        if prev is not None and pstride == s and prev[0].shape == cur[0].shape:
+            out = self._compare(prev, cur, s, exclude)
+        else:
+            out = _invalid()
+        self._prev, self._stride = cur, s
+        if out["valid"]:
+            self._vector = (out["motion"][0] / s, out["motion"][1] / s)
+        else:
+            self._vector = (0.0, 0.0)
+        return out
+
+    def _compare(self, prev, cur, s, exclude):
+        top = LEVELS - 1
+        p4, c4 = prev[top], cur[top]
+        if p4.shape[1] < 4 or p4.shape[0] < 4:
+            return _invalid()
+        stride_top = s * float(1 << top)
+        ex = _scaled(exclude, stride_top)
+        mc = _min_count(p4)
+        if _count_outside(p4, ex) < mc:
+            ex = None
+        r = math.ceil(self.params["max_shift"] / stride_top)
+        best, bd = math.inf, (0, 0)
+        for dy in range(-r, r + 1):
+            for dx in range(-r, r + 1):
+                m = _global_mad(p4, c4, (dx, dy), ex, mc)
+                if m is not None and m < best:
+                    best, bd = m, (dx, dy)
+        d = bd
+        for lev in range(top - 1, 0, -1):
+            d = _refine(prev, cur, lev, (2 * d[0], 2 * d[1]), exclude, ex is not None, s)
+        glob = (2 * d[0], 2 * d[1])
+        p1, c1 = prev[0], cur[0]
+        ex1 = _scaled(exclude, float(s))
+        nb, mi = self.params["n_blocks"], self.params["min_inliers"]
+        blocks = _select_blocks(p1, prev[1], ex1, nb, mi)
+        rmax = math.ceil(self.params["max_shift"] / s) + 2
+        pv = (_round_half_away(self._vector[0]), _round_half_away(self._vector[1]))
+        votes = []
+        for _, bx, by in blocks:
+            v = _block_vector(p1, c1, bx, by, [glob, pv, (0, 0)], rmax)
+            if v is not None:
+                votes.append(v)
+        n = len(votes)
+        if n < self.params["min_inliers"]:
+            return _invalid(n)
+        band = self.params["inlier_px"]
+
+        def near(a, b):
+            return abs(a[0] - b[0]) <= band and abs(a[1] - b[1]) <= band
+
+        best, best_n = 0, 0
+        for i, v in enumerate(votes):
+            c = sum(1 for w in votes if near(v, w))
+            if c > best_n:
+                best, best_n = i, c
+        m = votes[best]
+        inl = [v for v in votes if near(m, v)]
+        k = len(inl)
+        if k < self.params["min_inliers"]:
+            return _invalid(n, k)
+        sx = sy = 0.0
+        for v in inl:
+            sx += v[0]
+            sy += v[1]
+        return {
+            "motion": (s * sx / k, s * sy / k),
+            "confidence": k / n,
+            "n_blocks": n,
+            "n_inliers": k,
+            "valid": True,
+        }
+
+
+def _round_half_away(v: float) -> int:
+    """Rust's f64::round: halves away from zero."""
+    return int(math.copysign(math.floor(abs(v) + 0.5), v))
