@@ -916,6 +916,46 @@ criterion_group!(grid_benches, bench_grid);
 criterion_group!(factor_benches, bench_factor);
 criterion_group!(lstsq_benches, bench_lstsq);
 criterion_group!(tracker_benches, bench_tracker);
+criterion_group!(egomotion_benches, bench_egomotion);
+
+/// The ego-motion estimator on a value-noise frame pair shifted by (23, -17) px, at
+/// 640x480 and 1920x1080 (issue target: <= 1 ms and <= 2 ms per frame; the ratio to
+/// cv2.phaseCorrelate on the same frames is in docs/egomotion.md,
+/// `python benches/egomotion.py`).
+fn bench_egomotion(c: &mut Criterion) {
+    use affinetrack::egomotion::{EgoMotion, EgoParams};
+    use affinetrack::patch::GreyView;
+    let mut g = c.benchmark_group("egomotion");
+    for (w, h) in [(640usize, 480usize), (1920, 1080)] {
+        let texture = |x: f64, y: f64| {
+            (255.0
+                * (0.5 * value_noise(x, y, 24.0, 1)
+                    + 0.3 * value_noise(x, y, 7.0, 2)
+                    + 0.2 * value_noise(x, y, 3.0, 3))) as u8
+        };
+        let a = ndarray::Array2::from_shape_fn((h, w), |(y, x)| texture(x as f64, y as f64));
+        let b = ndarray::Array2::from_shape_fn((h, w), |(y, x)| {
+            texture(x as f64 - 23.0, y as f64 + 17.0)
+        });
+        let mut e = EgoMotion::new(EgoParams::default()).expect("default parameters");
+        let box_ = Some([
+            w as f64 * 0.3,
+            h as f64 * 0.3,
+            w as f64 * 0.7,
+            h as f64 * 0.7,
+        ]);
+        e.estimate(&GreyView::U8(a.view()), box_);
+        let mut flip = false;
+        g.bench_function(format!("estimate_{w}x{h}"), |bch| {
+            bch.iter(|| {
+                flip = !flip;
+                let f = if flip { &b } else { &a };
+                black_box(e.estimate(&GreyView::U8(f.view()), box_))
+            })
+        });
+    }
+    g.finish();
+}
 
 /// `criterion_main!` plus the 25 Hz budget summary of the tracker benches (see
 /// docs/benchmarks.md). `AFFINETRACK_PROFILE=variant:n:frames` skips criterion and only
@@ -932,6 +972,7 @@ fn main() {
     factor_benches();
     lstsq_benches();
     tracker_benches();
+    egomotion_benches();
     Criterion::default().configure_from_args().final_summary();
     budget_summary();
 }

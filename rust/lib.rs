@@ -17,7 +17,7 @@ pub mod track;
 #[cfg(feature = "python")]
 mod py;
 
-pub use crate::core::{assign, factor, grid, kalman, lstsq, patch};
+pub use crate::core::{assign, egomotion, factor, grid, kalman, lstsq, patch};
 
 /// The extension module `affinetrack._core`.
 #[cfg(feature = "python")]

@@ -20,12 +20,13 @@ from .conftest import DATA, need_data
 COUNTS = ("n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted", "n_tracks")
 
 
-def _compare_runs(frame_list, roi=None, **kwargs):
+def _compare_runs(frame_list, roi=None, ego=None, **kwargs):
     rust = Tracker(roi=roi, backend="rust", **kwargs)
     ref = Tracker(roi=roi, backend="reference", **kwargs)
     modes = []
     for k, frame in enumerate(frame_list):
-        a, b = rust.step(frame), ref.step(frame)
+        u = None if ego is None else ego[k]
+        a, b = rust.step(frame, u), ref.step(frame, u)
         where = f"frame {k}"
         assert a.mode == b.mode, where
         assert a.rank == b.rank, where
@@ -41,6 +42,8 @@ def _compare_runs(frame_list, roi=None, **kwargs):
         assert a.h_valid == b.h_valid, where
         if a.h_valid:
             np.testing.assert_allclose(a.h, b.h, rtol=0, atol=1e-7, err_msg=where)
+        np.testing.assert_allclose(a.ego_motion, b.ego_motion, rtol=0, atol=1e-9, err_msg=where)
+        np.testing.assert_equal(a.ego_confidence, b.ego_confidence, err_msg=where)
         for c in ("rms_error", "structure_variance", "gaze_speed"):
             np.testing.assert_allclose(
                 getattr(a, c), getattr(b, c), rtol=1e-7, atol=1e-9, err_msg=f"{where}: {c}"
@@ -55,6 +58,22 @@ def test_parity_synthetic_scene(method):
     modes = _compare_runs(list(scene.frames()), roi=scene.object_roi(0), method=method)
     if method == "affine":
         assert "affine" in modes, "the run never reached AFFINE mode: parity of it untested"
+
+
+@pytest.mark.parametrize(
+    "mode, camera, given",
+    [("auto", "shake", False), ("auto", "shake", True), ("background", "still", False)],
+)
+def test_parity_with_estimated_ego_motion(mode, camera, given):
+    # the estimator's twin too (affinetrack.reference.egomotion), and its estimate feeding
+    # the prediction ("auto") and the background model (both modes); with `given` a user
+    # ego-motion wins over it for the prediction in both backends
+    scene = synthetic.Scene(n_frames=30, camera=camera, background="pan", seed=2, motion_seed=2)
+    ego = [scene.ego_motion(k) for k in range(30)] if given else None
+    modes = _compare_runs(
+        list(scene.frames()), roi=scene.object_roi(0), ego=ego, method="affine", ego_motion=mode
+    )
+    assert "affine" in modes
 
 
 @need_data("cmu_hotel")

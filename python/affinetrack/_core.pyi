@@ -26,6 +26,7 @@ class CoreTracker:
         frame: NDArray[np.uint8] | NDArray[np.float32],
         corners: F64,
         ego_motion: tuple[float, float] = (0.0, 0.0),
+        background: tuple[float, float] | None = None,
     ) -> dict[str, Any]: ...
 
 class EgoMotion:

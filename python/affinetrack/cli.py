@@ -257,11 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--ego-motion",
-        choices=("none", "auto"),
+        choices=("none", "auto", "background"),
         default="none",
-        help="auto: estimate the camera's motion every frame from the surround of the fovea "
-        "and subtract it in the prediction (hand-held or moving cameras); written to gaze.csv "
-        "as ego_dx, ego_dy, ego_conf (default: %(default)s)",
+        help="auto: estimate the camera's motion every frame from the surround of the fovea, "
+        "subtract it in the prediction and use it as the background's motion (hand-held or "
+        "moving cameras); background: use the estimate only as the background's motion (a "
+        "still camera before a moving background); written to gaze.csv as ego_dx, ego_dy, "
+        "ego_conf (default: %(default)s)",
     )
     t.add_argument("--backend", choices=BACKENDS, default="rust", help=argparse.SUPPRESS)
     t.set_defaults(func=cmd_track)

@@ -69,10 +69,11 @@ without it (their member is ``unknown``).
                                (the image moves by minus it): given per frame, estimated
                                (``--ego-motion auto``), or 0
     ego_conf            float  confidence of the estimate, the fraction of the voting
-                               blocks that agreed (0 when there was no estimate and 0 was
-                               used); nan when nothing was estimated (no ``auto``, or the
-                               first frame). Appended after ``t``; files without these
-                               three columns read with ego_dx = ego_dy = 0, ego_conf = nan.
+                               blocks that agreed (0 when they did not agree and the coarse
+                               global vector was used); nan when nothing was estimated (no
+                               ``--ego-motion``, or the first frame). Appended after ``t``;
+                               files without these three columns read with ego_dx = ego_dy
+                               = 0, ego_conf = nan.
 
 `read_tracks` and `read_gaze` return NumPy structured arrays with these field names
 (``state`` and ``mode`` as strings, ``h_valid`` as bool).

@@ -21,8 +21,12 @@ from affinetrack.errors import ConfigError, FrameError
 from affinetrack.grey import to_grey
 
 BACKENDS = ("rust", "reference")
-#: The values of `Tracker(ego_motion=...)`: none (given per frame, else zero) or estimated.
-EGO_MODES = (None, "auto")
+#: The values of `Tracker(ego_motion=...)`: None (given per frame, else zero); "auto" (the
+#: camera moves: the surround's image motion is estimated every frame, subtracted in the
+#: prediction and used as the background's motion); "background" (the camera is still or
+#: its motion is given: the estimate is used only as the background's motion, for the
+#: object/background decision).
+EGO_MODES = (None, "auto", "background")
 #: Harris keeps corners this far (px) from the edges (`detect_corners(border=6)`), so a
 #: frame needs more than twice that in each direction.
 _HARRIS_BORDER = 6
@@ -49,9 +53,15 @@ class FrameResult:
         of the Kalman-matched corners; h (2, 4) the affine basis of this frame (columns
         alpha, beta, gamma, translation; valid when h_valid); rank 2 or 3; counts;
         rms_error: RMS px error of the structure prediction over the matched corners of
-        the object set (NaN
-        without a basis); structure_variance: mean variance of the affine coordinates
-        (NaN when no structure is known); gaze_speed px/frame; fovea (x0, y0, x1, y1).
+        the object set (NaN without a basis); structure_variance: mean variance of the
+        affine coordinates (NaN when no structure is known); gaze_speed px/frame; fovea
+        (x0, y0, x1, y1).
+        ego_motion (dx, dy): the camera displacement the prediction used this frame (px;
+        the image moves by minus it): the one given to `step`, else the estimate of
+        `Tracker(ego_motion="auto")`, else (0, 0). ego_confidence: the estimate's inlier
+        fraction in [0, 1] (0 when the blocks did not agree: the prediction then used the
+        coarse global vector, 4 px resolution at 640x480); NaN when nothing was estimated
+        (ego_motion None, or the first frame of a stream).
     """
 
     frame_index: int
@@ -131,8 +141,11 @@ class Tracker:
     `roi=(x0, y0, x1, y1)` sets the initial fovea (px, x1/y1 exclusive); the fovea then
     follows the gaze. Without roi the whole frame is searched. `ego_motion="auto"`
     estimates the camera's image motion every frame from the surround of the fovea
-    (`affinetrack._core.EgoMotion`, block matching) and subtracts it in the prediction; an
-    ego-motion given to `step` still wins. Config keywords are `TrackerConfig` fields
+    (`affinetrack._core.EgoMotion`, block matching), subtracts it in the prediction and
+    takes it as the background's motion for the object/background decision; an ego-motion
+    given to `step` still wins for the prediction. `ego_motion="background"` estimates it
+    for the background model only (a still camera before a moving background, or a camera
+    whose motion is given per frame). Config keywords are `TrackerConfig` fields
     (`max_corners`, `patch_size`, `min_correlation`, ...). Bad values raise ConfigError.
     """
 
@@ -158,7 +171,7 @@ class Tracker:
         self.reset()
 
     def _make_ego(self):
-        if self.ego_motion != "auto":
+        if self.ego_motion is None:
             return None
         if self.backend == "reference":
             from affinetrack.reference.egomotion import ReferenceEgoMotion
@@ -231,15 +244,21 @@ class Tracker:
         try:
             pts = self._corners(grey, corners)
             conf = math.nan
+            background = None
             if self._ego is not None:
                 est = self._ego.estimate(grey, self._fovea)
                 estimated = True
                 if self._shape is not None:  # not the stream's first frame
                     conf = float(est["confidence"])
-                if ego_motion is None and est["valid"]:
+                if est["valid"]:
+                    background = (float(est["motion"][0]), float(est["motion"][1]))
+                # the blocks' consensus, else the coarse global vector (0 on a first frame)
+                m = est["motion"] if est["valid"] else est["global_motion"]
+                if ego_motion is None and self.ego_motion == "auto":
                     # 0.0 - m, not -m: no "-0.000" in gaze.csv for a zero estimate
-                    u = (0.0 - float(est["motion"][0]), 0.0 - float(est["motion"][1]))
-            out = self._core.step(grey, np.ascontiguousarray(pts, dtype=np.float64), u)
+                    u = (0.0 - float(m[0]), 0.0 - float(m[1]))
+            pts64 = np.ascontiguousarray(pts, dtype=np.float64)
+            out = self._core.step(grey, pts64, u, background)
         except BaseException:
             self._fovea = fovea_before
             if estimated:
@@ -376,9 +395,9 @@ class Tracker:
                 f"tracker state: ego_motion must be one of {EGO_MODES}; got {ego_mode!r}"
             )
         ego_state = state.get("ego")
-        if (ego_mode == "auto") != isinstance(ego_state, dict):
+        if (ego_mode is not None) != isinstance(ego_state, dict):
             raise ValueError(
-                "tracker state: ego must be the estimator's dict exactly when ego_motion is 'auto'"
+                "tracker state: ego must be the estimator's dict exactly when ego_motion is set"
             )
         mode_before, self.ego_motion = getattr(self, "ego_motion", None), ego_mode
         try:

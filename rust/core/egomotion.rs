@@ -19,7 +19,8 @@
 //! 3. **Consensus**: the mode of the block vectors (the vector with the most others
 //!    within `inlier_px` level-1 px on both axes); the blocks within that band of it are
 //!    inliers, and their mean, times `s`, is the image motion of the background.
-//!    Confidence = inliers / blocks; fewer than `min_inliers` inliers is no estimate.
+//!    Confidence = inliers / blocks; fewer than `min_inliers` inliers is no estimate
+//!    (`valid` false), and the global vector is then the fallback (`global_motion`).
 //!
 //! A translation model: the block vectors of a rolling camera spread by roll × radius,
 //! which the inlier band absorbs for the small rolls of a hand-held camera (measured in
@@ -128,6 +129,11 @@ pub struct EgoEstimate {
     /// Image motion of the background since the previous frame (px, x then y); zero
     /// without an estimate. The camera's displacement `u` is minus this.
     pub motion: [f64; 2],
+    /// The global search's vector (px, level-2 resolution: 4s px), the fallback when
+    /// the blocks do not agree; zero without a previous frame.
+    pub global_motion: [f64; 2],
+    /// Whether the global search ran (a previous frame of the same size).
+    pub has_global: bool,
     /// Inliers / voting blocks (0 without an estimate).
     pub confidence: f64,
     /// Blocks that voted.
@@ -482,7 +488,12 @@ impl EgoMotion {
             d = refine(prev, cur, l, (2 * d.0, 2 * d.1), exclude, ex.is_some());
         }
         let glob = (2 * d.0, 2 * d.1); // level-1 px
-                                       // 2. blocks on level 1
+        let fallback = EgoEstimate {
+            global_motion: [s * glob.0 as f64, s * glob.1 as f64],
+            has_global: true,
+            ..Default::default()
+        };
+        // 2. blocks on level 1
         let (p1, c1) = (&prev.levels[0], &cur.levels[0]);
         select_blocks(
             &mut self.blocks,
@@ -508,7 +519,7 @@ impl EgoMotion {
         if n < self.params.min_inliers {
             return EgoEstimate {
                 n_blocks: n,
-                ..Default::default()
+                ..fallback
             };
         }
         let band = self.params.inlier_px;
@@ -535,7 +546,7 @@ impl EgoMotion {
             return EgoEstimate {
                 n_blocks: n,
                 n_inliers: k,
-                ..Default::default()
+                ..fallback
             };
         }
         EgoEstimate {
@@ -544,6 +555,7 @@ impl EgoMotion {
             n_blocks: n,
             n_inliers: k,
             valid: true,
+            ..fallback
         }
     }
 }

@@ -16,8 +16,9 @@ use crate::py::tracker::frame_from;
 /// inlier_px=1.0, min_inliers=6)`; `estimate(frame, exclude=None)` with frame a 2-D uint8
 /// or float32 array and exclude an optional (x0, y0, x1, y1) box (the fovea) returns a dict:
 /// `motion` (dx, dy) px (the background's image motion; the camera's displacement is minus
-/// it), `confidence` (inlier fraction, 0 without an estimate), `n_blocks`, `n_inliers`,
-/// `valid`. The first frame, and a frame of another size than the last, has no estimate.
+/// it), `global_motion` (the coarse global search's vector, the fallback when the blocks
+/// disagree) and `has_global`, `confidence` (inlier fraction, 0 without an estimate),
+/// `n_blocks`, `n_inliers`, `valid` (the blocks agreed). The first frame, and a frame of another size than the last, has no estimate.
 #[pyclass(module = "affinetrack._core")]
 pub struct EgoMotion {
     inner: Estimator,
@@ -26,6 +27,8 @@ pub struct EgoMotion {
 fn estimate_dict<'py>(py: Python<'py>, e: &EgoEstimate) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("motion", (e.motion[0], e.motion[1]))?;
+    d.set_item("global_motion", (e.global_motion[0], e.global_motion[1]))?;
+    d.set_item("has_global", e.has_global)?;
     d.set_item("confidence", e.confidence)?;
     d.set_item("n_blocks", e.n_blocks)?;
     d.set_item("n_inliers", e.n_inliers)?;

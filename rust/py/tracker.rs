@@ -31,7 +31,9 @@ pub(crate) fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<convert::Fram
 /// with frame a 2-D uint8 or float32 array (any strides; read in place, all values
 /// finite, at least patch_size + 2 px each way, the same size as the stream's first frame
 /// until `reset()`), corners an (n, 2) float64 array of (x, y) px inside the frame (any
-/// strides), ego_motion (dx, dy) px, finite, |·| ≤ 1e6; returns a dict (see
+/// strides), ego_motion (dx, dy) px, finite, |·| ≤ 1e6, background an optional (dx, dy)
+/// px, the background's image motion measured this frame (`EgoMotion`), which the
+/// background model then uses instead of its own estimate; returns a dict (see
 /// `affinetrack.FrameResult`). Raises TypeError for a wrong type or dtype, FrameError for
 /// a bad frame, ValueError for bad corners or ego-motion; a rejected frame changes nothing.
 ///
@@ -74,13 +76,14 @@ impl CoreTracker {
         config_to_dict(py, self.inner.cfg())
     }
 
-    #[pyo3(signature = (frame, corners, ego_motion=(0.0, 0.0)))]
+    #[pyo3(signature = (frame, corners, ego_motion=(0.0, 0.0), background=None))]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
         frame: &Bound<'py, PyAny>,
         corners: &Bound<'py, PyAny>,
         ego_motion: (f64, f64),
+        background: Option<(f64, f64)>,
     ) -> PyResult<Bound<'py, PyDict>> {
         guard(|| {
             let frame = frame_from(frame)?;
@@ -94,7 +97,7 @@ impl CoreTracker {
                     if arm {
                         panic!("deliberate panic inside CoreTracker.step (test hook)");
                     }
-                    Ok(inner.step(&view, &pts, u))
+                    Ok(inner.step_with_background(&view, &pts, u, background.map(|b| [b.0, b.1])))
                 })
             })??;
             pack(py, &self.inner, &summary)

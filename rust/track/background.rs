@@ -10,7 +10,8 @@ pub const MIN_SURROUND: usize = 8;
 /// Admitted corners needed to make the object set's box.
 pub const MIN_OBJECT_BOX: usize = 4;
 
-/// This frame's background displacement (px): in AFFINE mode the median displacement of
+/// This frame's background displacement (px): `measured` when given (the image motion of
+/// the surround, `EgoMotion`); else in AFFINE mode the median displacement of
 /// the Kalman-matched, non-admitted corners seen in the previous frame outside the box of the admitted
 /// ones' previous positions (≥ `MIN_SURROUND` of them, ≥ `MIN_OBJECT_BOX` admitted),
 /// else the static world moved by the ego-motion, −u. `buf` is scratch.
@@ -19,8 +20,12 @@ pub fn displacement(
     assign: &[i64],
     corners: &[[f64; 2]],
     u: [f64; 2],
+    measured: Option<[f64; 2]>,
     buf: &mut Vec<[f64; 2]>,
 ) -> [f64; 2] {
+    if let Some(b) = measured {
+        return b; // measured from the image (the ego-motion estimator), in every mode
+    }
     let bg = [-u[0], -u[1]];
     if st.mode != Mode::Affine {
         return bg;

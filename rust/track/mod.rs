@@ -112,8 +112,30 @@ impl Tracker {
         corners: &[[f64; 2]],
         u: [f64; 2],
     ) -> Result<FrameSummary, TrackError> {
+        self.step_with_background(img, corners, u, None)
+    }
+
+    /// [`Tracker::step`] with the background's image motion this frame measured from the
+    /// image (`background`, px; finite, |·| ≤ `MAX_EGO_MOTION`): the background model
+    /// then uses it instead of its own estimate (the surround's median, or −u).
+    pub fn step_with_background(
+        &mut self,
+        img: &GreyView,
+        corners: &[[f64; 2]],
+        u: [f64; 2],
+        background: Option<[f64; 2]>,
+    ) -> Result<FrameSummary, TrackError> {
         self.check_frame(img)?;
         self.check_points(img.dim(), corners, u)?;
+        if let Some(b) = background {
+            if !b.iter().all(|v| v.is_finite() && v.abs() <= MAX_EGO_MOTION) {
+                return Err(TrackError::InvalidInput(format!(
+                    "background motion must be finite with |dx|, |dy| <= {MAX_EGO_MOTION:e} px; \
+                     got ({}, {})",
+                    b[0], b[1]
+                )));
+            }
+        }
         let (st, sc) = (&mut self.state, &mut self.scratch);
         st.frame_dim = Some(img.dim());
         st.frame_index += 1;
@@ -123,8 +145,14 @@ impl Tracker {
         predict::run(st, &mut sc.pred, u); // 2. predict
         match_::run(st, sc, corners); // 2. gate, correlate, assign one-to-one
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
-        sc.background =
-            background::displacement(st, &sc.assign.track, corners, u, &mut sc.surround);
+        sc.background = background::displacement(
+            st,
+            &sc.assign.track,
+            corners,
+            u,
+            background,
+            &mut sc.surround,
+        );
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();

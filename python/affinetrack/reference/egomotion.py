@@ -226,9 +226,11 @@ def _block_vector(p, c, bx, by, starts, rmax):
     return (bd[0] + 0.5 * half[0], bd[1] + 0.5 * half[1])
 
 
-def _invalid(n_blocks: int = 0, n_inliers: int = 0) -> dict[str, Any]:
+def _invalid(n_blocks: int = 0, n_inliers: int = 0, glob=None) -> dict[str, Any]:
     return {
         "motion": (0.0, 0.0),
+        "global_motion": (0.0, 0.0) if glob is None else glob,
+        "has_global": glob is not None,
         "confidence": 0.0,
         "n_blocks": n_blocks,
         "n_inliers": n_inliers,
@@ -323,6 +325,7 @@ class ReferenceEgoMotion:
         for lev in range(top - 1, 0, -1):
             d = _refine(prev, cur, lev, (2 * d[0], 2 * d[1]), exclude, ex is not None, s)
         glob = (2 * d[0], 2 * d[1])
+        gm = (float(s * glob[0]), float(s * glob[1]))
         p1, c1 = prev[0], cur[0]
         ex1 = _scaled(exclude, float(s))
         nb, mi = self.params["n_blocks"], self.params["min_inliers"]
@@ -336,7 +339,7 @@ class ReferenceEgoMotion:
                 votes.append(v)
         n = len(votes)
         if n < self.params["min_inliers"]:
-            return _invalid(n)
+            return _invalid(n, 0, gm)
         band = self.params["inlier_px"]
 
         def near(a, b):
@@ -351,13 +354,15 @@ class ReferenceEgoMotion:
         inl = [v for v in votes if near(m, v)]
         k = len(inl)
         if k < self.params["min_inliers"]:
-            return _invalid(n, k)
+            return _invalid(n, k, gm)
         sx = sy = 0.0
         for v in inl:
             sx += v[0]
             sy += v[1]
         return {
             "motion": (s * sx / k, s * sy / k),
+            "global_motion": gm,
+            "has_global": True,
             "confidence": k / n,
             "n_blocks": n,
             "n_inliers": k,

@@ -343,11 +343,14 @@ class ReferenceCore:
             return MEMBER_BACKGROUND
         return MEMBER_UNKNOWN
 
-    def _background(self, match: dict[int, int], z_all: np.ndarray, u) -> np.ndarray:
-        """This frame's background displacement: in AFFINE mode the median displacement
+    def _background(self, match: dict[int, int], z_all: np.ndarray, u, measured=None):
+        """This frame's background displacement: `measured` when given (the surround's image
+        motion from the ego-motion estimator); else in AFFINE mode the median displacement
         of the Kalman-matched, non-admitted corners seen in the previous frame outside the
         box of the admitted ones (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX admitted),
         else the static world moved by the ego-motion, -u."""
+        if measured is not None:
+            return np.array(measured, dtype=np.float64)
         bg = -np.array(u, dtype=np.float64)
         if self.mode != AFFINE:
             return bg
@@ -388,7 +391,9 @@ class ReferenceCore:
         return g + acc / wsum
 
     # -- the step
-    def step(self, frame: np.ndarray, corners: np.ndarray, ego_motion=(0.0, 0.0)) -> dict:
+    def step(
+        self, frame: np.ndarray, corners: np.ndarray, ego_motion=(0.0, 0.0), background=None
+    ) -> dict:
         cfg = self.cfg
         r = cfg["measurement_sigma"] ** 2
         half = cfg["patch_size"] // 2
@@ -452,7 +457,7 @@ class ReferenceCore:
             self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
         # background motion (used by the observations below) and the KALMAN-mode gaze,
         # both from this frame's Kalman matches
-        self.bg_d = self._background(match, z_all, u)
+        self.bg_d = self._background(match, z_all, u, background)
         kalman_gaze = self._kalman_gaze(prev_gaze, match, z_all)
 
         # 5-8. affine structure
