@@ -44,8 +44,9 @@ demo: ## the built-in demo
 soak: ## 100 000-frame soak: RSS and the track store stay bounded (benches/soak.py)
 	$(PY) benches/soak.py
 
-docs: ## regenerate the README's tables, docs/compare.md, the sensitivity table, docs/demo_report.png
+docs: ## regenerate the README's tables, docs/compare.md, the sensitivity table, docs/egomotion.md, docs/demo_report.png
 	$(PY) benches/compare.py --docs
 	$(PY) benches/sensitivity.py --docs
+	$(PY) benches/egomotion.py --docs
 	rm -rf compare-out/demo && affinetrack demo --out compare-out/demo
 	cp compare-out/demo/report.png docs/demo_report.png

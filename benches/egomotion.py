@@ -13,7 +13,8 @@ jumps, so the truth is exact; its reference tracks are shifted with it).
    ego-motion), scored by `affinetrack.eval.metrics.score` (every reported track).
 2. Estimation error (px) of the camera's frame-to-frame motion against the truth:
    the tracker's own estimate (the auto run, fovea excluded), ``cv2.phaseCorrelate`` on
-   the whole frames, and the median of OpenCV's dense Farnebäck flow over the whole frame.
+   the whole frames, and the median of OpenCV's dense Farnebäck flow over the whole frame
+   (pyr_scale 0.5, 4 levels, window 21, 3 iterations, poly_n 5, poly_sigma 1.1).
 3. Cost per frame, the same frames, best of 3: `EgoMotion.estimate` against
    ``cv2.phaseCorrelate`` and Farnebäck at 640x480 and 1920x1080.
 """
@@ -313,6 +314,12 @@ over every reported track (correct ≤ 2 px, false > 5 px); 300 corners for ever
 {t1}
 
 ## Estimation error of the camera motion (px, per frame)
+
+The error of the u the prediction used, every frame after the first (the coarse global
+vector on the frames where the blocks disagreed). Farnebäck: pyr_scale 0.5, 4 levels,
+window 21, 3 iterations, poly_n 5, poly_sigma 1.1 (its pyramid does not reach the largest
+jumps). The cmu_hotel frames where the blocks disagree are frames whose own content jumps
+(cv2.phaseCorrelate finds 14–25 px on the unshaken pairs 1→2, 11→12, 12→13).
 
 {t2}
 

@@ -246,3 +246,27 @@ def test_fixity_of_a_fixed_object_point_is_zero_with_a_moving_camera(shaken):
     rms, why, point = SceneTruth(sc).fixity(traj)
     assert rms < 1e-6, (rms, why)
     np.testing.assert_allclose(point, 0.0, atol=1e-6)
+
+
+def test_camera_path_separates_the_pan_from_the_shake():
+    from affinetrack.stabilise import camera_path, stabilising_shift
+
+    sc = Scene(camera="shake", seed=4, motion_seed=4, n_frames=160)
+    u = np.array([sc.ego_motion(k) for k in range(sc.n_frames)])
+    cam = np.array([sc.camera_offset(k) for k in range(sc.n_frames)])
+    path, smooth, jitter = camera_path(u[:, 0], u[:, 1], sigma=8)
+    # the path is minus the image offset since frame 0
+    np.testing.assert_allclose(path, -(cam - cam[0]), atol=1e-9)
+    # the smoothed path is far smoother than the path (RMS second difference), and the
+    # stabilised image offset (offset + shift) moves far less per frame than the raw one
+    d2 = lambda p: np.sqrt(np.mean(np.sum(np.diff(p, 2, axis=0) ** 2, axis=1)))  # noqa: E731
+    assert d2(smooth) < 0.1 * d2(path), (d2(smooth), d2(path))
+    stab = cam + stabilising_shift(jitter)
+    step = lambda p: np.sqrt(np.mean(np.sum(np.diff(p, axis=0) ** 2, axis=1)))  # noqa: E731
+    assert step(stab) < 0.2 * step(cam), (step(stab), step(cam))
+    _, smooth_c, _ = camera_path(u[:, 0], u[:, 1], sigma=8, causal=True)
+    assert d2(smooth_c) < 0.2 * d2(path)
+    with pytest.raises(ValueError, match="finite"):
+        camera_path([0.0, math.nan], [0.0, 0.0])
+    with pytest.raises(ValueError, match="sigma"):
+        camera_path([0.0], [0.0], sigma=0)
