@@ -482,18 +482,29 @@ impl Variant {
         }
     }
 
+    /// The variant's config: no cap on live tracks (the scene sets the corner count), and
+    /// `AFFINETRACK_SEARCH_RADIUS` overrides the direct search's radius (0: off), so that
+    /// callgrind can compare the step with and without it.
     fn config(self) -> Config {
+        let base = Config {
+            max_tracks: usize::MAX >> 1,
+            search_radius: std::env::var("AFFINETRACK_SEARCH_RADIUS")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(Config::default().search_radius),
+            ..Config::default()
+        };
         match self {
             Variant::KalmanPure => Config {
                 min_affine_corners: 1 << 40,
                 basis_corners: 1 << 40,
-                ..Config::default()
+                ..base
             },
             Variant::KalmanShadow => Config {
                 apply_structure: false,
-                ..Config::default()
+                ..base
             },
-            Variant::Affine => Config::default(),
+            Variant::Affine => base,
         }
     }
 

@@ -180,6 +180,25 @@ def _farneback(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return (float(np.median(flow[..., 0])), float(np.median(flow[..., 1])))
 
 
+def unshaken_hotel_note() -> str:
+    """Where the blocks disagree on the unshaken cmu_hotel, and what phaseCorrelate says."""
+    paths = sorted((DATA / "cmu_hotel" / "images").iterdir())
+    full = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths]
+    e, bad = EgoMotion(), []
+    for k, f in enumerate(full):
+        est = e.estimate(f)
+        if k and not est["valid"]:
+            px, py = _phase(full[k - 1], f)
+            bad.append(f"{k - 1}→{k} ({math.hypot(px, py):.1f} px)")
+    if not bad:
+        return "On the unshaken cmu_hotel the blocks agree on every pair."
+    return (
+        "On the unshaken cmu_hotel the blocks also disagree on the pairs "
+        + ", ".join(bad)
+        + " (cv2.phaseCorrelate's shift in brackets): frames whose own content jumps."
+    )
+
+
 def fmt(v: float, spec: str = ".1f") -> str:
     return "–" if not math.isfinite(v) else format(v, spec)
 
@@ -278,10 +297,12 @@ def main(argv: list[str] | None = None) -> int:
                 figures(seq)
             )
             print(f"{seq.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    hotel_note = ""
     with tempfile.TemporaryDirectory() as tmp:
         hotel = shaken_hotel(Path(tmp))
         if hotel is not None:
             groups[hotel.name] = [figures(hotel)]
+            hotel_note = unshaken_hotel_note()
     t1, t2, t3 = tracking_table(groups), error_table(groups), timing_table()
     cmd = "python benches/egomotion.py --docs"
     mach = f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}"
@@ -318,8 +339,7 @@ over every reported track (correct ≤ 2 px, false > 5 px); 300 corners for ever
 The error of the u the prediction used, every frame after the first (the coarse global
 vector on the frames where the blocks disagreed). Farnebäck: pyr_scale 0.5, 4 levels,
 window 21, 3 iterations, poly_n 5, poly_sigma 1.1 (its pyramid does not reach the largest
-jumps). The cmu_hotel frames where the blocks disagree are frames whose own content jumps
-(cv2.phaseCorrelate finds 14–25 px on the unshaken pairs 1→2, 11→12, 12→13).
+jumps). {hotel_note}
 
 {t2}
 

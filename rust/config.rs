@@ -30,6 +30,9 @@ pub struct Config {
     pub background_px: f64,
     pub gaze_sigma: f64,
     pub gaze_hull_px: f64,
+    pub search_radius: usize,
+    pub search_correlation: f64,
+    pub max_tracks: usize,
     pub apply_structure: bool,
 }
 
@@ -60,6 +63,9 @@ impl Default for Config {
             background_px: 1.0,
             gaze_sigma: 30.0,
             gaze_hull_px: 20.0,
+            search_radius: 2,
+            search_correlation: 0.9,
+            max_tracks: 300,
             apply_structure: true,
         }
     }
@@ -105,6 +111,15 @@ impl Config {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(name, "must be a finite number >= 0");
             }
+        }
+        if self.max_tracks < 1 {
+            return bad("max_tracks", "must be >= 1");
+        }
+        if self.search_radius > 16 {
+            return bad("search_radius", "must be in [0, 16] px");
+        }
+        if !(self.search_correlation > 0.0 && self.search_correlation < 1.0) {
+            return bad("search_correlation", "must be in (0, 1)");
         }
         if self.admit_frames < 2 || self.admit_frames > 100 {
             return bad("admit_frames", "must be in [2, 100]");

@@ -696,7 +696,8 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
     rejected match lies > √(9.21 R) = 4.55 px from h (s, 1) (C ⪰ R I); every forced match
     within max_force_radius; gaze = translation column of h. Counts agree with the states
     (#rejected ≤ n_rejected ≤ #rejected + #forced: a rejected track may be forced elsewhere),
-    observed positions are detected corners, one track each; KALMAN frames have no rejected
+    observed positions are detected corners, one track each (but for the n_searched
+    matches found by the template search); KALMAN frames have no rejected
     or forced rows. AFFINE from frame ≤ 10.
 
     Measured rms_error (history_frames = 6, AFFINE from frame 6), object set only:
@@ -719,8 +720,11 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
         assert counts[REJECTED] <= out["n_rejected"] <= counts[REJECTED] + counts[FORCED], where
         seen = out["xy"][state <= FORCED]
         dist = np.hypot(*(seen[:, None, :] - corners[None, :, :]).transpose(2, 0, 1))
-        assert np.all(dist.min(axis=1) == 0.0), f"{where}: observed off any corner"
-        assert len(np.unique(dist.argmin(axis=1))) == len(seen), f"{where}: corner shared"
+        # observed rows sit on detected corners, one track each, except the searched
+        # matches (tracks the detector missed, found by their template: search.rs)
+        on = dist.min(axis=1) == 0.0
+        assert (~on).sum() <= out["n_searched"], f"{where}: observed off any corner"
+        assert len(np.unique(dist.argmin(axis=1)[on])) == on.sum(), f"{where}: corner shared"
         if out["mode"] == 0:
             assert out["n_rejected"] == out["n_forced"] == 0, where
             assert counts[REJECTED] == counts[FORCED] == 0, where

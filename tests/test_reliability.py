@@ -74,7 +74,9 @@ def check_result(r, n_corners: int | None = None, bound: int | None = None) -> N
     assert counts[MATCHED] == r.n_matched and counts[PREDICTED] == r.n_predicted
     assert counts[NEW] == r.n_new and counts[FORCED] == r.n_forced
     assert r.n_tracks == n and r.n_detected == r.corners.shape[0]
-    assert r.n_matched + r.n_forced + r.n_new <= r.n_detected
+    # searched matches (tracks the detector missed) come on top of the detections
+    assert r.n_matched + r.n_forced + r.n_new <= r.n_detected + r.n_searched
+    assert r.n_searched <= r.n_matched + r.n_rejected
     assert r.mode in ("kalman", "affine") and r.rank in (2, 3)
     assert math.isnan(r.rms_error) or r.rms_error >= 0
     assert r.gaze_speed >= 0
@@ -430,6 +432,8 @@ BAD_CONFIG = {
     "background_px": [-0.5, 2e4, math.nan],
     "gaze_sigma": [0.0, 2e4, math.nan],
     "gaze_hull_px": [-1.0, 2e4, math.inf],
+    "search_radius": [-1, 17, 2.0],
+    "search_correlation": [0.0, 1.0, math.nan],
     "harris_sigma_d": [0.0, 21.0, math.nan],
     "harris_sigma_i": [0.0, 21.0, -1.0],
     "harris_kappa": [0.0, 0.25, 0.3, math.nan],
@@ -525,7 +529,9 @@ def run(frames, backend="rust", corners=None, ego=None, **kwargs):
             corners=None if corners is None else corners[k],
             ego_motion=None if ego is None else ego[k],
         )
-        seen.append(r.n_detected)
+        # every live track was observed (new, matched incl. searched, forced) within its
+        # lifetime: the store is bounded by the observations of the last lifetime frames
+        seen.append(r.n_matched + r.n_forced + r.n_new)
         check_result(r, bound=sum(seen[-lifetime(cfg) :]))
         out.append(r)
     return out
@@ -755,7 +761,7 @@ def test_property_any_valid_frames(frames, backend):
         except Exception as exc:  # noqa: BLE001 - only the documented ones are allowed
             assert _allowed(exc), f"{type(exc).__name__}: {exc}"
             return
-        seen.append(r.n_detected)
+        seen.append(r.n_matched + r.n_forced + r.n_new)  # as in `run`
         check_result(r, bound=sum(seen[-lifetime(tr.config) :]))
 
 
@@ -790,6 +796,8 @@ def configs(draw):
         background_px=draw(st.floats(0.0, 5.0)),
         gaze_sigma=draw(st.floats(1.0, 100.0)),
         gaze_hull_px=draw(st.floats(0.0, 50.0)),
+        search_radius=draw(st.integers(0, 4)),
+        search_correlation=draw(st.floats(0.5, 0.99)),
     )
     return TrackerConfig(**kw)
 
@@ -1130,7 +1138,7 @@ def test_one_tracker_shared_by_two_threads_refuses_overlapping_steps():
     rng = np.random.default_rng(0)
     frame = rng.integers(0, 256, (960, 1280)).astype(np.uint8)
     pts = rng.random((3000, 2)) * [1279, 959]
-    ct = core.CoreTracker(CORE_CFG)
+    ct = core.CoreTracker(dict(CORE_CFG, max_tracks=3000))  # room for every corner
     ct.step(frame, pts)
     errors: list[Exception] = []
     done: list[int] = []

@@ -46,7 +46,9 @@ class TrackerConfig:
     For the user:
         method: "affine" (Kalman matching + affine structure, the default) or "kalman"
             (Reid–Murray Kalman matching only; the structure is still fitted, never applied).
-        max_corners: Harris budget N, the strongest corners kept per frame.
+        max_corners: the corner budget N: the strongest Harris corners kept per frame, and
+            the most tracks observed in a frame (matched, forced or new: a new track
+            starts only while fewer are observed).
         patch_size: side of the square correlation template (odd, px).
         min_correlation: least normalised cross-correlation that counts as a match, in
             (0, 1) (identical patches correlate to 1 only up to rounding).
@@ -83,6 +85,11 @@ class TrackerConfig:
         gaze_hull_px: at initialisation the affine origin goes under the gaze when a
             corner of the new object set is within this distance (px), else under the
             mean of the 5 nearest (the gaze stays on the object set).
+        search_radius: a track seen in the previous frame that took no detected corner is
+            searched for directly: its template correlated with the frame at every integer
+            offset within this many px of its prediction (0 turns the search off).
+        search_correlation: the least correlation of such a searched match (it is then
+            `matched`, refined to sub-pixel, tested by the structure like any match).
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -114,6 +121,8 @@ class TrackerConfig:
     background_px: float = 1.0
     gaze_sigma: float = 30.0
     gaze_hull_px: float = 20.0
+    search_radius: int = 2
+    search_correlation: float = 0.9
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
@@ -157,6 +166,10 @@ class TrackerConfig:
         _check_float("background_px", self.background_px, 0.0, 1e4)
         _check_float("gaze_sigma", self.gaze_sigma, 0.0, 1e4, open_lo=True)
         _check_float("gaze_hull_px", self.gaze_hull_px, 0.0, 1e4)
+        _check_int("search_radius", self.search_radius, 0, 16)
+        _check_float(
+            "search_correlation", self.search_correlation, 0.0, 1.0, open_lo=True, open_hi=True
+        )
         _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
         _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
         _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True, open_hi=True)
@@ -183,8 +196,9 @@ class TrackerConfig:
             "basis_corners", "min_basis_corners", "degenerate_ratio",
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
-            "gaze_sigma", "gaze_hull_px",
+            "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
+        d["max_tracks"] = self.max_corners  # the corner budget caps the live tracks too
         d["apply_structure"] = self.method == "affine"
         return d

@@ -295,6 +295,9 @@ config_fields!(
     background_px,
     gaze_sigma,
     gaze_hull_px,
+    search_radius,
+    search_correlation,
+    max_tracks,
     apply_structure,
 );
 

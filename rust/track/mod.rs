@@ -8,7 +8,7 @@
 //! follow docs/algorithm.md rule for rule. After warm-up nothing is allocated per corner
 //! per frame: every buffer is reused.
 //!
-//! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`background`] · [`affine`] (fit,
+//! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`search`] · [`background`] · [`affine`] (fit,
 //! outliers, refit) · [`forced`] · [`update`] (filters, new tracks, dropping) ·
 //! [`structure`] · [`gaze`] · [`init`]; shared: [`gate`], [`store`], [`state`].
 
@@ -22,6 +22,7 @@ pub mod init;
 pub mod match_;
 pub mod predict;
 pub mod scratch;
+pub mod search;
 pub mod state;
 pub mod store;
 pub mod structure;
@@ -52,6 +53,8 @@ pub struct FrameSummary {
     pub n_matched: usize,
     pub n_rejected: usize,
     pub n_forced: usize,
+    /// Tracks found by the direct search (`search.rs`) before the structure's test.
+    pub n_searched: usize,
     pub n_new: usize,
     pub n_predicted: usize,
     pub n_tracks: usize,
@@ -144,6 +147,14 @@ impl Tracker {
         corners::prepare(&mut sc.det, img, corners, &st.cfg);
         predict::run(st, &mut sc.pred, u); // 2. predict
         match_::run(st, sc, corners); // 2. gate, correlate, assign one-to-one
+                                      // tracks the detector missed, searched for directly; from here on `corners` is the
+                                      // frame's corners followed by the searched ones
+        let mut ext = std::mem::take(&mut sc.ext);
+        ext.clear();
+        ext.extend_from_slice(corners);
+        let n_detected = corners.len();
+        let n_searched = search::run(st, sc, img, &mut ext);
+        let corners = &ext[..];
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
         sc.background = background::displacement(
             st,
@@ -171,7 +182,9 @@ impl Tracker {
         }
         update::drop_stale(st, &mut sc.keep);
         background::classify(st); // membership of every track
-        let mut summary = self.summary(mode, gaze, corners.len());
+        sc.ext = ext;
+        let mut summary = self.summary(mode, gaze, n_detected);
+        summary.n_searched = n_searched;
         summary.n_rejected = affine.n_rejected;
         summary.n_forced = n_forced;
         summary.n_new = n_new;
@@ -208,6 +221,7 @@ impl Tracker {
             n_matched,
             n_rejected: 0,
             n_forced: 0,
+            n_searched: 0,
             n_new: 0,
             n_predicted,
             n_tracks: s.len(),

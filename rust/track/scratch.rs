@@ -78,4 +78,11 @@ pub struct Scratch {
     /// the surround's displacements it is the median of.
     pub background: [f64; 2],
     pub surround: Vec<[f64; 2]>,
+    /// `search.rs`: the frame's corner count (searched corners are appended after it),
+    /// the NCC window of one track and a patch buffer; `ext` the corners and the
+    /// searched ones (moved out for the step, so stages can borrow it beside `self`).
+    pub n_real: usize,
+    pub search_ncc: Vec<f64>,
+    pub search_patch: Vec<f64>,
+    pub ext: Vec<[f64; 2]>,
 }

@@ -77,7 +77,11 @@ fn observe_one(
         last[1] + ((z[1] - s.pos[i][1]) - bg[1]),
     ];
     s.pos[i] = z;
-    s.tmpl[i * side2..(i + 1) * side2].copy_from_slice(&sc.det.patch[j * side2..(j + 1) * side2]);
+    if j < sc.n_real {
+        // a detection refreshes the template; a searched corner keeps it (no drift)
+        s.tmpl[i * side2..(i + 1) * side2]
+            .copy_from_slice(&sc.det.patch[j * side2..(j + 1) * side2]);
+    }
     s.hits[i] += 1;
     s.seen[i] += 1;
     s.missed[i] = 0;
@@ -88,14 +92,28 @@ fn observe_one(
     Ok(())
 }
 
-/// A new track from every corner no track took; returns how many.
+/// A new track from every corner no track took, while fewer than `max_tracks` tracks are
+/// observed this frame (matched, forced or new); returns how many.
 pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize {
     let dims = st.dims();
     let mut n_new = 0;
-    for (j, &z) in corners.iter().enumerate() {
+    // only the frame's own corners: a searched corner the structure rejected starts nothing;
+    // and at most max_tracks tracks observed this frame (the corner budget: matched,
+    // forced and new), strongest corners first
+    let mut observed = st
+        .store
+        .state
+        .iter()
+        .filter(|&&c| c == TrackState::Matched || c == TrackState::Forced)
+        .count();
+    for (j, &z) in corners.iter().enumerate().take(sc.n_real) {
         if sc.assign.owner[j] >= 0 {
             continue;
         }
+        if observed >= st.cfg.max_tracks {
+            break;
+        }
+        observed += 1;
         // every other column starts at zero / false (`Cell::zero`)
         let s = &mut st.store;
         let i = s.grow(dims);

@@ -37,6 +37,8 @@ GAZE_NEIGHBOURS = 5
 #: Background displacement from the surround: at least this many corners outside the
 #: object set's box, and at least MIN_OBJECT_BOX admitted corners to make the box.
 MIN_SURROUND, MIN_OBJECT_BOX = 8, 4
+#: A searched corner closer than this (px) to a corner another track holds is dropped.
+DUPLICATE_PX = 1.0
 
 F_MAT = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
 
@@ -404,6 +406,7 @@ class ReferenceCore:
         h_img, w_img = frame.shape
         z_all = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
         m = z_all.shape[0]
+        self._n_real = m
         if self.gaze is None:
             # before any match: the mean of the first corners (or the image centre)
             if m:
@@ -452,6 +455,20 @@ class ReferenceCore:
                     if sc >= cfg["min_correlation"]:
                         pairs.append((sc, i, int(j)))
         match = greedy_assign(pairs)
+        # tracks the detector missed, searched for directly (rust/track/search.rs); the
+        # searched corners are appended after the frame's m corners
+        n_searched = 0
+        if cfg["search_radius"] > 0:
+            found = self._search(frame, preds, match, z_all)
+            if found:
+                n_searched = len(found)
+                for k, (i, _, _) in enumerate(found):
+                    match[i] = m + k
+                z_all = np.vstack([z_all] + [z[None] for _, z, _ in found])
+                dpatch = np.vstack(
+                    [dpatch] + [(np.zeros(side2) if pj is None else pj)[None] for *_, pj in found]
+                )
+                dvalid = np.concatenate([dvalid, [pj is not None for *_, pj in found]])
         kalman_matched = sorted(match)
         if kalman_matched:
             self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
@@ -505,7 +522,8 @@ class ReferenceCore:
             self.tracks[i].out = z_all[j].copy()
         for i, j in match.items():
             t = self.tracks[i]
-            self._observe(t, z_all[j], dpatch[j], u)
+            # a detection refreshes the template; a searched corner keeps it (no drift)
+            self._observe(t, z_all[j], dpatch[j] if j < m else t.tmpl, u)
             t.state = MATCHED
         for i, j in forced.items():
             t = self.tracks[i]
@@ -519,9 +537,14 @@ class ReferenceCore:
         # new tracks from every corner no track took
         taken = set(match.values()) | set(forced.values())
         n_new = 0
+        # the frame's own corners only, while fewer than max_tracks tracks are observed
+        observed = sum(t.state in (MATCHED, FORCED) for t in self.tracks)
         for j in range(m):
             if j in taken:
                 continue
+            if observed >= cfg["max_tracks"]:
+                break
+            observed += 1
             # every other column starts at its zero (codes.column_zero)
             t = Track(cfg["patch_size"], cfg["history_frames"])
             t.id = self.next_id
@@ -590,6 +613,7 @@ class ReferenceCore:
             n_matched=int(np.sum(states == MATCHED)),
             n_rejected=int(n_rejected),
             n_forced=int(n_forced),
+            n_searched=int(n_searched),
             n_new=int(n_new),
             n_predicted=int(np.sum(states == PREDICTED)),
             n_tracks=int(n),
@@ -616,12 +640,68 @@ class ReferenceCore:
                 out.add(i)
         return out
 
+    def _search(self, frame, preds, match, z_all) -> list:
+        """Tracks seen in the previous frame that took no corner: the template correlation
+        hill-climbed from the prediction over integer offsets within search_radius, the
+        peak inside the Kalman gate, refined by a parabola per axis; [(track, z, patch at
+        the peak's integer offset)] for those at least search_correlation, not within
+        DUPLICATE_PX of a corner another track holds."""
+        cfg = self.cfg
+        rad = cfg["search_radius"]
+        r = cfg["measurement_sigma"] ** 2
+        half = cfg["patch_size"] // 2
+        held = [z_all[j] for j in match.values()]
+        found = []
+        for i, t in enumerate(self.tracks):
+            if i in match or not t.has_filter or t.missed != 0:
+                continue
+            s = t.p[:2, :2] + r * np.eye(2)
+            if np.linalg.det(s) == 0.0:
+                continue
+            p = preds[i]
+            cx, cy = math.floor(p[0] + 0.5), math.floor(p[1] + 0.5)
+            ncc: dict[tuple[int, int], float] = {}
+            bx, by = 0, 0
+            while True:  # hill-climb over the 3x3 neighbourhood, within rad
+                nxt = (bx, by)
+                # the centre first (it is what a neighbour must beat), then row-major
+                ring = [(nx, ny) for ny in range(by - 1, by + 2) for nx in range(bx - 1, bx + 2)]
+                for nx, ny in [(bx, by)] + ring:
+                    if (nx, ny) not in ncc:
+                        pj = extract_patch(frame, float(cx + nx), float(cy + ny), half)
+                        ncc[nx, ny] = -math.inf if pj is None else float(t.tmpl @ pj)
+                    if abs(nx) <= rad and abs(ny) <= rad and ncc[nx, ny] > ncc[nxt]:
+                        nxt = (nx, ny)
+                if nxt == (bx, by):
+                    break
+                bx, by = nxt
+            best = ncc[bx, by]
+            d = np.array([cx + bx - p[0], cy + by - p[1]])
+            if mahalanobis2(d, s) > cfg["gate_chi2"] or best < cfg["search_correlation"]:
+                continue
+
+            def sub(lo, c, hi):
+                den = lo - 2.0 * c + hi
+                if den < 0.0 and math.isfinite(lo) and math.isfinite(hi):
+                    return min(max(0.5 * (lo - hi) / den, -0.5), 0.5)
+                return 0.0
+
+            ox = sub(ncc[bx - 1, by], best, ncc[bx + 1, by])
+            oy = sub(ncc[bx, by - 1], best, ncc[bx, by + 1])
+            z = np.array([cx + bx + ox, cy + by + oy], dtype=np.float64)
+            if any(math.hypot(c[0] - z[0], c[1] - z[1]) < DUPLICATE_PX for c in held):
+                continue
+            held.append(z)
+            found.append((i, z, extract_patch(frame, float(cx + bx), float(cy + by), half)))
+        return found
+
     def _force(self, fit, match, z_all, dpatch, dvalid) -> dict[int, int]:
         """SPEC step 8: correlate near the structure-predicted position of unmatched corners."""
         cfg = self.cfg
         r = cfg["measurement_sigma"] ** 2
         free = np.ones(z_all.shape[0], dtype=bool)
         free[list(match.values())] = False
+        free[self._n_real :] = False  # searched corners are never forced onto another track
         pairs = []
         for i, t in enumerate(self.tracks):
             if i in match or not t.admitted or not free.any():

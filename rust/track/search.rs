@@ -1,0 +1,138 @@
+//! Tracks that outlive the detector: a filtered track that was seen in the previous frame
+//! and took no corner this frame is searched for directly: its template's correlation
+//! with the frame is climbed from the prediction over integer offsets (each step to the
+//! best of the 3×3 neighbourhood, within `search_radius` px). The peak, inside the Kalman
+//! gate and refined to sub-pixel by a parabola through its neighbours on each axis,
+//! becomes a *searched* corner owned by the track when it correlates at least
+//! `search_correlation`. Searched corners are appended after the
+//! detections (index ≥ the frame's corner count): the structure tests them like any match
+//! (outlier rejection), they never start a track, and they do not refresh the template
+//! (the last detection's patch stays: no drift from searching on searches). A searched
+//! corner within `DUPLICATE_PX` of a corner another track holds is dropped (no two tracks
+//! on one point).
+
+use nalgebra::Vector2;
+
+use crate::core::patch::{self, GreyView};
+use crate::track::gate::Gate;
+use crate::track::scratch::Scratch;
+use crate::track::state::TrackerState;
+
+/// A searched corner closer than this (px) to a corner another track holds is dropped.
+pub const DUPLICATE_PX: f64 = 1.0;
+
+/// Append a searched corner to `ext` for every track found; `ext` holds the frame's
+/// corners on entry. Extends `sc.det.patch`/`valid` and `sc.assign.owner` to match.
+pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f64; 2]>) -> usize {
+    let cfg = &st.cfg;
+    let rad = cfg.search_radius as i64;
+    let n_real = ext.len();
+    sc.n_real = n_real;
+    if rad == 0 {
+        return 0;
+    }
+    let s = &st.store;
+    let r = cfg.measurement_sigma * cfg.measurement_sigma;
+    let half = cfg.patch_size / 2;
+    let side2 = cfg.patch_size * cfg.patch_size;
+    let w = (2 * rad + 3) as usize; // the search window plus a ring for the parabola
+    sc.search_patch.resize(side2, 0.0);
+    let mut found = 0;
+    for i in 0..s.len() {
+        if sc.assign.track[i] >= 0 || !s.has_filter[i] || s.missed[i] != 0 {
+            continue;
+        }
+        let Some(g) = Gate::innovation(&s.p[i], r) else {
+            continue;
+        };
+        let p = sc.pred[i];
+        let (cx, cy) = ((p[0] + 0.5).floor(), (p[1] + 0.5).floor());
+        let tmpl = &s.tmpl[i * side2..(i + 1) * side2];
+        // hill-climb the template correlation from the prediction: evaluate the 3×3
+        // neighbourhood of the current offset (memoised in the (2 rad + 3)² window), move
+        // to its best (row-major, strictly better) while that stays within rad
+        sc.search_ncc.clear();
+        sc.search_ncc.resize(w * w, f64::NAN);
+        let idx = |dx: i64, dy: i64| ((dy + rad + 1) as usize) * w + (dx + rad + 1) as usize;
+        let (mut bx, mut by) = (0i64, 0i64);
+        loop {
+            let mut next = (bx, by);
+            // the centre first (it is what a neighbour must beat), then row-major
+            let centre_first = [(bx, by)]
+                .into_iter()
+                .chain((by - 1..=by + 1).flat_map(|ny| (bx - 1..=bx + 1).map(move |nx| (nx, ny))));
+            for (nx, ny) in centre_first {
+                let k = idx(nx, ny);
+                if sc.search_ncc[k].is_nan() {
+                    let (x, y) = (cx + nx as f64, cy + ny as f64);
+                    sc.search_ncc[k] =
+                        if patch::extract_normalised(img, x, y, half, &mut sc.search_patch) {
+                            patch::ncc(tmpl, &sc.search_patch)
+                        } else {
+                            f64::NEG_INFINITY
+                        };
+                }
+                if nx.abs() <= rad
+                    && ny.abs() <= rad
+                    && sc.search_ncc[k] > sc.search_ncc[idx(next.0, next.1)]
+                {
+                    next = (nx, ny);
+                }
+            }
+            if next == (bx, by) {
+                break;
+            }
+            (bx, by) = next;
+        }
+        let d = Vector2::new(cx + bx as f64 - p[0], cy + by as f64 - p[1]);
+        let best = sc.search_ncc[idx(bx, by)];
+        if g.excludes(&d, cfg.gate_chi2) || best < cfg.search_correlation {
+            continue;
+        }
+        // the climb evaluated the 3×3 around the peak: its neighbours are known
+        let at = |dx: i64, dy: i64| sc.search_ncc[idx(dx, dy)];
+        let sub = |m: f64, c: f64, p: f64| {
+            let den = m - 2.0 * c + p;
+            if den < 0.0 && m.is_finite() && p.is_finite() {
+                (0.5 * (m - p) / den).clamp(-0.5, 0.5)
+            } else {
+                0.0
+            }
+        };
+        let ox = sub(at(bx - 1, by), best, at(bx + 1, by));
+        let oy = sub(at(bx, by - 1), best, at(bx, by + 1));
+        let z = [cx + bx as f64 + ox, cy + by as f64 + oy];
+        // not onto a corner another track holds (a detection, or a searched one)
+        let mut taken = false;
+        sc.det
+            .grid
+            .for_each_in_box(z[0] - 1.0, z[1] - 1.0, z[0] + 1.0, z[1] + 1.0, |j| {
+                let c = ext[j];
+                taken |= sc.assign.owner[j] >= 0 && (c[0] - z[0]).hypot(c[1] - z[1]) < DUPLICATE_PX;
+            });
+        taken |= ext[n_real..]
+            .iter()
+            .any(|c| (c[0] - z[0]).hypot(c[1] - z[1]) < DUPLICATE_PX);
+        if taken {
+            continue;
+        }
+        // the searched corner: its patch at the best integer offset, owned by track i
+        let j = ext.len();
+        ext.push(z);
+        if sc.det.patch.len() < (j + 1) * side2 {
+            sc.det.patch.resize((j + 1) * side2, 0.0);
+        }
+        let ok = patch::extract_normalised(
+            img,
+            cx + bx as f64,
+            cy + by as f64,
+            half,
+            &mut sc.det.patch[j * side2..(j + 1) * side2],
+        );
+        sc.det.valid.push(ok);
+        sc.assign.owner.push(i as i64);
+        sc.assign.track[i] = j as i64;
+        found += 1;
+    }
+    found
+}
