@@ -46,6 +46,7 @@ from affinetrack.eval.metrics import (  # noqa: E402
     score,
 )
 from affinetrack.eval.synthetic import Scene  # noqa: E402
+from affinetrack.frames import frames as read_frames  # noqa: E402
 
 MAX_CORNERS = 300
 DATA = ROOT.parent / "shared" / "data"
@@ -105,8 +106,7 @@ def shaken_hotel(tmp: Path, margin: int = 40, seed: int = 7) -> Shaken | None:
     folder = DATA / "cmu_hotel"
     if not (folder / "images").is_dir():
         return None
-    paths = sorted(p for p in (folder / "images").iterdir() if p.suffix.lower() in (".png", ".jpg"))
-    full = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths]
+    full = list(read_frames(folder / "images"))  # natural order: seq2 before seq10
     n = len(full)
     off = crop_offsets(n, margin, seed)
     h, w = full[0].shape
@@ -182,8 +182,7 @@ def _farneback(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 
 def unshaken_hotel_note() -> str:
     """Where the blocks disagree on the unshaken cmu_hotel, and what phaseCorrelate says."""
-    paths = sorted((DATA / "cmu_hotel" / "images").iterdir())
-    full = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in paths]
+    full = list(read_frames(DATA / "cmu_hotel" / "images"))
     e, bad = EgoMotion(), []
     for k, f in enumerate(full):
         est = e.estimate(f)

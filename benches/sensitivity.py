@@ -4,7 +4,8 @@
 
 Each tuned default (`harris_min_distance`, `history_frames`, `degenerate_ratio`,
 `harris_rel_threshold`, `basis_corners` = the corners nearest the fixation point taken at
-initialisation) is varied one at a time, all others at their defaults, and the affine
+initialisation, `search_radius` and `search_correlation` of the direct search; 0 turns it
+off) is varied one at a time, all others at their defaults, and the affine
 method is scored on every scene of the family (`affinetrack.synthetic.scene_family`) and on
 cmu_hotel (reference tracks: displacement since association, and the local-motion metric).
 For `harris_min_distance` the fair KLT runs at the same spacing beside it. Writes
@@ -45,6 +46,8 @@ GRID = {
     "degenerate_ratio": (1.5, 2.0, 3.0),
     "harris_rel_threshold": (0.001, 0.003, 0.01),
     "basis_corners": (25, 50, 100),
+    "search_radius": (0, 1, 2, 3),
+    "search_correlation": (0.85, 0.9, 0.95),
 }
 
 

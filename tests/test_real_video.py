@@ -1,0 +1,86 @@
+"""Real video with perturbations (`affinetrack.eval.perturb`): an occluder with a real
+texture must not take the scene's tracks, and the perturbations do what they say."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from affinetrack import Tracker
+from affinetrack.eval.perturb import brightness, drop_frames, jpeg, sweep_bar
+from affinetrack.frames import frames as frames_of
+
+from .conftest import DATA, need_data
+
+
+def _grey(folder):
+    return list(frames_of(DATA / folder / "images"))  # grey uint8, natural order
+
+
+def _bar_over_hotel():
+    frames = _grey("cmu_hotel")
+    tex = _grey("hamburg_taxi")[0]  # a texture from another sequence
+    h = frames[0].shape[0]
+    tex = cv2.resize(tex, (int(tex.shape[1] * h / tex.shape[0]) + 1, h))
+    return sweep_bar(frames, tex, width=60)
+
+
+def _leaks(frames, masks, **config):
+    """Rows (new/matched/forced) of tracks not born on the bar reported at a bar pixel."""
+    tr = Tracker("affine", max_corners=300, **config)
+    born_on_bar: dict[int, bool] = {}
+    leaks, on_bar_rows = 0, 0
+    for k, f in enumerate(frames):
+        r = tr.step(f)
+        m = masks[k]
+        xi = np.clip(np.rint(r.xy).astype(int), 0, [m.shape[1] - 1, m.shape[0] - 1])
+        on = m[xi[:, 1], xi[:, 0]]
+        for tid, seen, o in zip(r.ids.tolist(), r.observed.tolist(), on.tolist()):
+            born_on_bar.setdefault(tid, o)
+            on_bar_rows += seen and o
+            leaks += seen and o and not born_on_bar[tid]
+    return leaks, on_bar_rows
+
+
+@need_data("cmu_hotel", "hamburg_taxi")
+def test_no_scene_track_is_seen_on_a_real_textured_bar():
+    frames, masks = _bar_over_hotel()
+    assert sum(m.any() for m in masks) > 30  # the bar is in view for most of the run
+    leaks, on_bar = _leaks(frames, masks)
+    # measured 2026-12-15: 1 row (of ~15 500 observed) with the direct search, 0 without
+    # (search_radius=0); margin +3 rows. The bar's own corners are tracked (tracks born
+    # on it): not leaks.
+    assert on_bar > 50, "the bar's own corners should be tracked"
+    assert leaks <= 4, leaks
+
+
+def test_sweep_bar_moves_across_and_masks_its_pixels():
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (48, 64), dtype=np.uint8) for _ in range(21)]
+    tex = np.full((48, 10), 7, np.uint8)
+    out, masks = sweep_bar(frames, tex, width=10, start=0.1, end=0.9)
+    assert not masks[0].any() and not masks[-1].any()
+    xs = [np.flatnonzero(m.any(axis=0)).mean() for m in masks if m.any()]
+    assert np.all(np.diff(xs) > 0), "the bar moves left to right"
+    for f, g, m in zip(frames, out, masks):
+        assert (g[m] == 7).all() and (g[~m] == f[~m]).all()
+    with pytest.raises(ValueError, match="texture"):
+        sweep_bar(frames, np.zeros((10, 10), np.uint8))
+
+
+def test_drop_brightness_jpeg():
+    rng = np.random.default_rng(1)
+    frames = [cv2.GaussianBlur(rng.integers(0, 256, (40, 40), dtype=np.uint8), (5, 5), 1.5)
+              for _ in range(40)]  # fmt: skip
+    kept, idx = drop_frames(frames, p=0.4, seed=3)
+    assert idx[0] == 0 and np.all(np.diff(idx) >= 1) and np.diff(idx).max() <= 3
+    assert len(kept) < len(frames) and all(a is frames[i] for a, i in zip(kept, idx))
+    b = brightness(frames, gain=(1.0, 0.5), offset=10.0)
+    np.testing.assert_array_equal(b[0], frames[0])
+    assert b[-1].mean() < frames[-1].mean()
+    j = jpeg(frames, quality=20)
+    assert all(x.shape == f.shape for x, f in zip(j, frames))
+    assert np.mean([np.abs(x.astype(int) - f).mean() for x, f in zip(j, frames)]) > 0.5
+    with pytest.raises(ValueError, match="quality"):
+        jpeg(frames, quality=0)
