@@ -132,7 +132,38 @@ def load_sequences(
             truth = ReferenceTracks(folder / "gt_tracks.csv")
             note = "VGG ground-truth correspondences (points absent from some views)"
         seqs.append(Sequence(name, frs, truth, None, note))
+        if name == "cmu_hotel" and "perturbed" not in skip:
+            seqs += perturbed_hotel(data, frs, ref, ignore)
     return seqs
+
+
+def perturbed_hotel(data: Path, frs: list, ref: Path, ignore: set) -> list[Sequence]:
+    """cmu_hotel perturbed (`affinetrack.eval.perturb`), scored with the same reference
+    tracks: a 60 px bar with hamburg_taxi's texture sweeping across, irregular frame drops
+    (p = 0.3, the truth follows the kept frames), a brightness ramp (gain 1 -> 0.6, offset
+    0 -> 20), JPEG at quality 30."""
+    from affinetrack.eval import perturb
+
+    csv = ref / "reference_tracks.csv"
+    out = []
+    taxi = data / "hamburg_taxi" / "images"
+    if taxi.is_dir():
+        tex = _read(taxi, 1)[0]
+        h = frs[0].shape[0]
+        tex = cv2.resize(tex, (int(tex.shape[1] * h / tex.shape[0]) + 1, h))
+        bar, _ = perturb.sweep_bar(frs, tex, width=60)
+        out.append(Sequence("cmu_hotel + textured bar", bar, ReferenceTracks(csv, ignore=ignore),
+                            None, "a 60 px bar of hamburg_taxi texture sweeps across"))  # fmt: skip
+    kept, idx = perturb.drop_frames(frs, p=0.3, seed=0)
+    dropped = f"{len(frs) - len(kept)} of {len(frs)} frames dropped at random"
+    drops = ReferenceTracks(csv, ignore=ignore, frames=idx.tolist())
+    out.append(Sequence("cmu_hotel + frame drops", kept, drops, None, dropped))
+    ramp = "gain 1 -> 0.6, offset 0 -> 20"
+    out.append(Sequence("cmu_hotel + brightness ramp", perturb.brightness(frs),
+                        ReferenceTracks(csv, ignore=ignore), None, ramp))  # fmt: skip
+    out.append(Sequence("cmu_hotel + JPEG q30", perturb.jpeg(frs, quality=30),
+                        ReferenceTracks(csv, ignore=ignore), None, "JPEG quality 30"))  # fmt: skip
+    return out
 
 
 # --------------------------------------------------------------------------- running
