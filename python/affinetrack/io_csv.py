@@ -20,7 +20,9 @@ ends and a single header line.
     x, y   float  image position in px, 3 decimals; (0, 0) is the centre of the top-left
                   pixel, x right, y down
     state  word   new       first seen in this frame (a detected corner starting a track)
-                  matched   matched by its Kalman filter and kept by the structure test
+                  matched   matched by its Kalman filter (or, when the detector missed
+                            it, found by its template near the prediction) and kept by
+                            the structure test
                   forced    recovered through the affine structure (a forced match)
                   rejected  a Kalman match the structure rejected; x, y is where that
                             false match was
