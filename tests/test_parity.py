@@ -43,6 +43,8 @@ def _compare_runs(frame_list, roi=None, ego=None, **kwargs):
         if a.h_valid:
             np.testing.assert_allclose(a.h, b.h, rtol=0, atol=1e-7, err_msg=where)
         np.testing.assert_allclose(a.ego_motion, b.ego_motion, rtol=0, atol=1e-9, err_msg=where)
+        np.testing.assert_allclose(a.xy_sigma, b.xy_sigma, rtol=1e-9, atol=1e-12, err_msg=where)
+        assert a.n_searched == b.n_searched, where
         np.testing.assert_equal(a.ego_confidence, b.ego_confidence, err_msg=where)
         for c in ("rms_error", "structure_variance", "gaze_speed"):
             np.testing.assert_allclose(

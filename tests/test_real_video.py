@@ -84,3 +84,19 @@ def test_drop_brightness_jpeg():
     assert np.mean([np.abs(x.astype(int) - f).mean() for x, f in zip(j, frames)]) > 0.5
     with pytest.raises(ValueError, match="quality"):
         jpeg(frames, quality=0)
+
+
+def test_position_uncertainty_is_reported_and_grows_when_unobserved():
+    from affinetrack.codes import MATCHED, PREDICTED
+    from affinetrack.eval.synthetic import Scene
+
+    sc = Scene(n_frames=30)
+    tr = Tracker("affine", roi=sc.object_roi(0))
+    seen_sig, pred_sig = [], []
+    for k in range(sc.n_frames):
+        r = tr.step(sc.frame(k))
+        assert r.xy_sigma.shape == (r.ids.size,) and (r.xy_sigma > 0).all()
+        seen_sig += r.xy_sigma[r.state == MATCHED].tolist()
+        pred_sig += r.xy_sigma[r.state == PREDICTED].tolist()
+    # a matched track's filter is tighter than the measurement noise; a predicted one's wider
+    assert np.median(seen_sig) < tr.config.measurement_sigma < np.median(pred_sig)

@@ -62,6 +62,9 @@ class FrameResult:
         fraction in [0, 1] (0 when the blocks did not agree: the prediction then used the
         coarse global vector, 4 px resolution at 640x480); NaN when nothing was estimated
         (ego_motion None, or the first frame of a stream).
+        xy_sigma (n,) px: each position's uncertainty, the square root of the mean of its
+        Kalman filter's x and y variances after this frame (measurement_sigma for a track
+        without a filter yet).
         n_searched: tracks the detector missed this frame that were found by correlating
         their template around the prediction (config search_radius); they are among
         n_matched (state "matched") unless the structure rejected them.
@@ -93,6 +96,7 @@ class FrameResult:
     ego_motion: tuple[float, float] = (0.0, 0.0)
     ego_confidence: float = math.nan
     n_searched: int = 0
+    xy_sigma: np.ndarray | None = field(default=None, repr=False)
 
     def __repr__(self) -> str:
         """One line: frame, mode, counts, gaze and error; the per-corner arrays are left
@@ -274,6 +278,7 @@ class Tracker:
         result.ego_motion = u
         result.ego_confidence = conf
         result.n_searched = int(out.get("n_searched", 0))
+        result.xy_sigma = out.get("xy_sigma")
         return result
 
     def _corners(self, grey: np.ndarray, corners: Any) -> np.ndarray:

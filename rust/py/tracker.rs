@@ -160,6 +160,19 @@ fn pack<'py>(py: Python<'py>, t: &Tracker, s: &FrameSummary) -> PyResult<Bound<'
     d.set_item("state", PyArray1::from_vec(py, codes))?;
     let members: Vec<u8> = st.member.iter().map(|&c| c as u8).collect();
     d.set_item("member", PyArray1::from_vec(py, members))?;
+    // position uncertainty: sqrt of the mean of the filter's x and y variances (after this
+    // frame's update or prediction), measurement_sigma for a track without a filter
+    let sig0 = t.state.cfg.measurement_sigma;
+    let sigma: Vec<f64> = (0..n)
+        .map(|i| {
+            if st.has_filter[i] {
+                (0.5 * (st.p[i][(0, 0)] + st.p[i][(1, 1)])).max(0.0).sqrt()
+            } else {
+                sig0
+            }
+        })
+        .collect();
+    d.set_item("xy_sigma", PyArray1::from_vec(py, sigma))?;
     d.set_item("mode", s.mode as u8)?;
     d.set_item("gaze", PyArray1::from_slice(py, &s.gaze))?;
     d.set_item("com", PyArray1::from_slice(py, &s.com))?;

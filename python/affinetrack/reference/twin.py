@@ -603,6 +603,15 @@ class ReferenceCore:
             xy=np.array([t.out for t in self.tracks], dtype=np.float64).reshape(n, 2),
             state=states,
             member=np.array([t.member for t in self.tracks], dtype=np.uint8),
+            xy_sigma=np.array(
+                [
+                    math.sqrt(max(0.5 * (t.p[0, 0] + t.p[1, 1]), 0.0))
+                    if t.has_filter
+                    else cfg["measurement_sigma"]
+                    for t in self.tracks
+                ],
+                dtype=np.float64,
+            ),
             mode=int(mode_out),
             gaze=self.gaze.copy(),
             com=self.com.copy(),
