@@ -64,7 +64,7 @@ impl Default for Config {
             gaze_sigma: 30.0,
             gaze_hull_px: 20.0,
             search_radius: 2,
-            search_correlation: 0.9,
+            search_correlation: 0.95,
             max_tracks: 300,
             apply_structure: true,
         }

@@ -48,11 +48,11 @@ def test_no_scene_track_is_seen_on_a_real_textured_bar():
     frames, masks = _bar_over_hotel()
     assert sum(m.any() for m in masks) > 30  # the bar is in view for most of the run
     leaks, on_bar = _leaks(frames, masks)
-    # measured 2026-12-15: 1 row (of ~15 500 observed) with the direct search, 0 without
-    # (search_radius=0); margin +3 rows. The bar's own corners are tracked (tracks born
-    # on it): not leaks.
+    # measured 2026-12-15: 0 rows (of ~15 500 observed) with the defaults and with
+    # search_radius=0 (1 with search_correlation 0.9); margin +3 rows. The bar's own
+    # corners are tracked (tracks born on it): not leaks.
     assert on_bar > 50, "the bar's own corners should be tracked"
-    assert leaks <= 4, leaks
+    assert leaks <= 3, leaks
 
 
 def test_sweep_bar_moves_across_and_masks_its_pixels():

@@ -122,7 +122,7 @@ class TrackerConfig:
     gaze_sigma: float = 30.0
     gaze_hull_px: float = 20.0
     search_radius: int = 2
-    search_correlation: float = 0.9
+    search_correlation: float = 0.95
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
