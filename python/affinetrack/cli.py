@@ -27,7 +27,8 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -491,7 +492,9 @@ def _native_notes(lines: list[str], limit: int = 12) -> None:
 
 
 def _fit_roi(
-    roi: tuple[float, float, float, float], shape: tuple[int, ...]
+    roi: tuple[float, float, float, float],
+    shape: tuple[int, ...],
+    note: Callable[[str], None] = _note,
 ) -> tuple[int, int, int, int]:
     """The --roi box clipped to the frame (a note when clipped); UsageError when it is
     outside the frame or larger than it."""
@@ -507,7 +510,7 @@ def _fit_roi(
         )
     box = (max(x0, 0), max(y0, 0), min(x1, w), min(y1, h))
     if box != (x0, y0, x1, y1):
-        _note(f"--roi {text} reaches past the {w}x{h} frame; using {','.join(map(str, box))}")
+        note(f"--roi {text} reaches past the {w}x{h} frame; using {','.join(map(str, box))}")
     return box
 
 
@@ -545,10 +548,134 @@ class _Progress:
         self.bar.close()
 
 
-# ------------------------------------------------------------------------------ track
-def cmd_track(args: argparse.Namespace) -> int:
+# ------------------------------------------------------------------------ one stream
+class SourceError(UsageError):
+    """The source cannot be opened, yields no frame, or its frame 0 cannot be used (a roi
+    outside it, a bad frame): exit 2 for `track`, a failed source for `batch`.
+    `messages`: what the video libraries printed meanwhile (a list of lines)."""
+
+    def __init__(self, msg: str, messages: Sequence[str] = ()) -> None:
+        super().__init__(msg)
+        self.messages = list(messages)
+
+
+@dataclass
+class _Stream:
+    """An opened source with its tracker and frame 0 already tracked (`_start_stream`)."""
+
+    src: Any  # frames.FrameSource
+    tracker: Any
+    first: Any  # frames.Frame
+    first_result: Any
+    first_seconds: float
+    t_opened: float  # time.perf_counter() when the source had been opened
+
+
+def _start_stream(
+    source: Any,
+    *,
+    max_frames: int | None,
+    decoder: str,
+    colour: bool,
+    roi: tuple[float, float, float, float] | None,
+    method: str,
+    backend: str,
+    config: dict[str, Any],
+    ego_motion: str = "none",
+    note: Callable[[str], None] = _note,
+) -> _Stream:
+    """Open `source`, fit the roi to its frame 0, make the tracker and track frame 0.
+
+    Raises SourceError (with the libraries' messages) when the source cannot be opened,
+    yields no frame or frame 0 cannot be used; the source is closed then."""
     import cv2
 
+    try:
+        src = frames_mod.open_source(source, max_frames=max_frames, backend=decoder, colour=colour)
+    except (OSError, ValueError, TypeError, ImportError) as exc:
+        raise SourceError(str(exc), getattr(exc, "messages", [])) from None
+    t_opened = time.perf_counter()
+    try:
+        try:
+            first = next(src)
+        except StopIteration:
+            raise UsageError(f"{source!r} yields no frames") from None
+        except (AffineTrackError, ValueError, OSError, cv2.error) as exc:
+            raise UsageError(str(exc)) from None
+        box = _fit_roi(roi, first.image.shape, note) if roi is not None else None
+        tracker = _make_tracker(method, box, backend, config, ego_motion)
+        t0 = time.perf_counter()
+        try:
+            result = tracker.step(first.image)
+        except (AffineTrackError, ValueError, TypeError) as exc:
+            raise UsageError(f"frame 0: {exc}") from None
+        seconds = time.perf_counter() - t0
+    except UsageError as exc:
+        src.close()
+        raise SourceError(str(exc), src.messages.lines()) from None
+    except BaseException:
+        src.close()
+        raise
+    return _Stream(src, tracker, first, result, seconds, t_opened)
+
+
+def _track_frames(
+    stream: _Stream,
+    write: Callable[[Any, Any], None],
+    stats: _Stats,
+    *,
+    should_stop: Callable[[], bool] = lambda: False,
+    on_frame: Callable[[Any], None] = lambda result: None,
+) -> tuple[int, str] | None:
+    """Track every frame of an opened stream (frame 0 first, already tracked): per frame
+    `write(frame, result)`, `stats.add`, `on_frame(result)`. `should_stop()` is asked
+    between frames. Closes the source. Returns None when the source ended as it should,
+    else (exit code, reason): EXIT_INTERRUPT when stopped or on KeyboardInterrupt,
+    EXIT_RUNTIME for a frame that could not be read or processed, or a video that ended
+    before the length it declares."""
+    import cv2
+
+    src, tracker = stream.src, stream.tracker
+    pending: tuple[Any, Any, float] | None = (
+        stream.first, stream.first_result, stream.first_seconds
+    )  # fmt: skip
+    stopped: tuple[int, str] | None = None
+    try:
+        while True:
+            if pending is not None:
+                frame, result, dt = pending
+                pending = None
+            else:
+                if should_stop():
+                    raise KeyboardInterrupt
+                try:
+                    frame = next(src)
+                except StopIteration:
+                    break
+                t0 = time.perf_counter()
+                result = tracker.step(frame.image)
+                dt = time.perf_counter() - t0
+            write(frame, result)
+            stats.add(result, dt)
+            on_frame(result)
+    except KeyboardInterrupt:
+        stopped = (EXIT_INTERRUPT, "interrupted")
+    except (AffineTrackError, ValueError, TypeError, OSError, cv2.error) as exc:
+        stopped = (EXIT_RUNTIME, str(exc) or type(exc).__name__)
+    finally:
+        src.close()
+    expected = src.length
+    if stopped is None and expected is not None and not src.live and stats.frames < expected:
+        stopped = (
+            EXIT_RUNTIME,
+            f"the {src.kind} ended after {stats.frames} of the {expected} frames it declares "
+            "(truncated or damaged?)",
+        )
+    return stopped
+
+
+# ------------------------------------------------------------------------------ track
+def cmd_track(args: argparse.Namespace) -> int:
     from affinetrack.io_csv import GazeWriter, TracksWriter
 
     roi = parse_roi(args.roi) if args.roi is not None else None
@@ -581,112 +708,72 @@ def cmd_track(args: argparse.Namespace) -> int:
     _make_tracker(args.method, None, args.backend, config)  # a bad --config fails here
     check_outputs(outputs, args.force)
 
-    source = args.source
     want_colour = args.overlay is not None or args.rerun is not None
-    try:
-        src = frames_mod.open_source(
-            source, max_frames=args.max_frames, backend=args.decoder, colour=want_colour
-        )
-    except (OSError, ValueError, TypeError, ImportError) as exc:
-        _err(str(exc))
-        _native_notes(getattr(exc, "messages", []))
-        return EXIT_USAGE
-
     stats = _Stats()
-    stopped: tuple[int, str] | None = None
-    t_start = time.perf_counter()
     writers: list[Any] = []
     overlay_w = rerun_w = None
 
     # Frame 0 is processed before any output file is opened: a source whose first frame
     # cannot be used, or a roi outside the frame, is a usage error and leaves no files.
     try:
-        try:
-            first = next(src)
-        except StopIteration:
-            raise UsageError(f"{source!r} yields no frames") from None
-        except (AffineTrackError, ValueError, OSError, cv2.error) as exc:
-            raise UsageError(str(exc)) from None
-        box = _fit_roi(roi, first.image.shape) if roi is not None else None
-        tracker = _make_tracker(args.method, box, args.backend, config, args.ego_motion)
-        t0 = time.perf_counter()
-        try:
-            result = tracker.step(first.image)
-        except (AffineTrackError, ValueError, TypeError) as exc:
-            raise UsageError(f"frame 0: {exc}") from None
-        pending: tuple[Any, Any, float] | None = (first, result, time.perf_counter() - t0)
-        try:
-            tracks_w = TracksWriter(args.tracks, atomic=True)
-            writers.append(tracks_w)
-            gaze_w = GazeWriter(args.gaze, atomic=True)
-            writers.append(gaze_w)
-            if args.overlay is not None:
-                from affinetrack.report import OverlayWriter
+        stream = _start_stream(
+            args.source, max_frames=args.max_frames, decoder=args.decoder,
+            colour=want_colour, roi=roi, method=args.method, backend=args.backend,
+            config=config, ego_motion=args.ego_motion,
+        )  # fmt: skip
+    except SourceError as exc:
+        _err(str(exc))
+        _native_notes(exc.messages)
+        return EXIT_USAGE
+    src = stream.src
+    try:
+        tracks_w = TracksWriter(args.tracks, atomic=True)
+        writers.append(tracks_w)
+        gaze_w = GazeWriter(args.gaze, atomic=True)
+        writers.append(gaze_w)
+        if args.overlay is not None:
+            from affinetrack.report import OverlayWriter
 
-                overlay_w = OverlayWriter(args.overlay, fps=src.fps or 25.0)
-                writers.append(overlay_w)
-            if args.rerun is not None:
-                from affinetrack.rerun_log import RerunRecorder
+            overlay_w = OverlayWriter(args.overlay, fps=src.fps or 25.0)
+            writers.append(overlay_w)
+        if args.rerun is not None:
+            from affinetrack.rerun_log import RerunRecorder
 
-                rerun_w = RerunRecorder(args.rerun)
-                writers.append(rerun_w)
-        except (OSError, ValueError, RuntimeError) as exc:
-            raise UsageError(f"cannot write output: {exc}") from None
-    except BaseException:
+            rerun_w = RerunRecorder(args.rerun)
+            writers.append(rerun_w)
+    except BaseException as exc:
         for w in writers:  # leave no half set of files behind
             w.discard()
         src.close()
-        lines = src.messages.lines()
-        if lines:
-            exc = sys.exc_info()[1]
-            if isinstance(exc, UsageError):
-                _err(str(exc))
-                _native_notes(lines)
-                return EXIT_USAGE
+        if isinstance(exc, (OSError, ValueError, RuntimeError)):
+            _err(f"cannot write output: {exc}")
+            _native_notes(src.messages.lines())
+            return EXIT_USAGE
         raise
+
+    def write(frame: Any, result: Any) -> None:
+        tracks_w.write(result)
+        gaze_w.write(result, frame.t)
+        shown = frame.colour if frame.colour is not None else frame.image
+        if overlay_w is not None:
+            overlay_w.write(shown, result)
+        if rerun_w is not None:
+            rerun_w.log(shown, result, frame.t)
 
     bar = _Progress(None if src.live else src.length, args.quiet, "tracking")
     try:
         with _Interrupt() as intr:
-            while True:
-                if pending is not None:
-                    frame, result, dt = pending
-                    pending = None
-                else:
-                    if intr.requested:
-                        raise KeyboardInterrupt
-                    try:
-                        frame = next(src)
-                    except StopIteration:
-                        break
-                    t0 = time.perf_counter()
-                    result = tracker.step(frame.image)
-                    dt = time.perf_counter() - t0
-                tracks_w.write(result)
-                gaze_w.write(result, frame.t)
-                shown = frame.colour if frame.colour is not None else frame.image
-                if overlay_w is not None:
-                    overlay_w.write(shown, result)
-                if rerun_w is not None:
-                    rerun_w.log(shown, result, frame.t)
-                stats.add(result, dt)
-                bar.update(f"{result.mode} {result.n_matched + result.n_forced} matches")
-    except KeyboardInterrupt:
-        stopped = (EXIT_INTERRUPT, "interrupted")
-    except (AffineTrackError, ValueError, TypeError, OSError, cv2.error) as exc:
-        stopped = (EXIT_RUNTIME, str(exc) or type(exc).__name__)
+            stopped = _track_frames(
+                stream,
+                write,
+                stats,
+                should_stop=lambda: intr.requested,
+                on_frame=lambda r: bar.update(f"{r.mode} {r.n_matched + r.n_forced} matches"),
+            )
     finally:
         bar.close()
-        src.close()
-    wall = time.perf_counter() - t_start
+    wall = time.perf_counter() - stream.t_opened
 
-    expected = src.length
-    if stopped is None and expected is not None and not src.live and stats.frames < expected:
-        stopped = (
-            EXIT_RUNTIME,
-            f"the {src.kind} ended after {stats.frames} of the {expected} frames it declares "
-            "(truncated or damaged?)",
-        )
     code = EXIT_OK
     if stopped is not None:
         code = stopped[0]
