@@ -269,6 +269,90 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--backend", choices=BACKENDS, default="rust", help=argparse.SUPPRESS)
     t.set_defaults(func=cmd_track)
 
+    b = sub.add_parser(
+        "batch",
+        help="track many videos or image folders, on a local process pool or on Ray",
+        description="Track every SOURCE (a video file, an image folder, or a .txt file "
+        "listing them one per line) into --out DIR: DIR/NAME/tracks.csv, gaze.csv and "
+        "summary.json per source, and DIR/summary.csv over all of them. A rerun with the "
+        "same options skips the sources finished before; a source that fails does not stop "
+        "the others.",
+        epilog=f"Output layout, resume rules and exit codes: {docs_path()}",
+    )
+    b.add_argument(
+        "sources",
+        nargs="*",
+        metavar="SOURCES",
+        help="video files, image folders, quoted glob patterns, stream URLs, or .txt files "
+        "listing them one per line (# comments; paths relative to the list file)",
+    )
+    b.add_argument("--out", "-o", required=True, metavar="DIR", help="output folder (created)")
+    b.add_argument(
+        "--workers",
+        "-j",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="sources tracked at once (default: the number of cores); 1 tracks them one "
+        "after the other in this process. With --ray: the most Ray tasks in flight",
+    )
+    b.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run each source as a Ray task: alone, on a local Ray started for the run; "
+        "with ADDRESS (host:port, ray://host:port, auto), on that cluster (needs pip "
+        "install 'affinetrack[ray]')",
+    )
+    b.add_argument(
+        "--task-memory",
+        default="512M",
+        metavar="SIZE",
+        help="memory each Ray task declares, e.g. 512M, 2G (default: %(default)s)",
+    )
+    b.add_argument(
+        "--roi",
+        metavar="x0,y0,x1,y1",
+        default=None,
+        help="initial fovea in px for every source (clipped to each frame); default: the "
+        "whole frame",
+    )
+    b.add_argument(
+        "--method",
+        choices=("affine", "kalman"),
+        default="affine",
+        help="affine (default) or kalman, as for track",
+    )
+    b.add_argument(
+        "--max-frames", type=_positive_int, default=None, metavar="N", help="at most N frames each"
+    )
+    b.add_argument(
+        "--decoder",
+        choices=frames_mod.BACKENDS,
+        default="opencv",
+        help="video decoder: opencv (default) or pyav",
+    )
+    b.add_argument(
+        "--config",
+        "-c",
+        nargs="+",
+        action="extend",
+        metavar="KEY=VALUE",
+        default=[],
+        help="tracker parameters, as for track (e.g. max_corners=400)",
+    )
+    b.add_argument(
+        "--force",
+        "-f",
+        action="store_true",
+        help="redo every source, also those finished before (with these or other options)",
+    )
+    b.add_argument("--quiet", "-q", action="store_true", help="no progress and no summary")
+    b.add_argument("--backend", choices=BACKENDS, default="rust", help=argparse.SUPPRESS)
+    b.set_defaults(func=cmd_batch)
+
     d = sub.add_parser(
         "demo",
         help="run on the built-in synthetic scene and compare affine with Kalman-only",
@@ -824,6 +908,83 @@ def cmd_track(args: argparse.Namespace) -> int:
     return code
 
 
+# ------------------------------------------------------------------------------ batch
+def _ray_values_glued(argv: list[str]) -> list[str]:
+    """``--ray videos.txt`` -> ``--ray= videos.txt``: a value after --ray that is an
+    existing path (or does not look like an address) is a source, not the address."""
+    out: list[str] = []
+    for k, a in enumerate(argv):
+        if a == "--ray" and k + 1 < len(argv):
+            nxt = argv[k + 1]
+            address = nxt in ("auto", "local") or (":" in nxt and not os.path.exists(nxt))
+            if not nxt.startswith("-") and not address:
+                out.append("--ray=")
+                continue
+        out.append(a)
+    return out
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from affinetrack import batch
+
+    if not args.sources:
+        raise UsageError(
+            "batch needs at least one SOURCE (a video, an image folder or a .txt list)"
+        )
+    roi = parse_roi(args.roi) if args.roi is not None else None
+    config = parse_config(args.config)
+    try:
+        memory = batch.parse_size(args.task_memory)
+    except ValueError as exc:
+        raise UsageError(f"--task-memory: {exc}") from None
+    interrupted = False
+    t0 = time.perf_counter()
+    try:
+        results = batch.run(
+            args.sources,
+            args.out,
+            engine="ray" if args.ray is not None else "local",
+            workers=args.workers,
+            method=args.method,
+            roi=roi,
+            config=config,
+            max_frames=args.max_frames,
+            decoder=args.decoder,
+            backend=args.backend,
+            resume=not args.force,
+            progress=not args.quiet,
+            ray_address=args.ray or None,
+            task_memory=memory,
+        )
+    except (batch.BatchError, ImportError) as exc:
+        raise UsageError(str(exc)) from None
+    except batch.BatchInterrupted as exc:
+        results, interrupted = exc.results, True
+    wall = time.perf_counter() - t0
+    failed = [r for r in results if r.status == "failed" and not r.interrupted]
+    for r in failed:
+        _err(f"{r.name}: {r.error}")
+    summary_csv = Path(args.out) / "summary.csv"
+    if interrupted:
+        kept = sum(r.status in ("ok", "skipped") for r in results)
+        _note(
+            f"interrupted: {kept} of {len(results)} sources are finished and kept; "
+            f"a rerun with the same options does the rest (see {summary_csv})"
+        )
+        return EXIT_INTERRUPT
+    if not args.quiet:
+        ok = sum(r.status == "ok" for r in results)
+        skipped = sum(r.status == "skipped" for r in results)
+        frames = sum(r.frames for r in results if r.status == "ok")
+        rate = f" ({frames / wall:.1f} frames/s)" if wall > 0 and frames else ""
+        print(
+            f"{PROG}: {len(results)} sources: {ok} tracked, {skipped} finished before "
+            f"(skipped), {len(failed)} failed; {frames} frames in {wall:.1f} s{rate}"
+        )
+        print(f"{PROG}: wrote {summary_csv}")
+    return EXIT_RUNTIME if failed else EXIT_OK
+
+
 # ------------------------------------------------------------------------------ demo
 _DEMO_ROWS = (
     # (label, key, format, unit)
@@ -1007,7 +1168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = parser.parse_args(_roi_values_glued([str(a) for a in argv]))
+        args = parser.parse_args(_ray_values_glued(_roi_values_glued([str(a) for a in argv])))
     except SystemExit as exc:  # --help, --version, or a usage error
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     if getattr(args, "func", None) is None:
