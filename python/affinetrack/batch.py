@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -42,6 +43,7 @@ import socket
 import sys
 import threading
 import time
+import uuid
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -139,6 +141,7 @@ class _Job:
     out: str
     options: dict[str, Any]
     engine: str
+    run: str  # id of the batch run, stored in summary.json
 
 
 # --------------------------------------------------------------------------- sources
@@ -492,6 +495,7 @@ def run_job(
         "messages": messages,
         "affinetrack": __version__,
         "engine": job.engine,
+        "run": job.run,
         "host": socket.gethostname(),
         "pid": os.getpid(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
@@ -1031,6 +1035,7 @@ def run(
     names = source_names(paths)
     outdir = _prepare_out(out)
     results: list[SourceResult | None] = [None] * len(paths)
+    run_id = uuid.uuid4().hex
     with _locked(outdir):
         _clear_leftovers(outdir)
         jobs = []
@@ -1053,7 +1058,7 @@ def run(
                         results[k] = _result(stored, outdir, SKIPPED)
                         continue
                     clashes.append((name, diff))
-            jobs.append(_Job(k, name, path, str(outdir), options, ""))
+            jobs.append(_Job(k, name, path, str(outdir), options, "", run_id))
         if clashes:
             name, diff = clashes[0]
             n_more = len(clashes) - 1
@@ -1064,7 +1069,7 @@ def run(
             )
         n_workers = min(workers or os.cpu_count() or 1, max(len(jobs), 1))
         kind = "ray" if engine == "ray" else ("pool" if n_workers > 1 else "in-process")
-        jobs = [_Job(j.index, j.name, j.source, j.out, j.options, kind) for j in jobs]
+        jobs = [dataclasses.replace(j, engine=kind) for j in jobs]
         done: dict[int, dict[str, Any]] = {}
         display = _Display(len(paths), len(paths) - len(jobs), progress)
         interrupted = False
@@ -1080,6 +1085,10 @@ def run(
         finally:
             display.close()
         for job in jobs:
+            if job.index not in done:  # finished just before Ctrl-C, or before its worker died
+                stored = _read_summary_json(outdir / job.name)
+                if stored is not None and stored.get("run") == run_id:
+                    done[job.index] = stored
             if job.index in done:
                 results[job.index] = _result(done[job.index], outdir)
             else:
