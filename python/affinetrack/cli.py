@@ -4,11 +4,14 @@
                      [--method affine|kalman] [--max-frames N] [--report report.png]
                      [--overlay out.mp4] [--rerun out.rrd] [--decoder opencv|pyav]
                      [--force] [--config key=value ...] [--quiet]
+    affinetrack batch SOURCES... --out DIR [--workers N] [--ray [ADDRESS]]
+                     [--task-memory SIZE] [the tracker options of track] [--force] [--quiet]
     affinetrack demo [--out DIR] [--frames N] [--method affine|kalman|both] [--seed S]
                      [--quiet]
 
 Exit codes: 0 done; 1 a frame could not be read or processed mid-run, or a video ended
-before the length it declares (everything before it is kept); 2 bad arguments, missing
+before the length it declares (everything before it is kept; batch: a source failed, the
+others are done); 2 bad arguments, missing
 source, bad roi or config value, an output that cannot or may not (exists, no --force) be
 written -- all found before the first frame; 130 interrupted (Ctrl-C; everything finished
 so far is kept). Errors are one line on stderr, without a traceback. See docs/cli.md
@@ -160,7 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Real-time object tracking with Kalman corner filters and affine "
         "structure (Manku et al. 1997).",
         epilog=f"The file formats, flags and exit codes are described in {docs_path()} . "
-        "Exit codes: 0 done, 1 stopped by a bad frame or a video that ended early, "
+        "Exit codes: 0 done, 1 stopped by a bad frame or a video that ended early (batch: "
+        "a source failed), "
         "2 bad arguments or inputs (found before the first frame), 130 interrupted.",
     )
     from affinetrack import __version__
@@ -272,6 +276,9 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser(
         "batch",
         help="track many videos or image folders, on a local process pool or on Ray",
+        usage="%(prog)s SOURCES... --out DIR [--workers N] [--ray [ADDRESS]] "
+        "[--task-memory SIZE] [--roi x0,y0,x1,y1] [--method affine|kalman] [--max-frames N] "
+        "[--decoder opencv|pyav] [--config KEY=VALUE ...] [--force] [--quiet]",
         description="Track every SOURCE (a video file, an image folder, or a .txt file "
         "listing them one per line) into --out DIR: DIR/NAME/tracks.csv, gaze.csv and "
         "summary.json per source, and DIR/summary.csv over all of them. A rerun with the "
