@@ -276,9 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser(
         "batch",
         help="track many videos or image folders, on a local process pool or on Ray",
-        usage="%(prog)s SOURCES... --out DIR [--workers N] [--ray [ADDRESS]] "
-        "[--task-memory SIZE] [--roi x0,y0,x1,y1] [--method affine|kalman] [--max-frames N] "
-        "[--decoder opencv|pyav] [--config KEY=VALUE ...] [--force] [--quiet]",
+        usage="%(prog)s SOURCES... --out DIR [--workers N] [--ray [ADDRESS]]\n"
+        "                         [--task-memory SIZE] [--roi x0,y0,x1,y1] [--max-frames N]\n"
+        "                         [--method affine|kalman] [--decoder opencv|pyav]\n"
+        "                         [--config KEY=VALUE ...] [--force] [--quiet]",
         description="Track every SOURCE (a video file, an image folder, or a .txt file "
         "listing them one per line) into --out DIR: DIR/NAME/tracks.csv, gaze.csv and "
         "summary.json per source, and DIR/summary.csv over all of them. A rerun with the "
