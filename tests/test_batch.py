@@ -225,6 +225,23 @@ def test_killed_worker_leaves_nothing_finished_and_a_rerun_redoes_only_it(
     assert all((out / k / "summary.json").read_bytes() == v for k, v in before.items())
 
 
+def test_pool_from_a_script_on_stdin_without_a_main_guard(data, tmp_path):
+    """The workers do not run the caller's __main__ again (spawn would, and fail for
+    `python -` or recurse for a script without `if __name__ == "__main__"`)."""
+    script = (
+        "from affinetrack import batch\n"
+        f"res = batch.run([{str(data['scene1'])!r}, {str(data['scene2'])!r}], "
+        f"{str(tmp_path / 'out')!r}, workers=2, progress=False, backend={BACKEND!r})\n"
+        "print(' '.join(r.status + ':' + r.summary.get('engine', '?') for r in res))\n"
+    )
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    p = subprocess.run(
+        [sys.executable, "-"], input=script, capture_output=True, text=True, env=env, timeout=60
+    )
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["ok:pool", "ok:pool"] and "Traceback" not in p.stderr
+
+
 def test_a_killed_job_never_looks_finished(data, tmp_path):
     """What a job killed at any point leaves: a .partial folder (or a .old one), never
     an OUT/NAME without summary.json; the next run clears them and redoes the source."""
@@ -461,7 +478,8 @@ def test_ray_equals_track_and_isolates_failures(local_ray, data, reference, tmp_
     assert json.loads((out / "scene1" / "summary.json").read_text())["engine"] == "ray"
     assert local_ray.is_initialized()  # a Ray it did not start is left running
     # the CLI on the same Ray: the victim is redone, the rest skipped
-    code = _batch(*data.values(), garbage, victim, "--out", out, "--ray", "-q")
+    # (`--ray` before a source: the source is not taken for an address)
+    code = _batch("--ray", *data.values(), garbage, victim, "--out", out, "-q")
     assert code == 1
     rows = _rows(out)
     assert rows["victim"]["status"] == "ok" and rows["garbage"]["status"] == "failed"

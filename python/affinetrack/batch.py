@@ -687,6 +687,27 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
+@contextlib.contextmanager
+def _main_module_hidden() -> Iterator[None]:
+    """While a worker is spawned, hide the ``__main__`` module's file and spec, so that the
+    child does not run the caller's script again (multiprocessing's spawn re-imports it
+    for pickled objects of ``__main__``; the workers need only affinetrack). Scripts
+    without an ``if __name__ == "__main__"`` guard, ``python -c`` and ``python -`` then
+    work as well."""
+    main = sys.modules.get("__main__")
+    if main is None:
+        yield
+        return
+    saved = {k: main.__dict__[k] for k in ("__file__", "__spec__") if k in main.__dict__}
+    main.__dict__.pop("__file__", None)
+    main.__dict__["__spec__"] = None
+    try:
+        yield
+    finally:
+        main.__dict__.pop("__spec__", None)
+        main.__dict__.update(saved)
+
+
 def _pool(
     jobs: list[_Job],
     workers: int,
@@ -704,7 +725,7 @@ def _pool(
     def start() -> _Worker:
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_worker_main, args=(child, hook), daemon=True)
-        with _sigint_ignored():
+        with _sigint_ignored(), _main_module_hidden():
             proc.start()
         child.close()
         w = _Worker(proc, parent)
