@@ -687,6 +687,23 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, old)
 
 
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_each() -> Iterator[None]:
+    """Workers spawned meanwhile get one BLAS/OpenMP thread each (as Ray gives a 1-CPU
+    task), unless the caller's environment says otherwise: the pool is the parallelism."""
+    added = [k for k in _THREAD_VARS if k not in os.environ]
+    for k in added:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
 @contextlib.contextmanager
 def _main_module_hidden() -> Iterator[None]:
     """While a worker is spawned, hide the ``__main__`` module's file and spec, so that the
@@ -725,7 +742,7 @@ def _pool(
     def start() -> _Worker:
         parent, child = ctx.Pipe()
         proc = ctx.Process(target=_worker_main, args=(child, hook), daemon=True)
-        with _sigint_ignored(), _main_module_hidden():
+        with _sigint_ignored(), _main_module_hidden(), _one_thread_each():
             proc.start()
         child.close()
         w = _Worker(proc, parent)
