@@ -910,7 +910,10 @@ def _locked(out: Path) -> Iterator[None]:
     except ImportError:  # pragma: no cover - Windows
         yield
         return
-    fh = open(out / _LOCK_NAME, "a+")
+    try:
+        fh = open(out / _LOCK_NAME, "a+")
+    except OSError as exc:
+        raise BatchError(f"cannot write in --out folder {str(out)!r}: {exc}") from None
     try:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)

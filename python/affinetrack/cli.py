@@ -968,6 +968,9 @@ def cmd_batch(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     except batch.BatchInterrupted as exc:
         results, interrupted = exc.results, True
+    except OSError as exc:  # e.g. the disk filled up while writing summary.csv
+        _err(f"batch into {args.out!r} stopped: {exc}")
+        return EXIT_RUNTIME
     wall = time.perf_counter() - t0
     failed = [r for r in results if r.status == "failed" and not r.interrupted]
     for r in failed:
