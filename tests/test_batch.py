@@ -140,7 +140,8 @@ def test_pool_equals_track_byte_for_byte(data, reference, tmp_path, capsys):
 
 def test_workers_1_in_process_with_options_equals_track(data, tmp_path, capsys):
     opts = ["--method", "kalman", "--roi", "30,20,170,130", "--max-frames", "5",
-            "--config", "max_corners=120", "min_correlation=0.85"]  # fmt: skip
+            "--ego-motion", "auto", "--config", "max_corners=120",
+            "min_correlation=0.85"]  # fmt: skip
     sources = {k: data[k] for k in ("scene1", "scene2")}
     out = tmp_path / "out"
     assert _batch(*sources.values(), "--out", out, "--workers", "1", *opts) == 0
@@ -154,10 +155,12 @@ def test_workers_1_in_process_with_options_equals_track(data, tmp_path, capsys):
         assert summary["options"] == {
             "method": "kalman", "roi": [30.0, 20.0, 170.0, 130.0], "max_frames": 5,
             "config": {"max_corners": 120, "min_correlation": 0.85}, "decoder": "opencv",
-            "backend": BACKEND,
+            "backend": BACKEND, "ego_motion": "auto",
         }  # fmt: skip
-    # the default engine result differs, so the options really reached the tracker
-    assert read_gaze(out / "scene1" / "gaze.csv")["mode"].tolist() == ["kalman"] * 5
+    # the options really reached the tracker
+    gaze = read_gaze(out / "scene1" / "gaze.csv")
+    assert gaze["mode"].tolist() == ["kalman"] * 5
+    assert np.isfinite(gaze["ego_conf"][1:]).all()  # estimated (nan without --ego-motion)
 
 
 # --------------------------------------------------------------------------- failures
@@ -494,7 +497,8 @@ def test_docs_name_every_summary_column_and_flag():
     for column in batch.SUMMARY_COLUMNS:
         assert f"`{column}`" in section
     parser_flags = ["--out", "--workers", "--ray", "--task-memory", "--roi", "--method",
-                    "--max-frames", "--decoder", "--config", "--force", "--quiet"]  # fmt: skip
+                    "--max-frames", "--decoder", "--config", "--ego-motion", "--force",
+                    "--quiet"]  # fmt: skip
     for flag in parser_flags:
         assert f"`{flag}" in section, flag
 

@@ -309,6 +309,7 @@ def _options(
     max_frames: int | None,
     decoder: str,
     backend: str,
+    ego_motion: str,
 ) -> dict[str, Any]:
     """The options every job runs with, validated (BatchError), as stored in summary.json."""
     from affinetrack import cli
@@ -321,6 +322,8 @@ def _options(
         raise BatchError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
     if backend not in cli.BACKENDS:
         raise BatchError(f"unknown backend {backend!r}; expected one of {', '.join(cli.BACKENDS)}")
+    if ego_motion not in ("none", "auto"):
+        raise BatchError(f"unknown ego_motion {ego_motion!r}; expected none or auto")
     if max_frames is not None and (
         isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 1
     ):
@@ -336,7 +339,7 @@ def _options(
         if roi is not None:
             text = roi if isinstance(roi, str) else ",".join(str(v) for v in roi)
             box = [float(v) for v in cli.parse_roi(text)]
-        cli._make_tracker(method, None, backend, cfg)  # a bad key or value fails here
+        cli._make_tracker(method, None, backend, cfg, ego_motion)  # a bad value fails here
         if decoder == "pyav":
             _import_av()
     except (cli.UsageError, ImportError, TypeError) as exc:
@@ -348,6 +351,7 @@ def _options(
         "max_frames": max_frames,
         "decoder": decoder,
         "backend": backend,
+        "ego_motion": ego_motion,
     }
 
 
@@ -428,6 +432,7 @@ def run_job(
             method=opts["method"],
             backend=opts["backend"],
             config=dict(opts["config"]),
+            ego_motion=opts["ego_motion"],
             note=notes.append,
         )
     except cli.SourceError as exc:
@@ -1032,6 +1037,7 @@ def run(
     max_frames: int | None = None,
     decoder: str = "opencv",
     backend: str = "rust",
+    ego_motion: str = "none",
     resume: bool = True,
     progress: bool = True,
     ray_address: str | None = None,
@@ -1047,8 +1053,9 @@ def run(
     ``"ray"`` (Ray tasks; `workers` caps the tasks in flight and is the local Ray's
     num_cpus; `ray_address` joins a cluster; each task declares `task_memory` bytes,
     or a size such as ``"1G"``). method, roi (x0, y0, x1, y1 px, or ``"x0,y0,x1,y1"``),
-    config (TrackerConfig fields), max_frames, decoder (``opencv``/``pyav``), backend:
-    as for ``affinetrack track``, the same for every source. resume: skip the sources
+    config (TrackerConfig fields), max_frames, decoder (``opencv``/``pyav``), backend,
+    ego_motion (``none``/``auto``): as for ``affinetrack track``, the same for every
+    source. resume: skip the sources
     finished before with the same options (False: redo every source). progress: a
     progress bar on stderr (plain lines when stderr is not a terminal).
 
@@ -1071,7 +1078,7 @@ def run(
         raise BatchError(f"task memory: {exc}") from None
     if engine == "ray":
         _import_ray()
-    options = _options(method, roi, config, max_frames, decoder, backend)
+    options = _options(method, roi, config, max_frames, decoder, backend, ego_motion)
     paths = expand_sources(sources)
     names = source_names(paths)
     outdir = _prepare_out(out)

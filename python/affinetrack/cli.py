@@ -279,7 +279,8 @@ def build_parser() -> argparse.ArgumentParser:
         usage="%(prog)s SOURCES... --out DIR [--workers N] [--ray [ADDRESS]]\n"
         "                         [--task-memory SIZE] [--roi x0,y0,x1,y1] [--max-frames N]\n"
         "                         [--method affine|kalman] [--decoder opencv|pyav]\n"
-        "                         [--config KEY=VALUE ...] [--force] [--quiet]",
+        "                         [--config KEY=VALUE ...] [--ego-motion none|auto]\n"
+        "                         [--force] [--quiet]",
         description="Track every SOURCE (a video file, an image folder, or a .txt file "
         "listing them one per line) into --out DIR: DIR/NAME/tracks.csv, gaze.csv and "
         "summary.json per source, and DIR/summary.csv over all of them. A rerun with the "
@@ -350,6 +351,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         default=[],
         help="tracker parameters, as for track (e.g. max_corners=400)",
+    )
+    b.add_argument(
+        "--ego-motion",
+        choices=("none", "auto"),
+        default="none",
+        help="auto: estimate and subtract the camera's motion, as for track (default: none)",
     )
     b.add_argument(
         "--force",
@@ -959,6 +966,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
             max_frames=args.max_frames,
             decoder=args.decoder,
             backend=args.backend,
+            ego_motion=args.ego_motion,
             resume=not args.force,
             progress=not args.quiet,
             ray_address=args.ray or None,
