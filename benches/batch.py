@@ -202,6 +202,13 @@ def main(argv: list[str] | None = None) -> int:
         fixed = {k: round(med[k] - n * slope[k], 2) + 0.0 for k in slope}
         per_source_ms = 1000 * (slope["ray"] - slope["pool"])
 
+        busy = ""
+        if load_before not in ("?",) and float(load_before) > 0.5:
+            busy = (
+                f" Other work was running on the machine (load average {load_before} before "
+                "the runs), so the gains of the parallel rows are understated."
+            )
+
         def seconds(v: float) -> str:
             return f"{v:.2f} s" if v >= 0 else "below what this machine resolves (< 0 s)"
 
@@ -217,7 +224,11 @@ def main(argv: list[str] | None = None) -> int:
             "(Python start-up and imports included; `--ray` starts its own local Ray), the "
             "`batch.run` rows run in the benchmark's process, with its Ray already running; "
             "all configurations run in turn in each repeat. Every run's "
-            "tracks.csv equals the in-process run's byte for byte.\n\n" + "\n".join(lines) + "\n\n"
+            "tracks.csv equals the in-process run's byte for byte."
+            + busy
+            + "\n\n"
+            + "\n".join(lines)
+            + "\n\n"
             "**Ray's overhead per source** (Ray time minus pool time, per source): "
             f"**{cold_ms:+.0f} ms** from the command line (`--ray --workers 2` against "
             "`--workers 2`; this includes starting and stopping the local Ray, "
