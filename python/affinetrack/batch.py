@@ -322,8 +322,10 @@ def _options(
         raise BatchError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}")
     if backend not in cli.BACKENDS:
         raise BatchError(f"unknown backend {backend!r}; expected one of {', '.join(cli.BACKENDS)}")
-    if ego_motion not in ("none", "auto"):
-        raise BatchError(f"unknown ego_motion {ego_motion!r}; expected none or auto")
+    if ego_motion not in cli.EGO_MOTIONS:
+        raise BatchError(
+            f"unknown ego_motion {ego_motion!r}; expected one of {', '.join(cli.EGO_MOTIONS)}"
+        )
     if max_frames is not None and (
         isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 1
     ):
@@ -1054,10 +1056,10 @@ def run(
     num_cpus; `ray_address` joins a cluster; each task declares `task_memory` bytes,
     or a size such as ``"1G"``). method, roi (x0, y0, x1, y1 px, or ``"x0,y0,x1,y1"``),
     config (TrackerConfig fields), max_frames, decoder (``opencv``/``pyav``), backend,
-    ego_motion (``none``/``auto``): as for ``affinetrack track``, the same for every
-    source. resume: skip the sources
-    finished before with the same options (False: redo every source). progress: a
-    progress bar on stderr (plain lines when stderr is not a terminal).
+    ego_motion (``none``/``auto``/``background``): as for ``affinetrack track``, the
+    same for every source. resume: skip the sources finished before with the same
+    options (False: redo every source). progress: a progress bar on stderr (plain lines
+    when stderr is not a terminal).
 
     A source that cannot be opened or fails mid-way is a failed result (its error says
     why) and the others go on. Raises BatchError before anything is tracked for bad

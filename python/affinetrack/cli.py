@@ -45,6 +45,8 @@ frames_mod = importlib.import_module("affinetrack.frames")
 PROG = "affinetrack"
 BACKENDS = ("rust", "reference")
 EXIT_OK, EXIT_RUNTIME, EXIT_USAGE, EXIT_INTERRUPT = 0, 1, 2, 130
+#: --ego-motion words (track and batch); "none" is Tracker(ego_motion=None).
+EGO_MOTIONS = ("none", "auto", "background")
 
 
 class UsageError(Exception):
@@ -262,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--ego-motion",
-        choices=("none", "auto", "background"),
+        choices=EGO_MOTIONS,
         default="none",
         help="auto: estimate the camera's motion every frame from the surround of the fovea, "
         "subtract it in the prediction and use it as the background's motion (hand-held or "
@@ -279,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
         usage="%(prog)s SOURCES... --out DIR [--workers N] [--ray [ADDRESS]]\n"
         "                         [--task-memory SIZE] [--roi x0,y0,x1,y1] [--max-frames N]\n"
         "                         [--method affine|kalman] [--decoder opencv|pyav]\n"
-        "                         [--config KEY=VALUE ...] [--ego-motion none|auto]\n"
+        "                         [--config KEY=VALUE ...] [--ego-motion none|auto|background]\n"
         "                         [--force] [--quiet]",
         description="Track every SOURCE (a video file, an image folder, or a .txt file "
         "listing them one per line) into --out DIR: DIR/NAME/tracks.csv, gaze.csv and "
@@ -354,9 +356,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument(
         "--ego-motion",
-        choices=("none", "auto"),
+        choices=EGO_MOTIONS,
         default="none",
-        help="auto: estimate and subtract the camera's motion, as for track (default: none)",
+        help="the camera's motion estimated (auto) or only the background's "
+        "(background), as for track (default: none)",
     )
     b.add_argument(
         "--force",
