@@ -11,11 +11,11 @@
 
 Exit codes: 0 done; 1 a frame could not be read or processed mid-run, or a video ended
 before the length it declares (everything before it is kept; batch: a source failed, the
-others are done); 2 bad arguments, missing
-source, bad roi or config value, an output that cannot or may not (exists, no --force) be
-written -- all found before the first frame; 130 interrupted (Ctrl-C; everything finished
-so far is kept). Errors are one line on stderr, without a traceback. See docs/cli.md
-(installed with the package: `affinetrack --help` prints its path).
+others are done); 2 bad arguments, missing source, bad roi or config value, an output
+that cannot or may not (exists, no --force) be written -- all found before the first
+frame; 130 interrupted (Ctrl-C; everything finished so far is kept). Errors are one
+line on stderr, without a traceback. See docs/cli.md (installed with the package:
+`affinetrack --help` prints its path).
 """
 
 from __future__ import annotations
