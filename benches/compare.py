@@ -55,6 +55,7 @@ from affinetrack.eval.metrics import (
     load_suspect_ids,
     score,
     score_local_motion,
+    track_smoothness,
 )
 from affinetrack.eval.synthetic import Scene
 from affinetrack.frames import frames as read_frames
@@ -132,37 +133,52 @@ def load_sequences(
             truth = ReferenceTracks(folder / "gt_tracks.csv")
             note = "VGG ground-truth correspondences (points absent from some views)"
         seqs.append(Sequence(name, frs, truth, None, note))
-        if name == "cmu_hotel" and "perturbed" not in skip:
-            seqs += perturbed_hotel(data, frs, ref, ignore)
+        if name in PERTURBED and "perturbed" not in skip:
+            if name == "cmu_hotel":
+                csv = ref / "reference_tracks.csv"
+
+                def truth_of(idx, csv=csv, ignore=ignore):
+                    return ReferenceTracks(csv, ignore=ignore, frames=idx)
+            else:
+
+                def truth_of(idx):
+                    return None
+
+            seqs += perturbed_sequences(data, name, frs, truth_of)
     return seqs
 
 
-def perturbed_hotel(data: Path, frs: list, ref: Path, ignore: set) -> list[Sequence]:
-    """cmu_hotel perturbed (`affinetrack.eval.perturb`), scored with the same reference
-    tracks: a 60 px bar with hamburg_taxi's texture sweeping across, irregular frame drops
-    (p = 0.3, the truth follows the kept frames), a brightness ramp (gain 1 -> 0.6, offset
-    0 -> 20), JPEG at quality 30."""
+#: The real sequences also run perturbed (the issue "Real video").
+PERTURBED = ("cmu_hotel", "hamburg_taxi", "pepsi_can", "klt_example_sequence")
+
+
+def perturbed_sequences(data: Path, name: str, frs: list, truth_of) -> list[Sequence]:
+    """`name` perturbed (`affinetrack.eval.perturb`), scored with the same truth where it has
+    one (`truth_of(kept frame indices or None)`), else by track smoothness only: a 60 px bar
+    with another sequence's texture (hamburg_taxi's; cmu_hotel's for hamburg_taxi) sweeping
+    across, irregular frame drops (p = 0.3, the truth follows the kept frames), a
+    brightness ramp (gain 1 -> 0.6, offset 0 -> 20), JPEG at quality 30."""
     from affinetrack.eval import perturb
 
-    csv = ref / "reference_tracks.csv"
     out = []
-    taxi = data / "hamburg_taxi" / "images"
-    if taxi.is_dir():
-        tex = _read(taxi, 1)[0]
+    src = "cmu_hotel" if name == "hamburg_taxi" else "hamburg_taxi"
+    texdir = data / src / "images"
+    if texdir.is_dir():
+        tex = _read(texdir, 1)[0]
         h = frs[0].shape[0]
         tex = cv2.resize(tex, (int(tex.shape[1] * h / tex.shape[0]) + 1, h))
-        bar, _ = perturb.sweep_bar(frs, tex, width=60)
-        out.append(Sequence("cmu_hotel + textured bar", bar, ReferenceTracks(csv, ignore=ignore),
-                            None, "a 60 px bar of hamburg_taxi texture sweeps across"))  # fmt: skip
+        width = max(8, min(60, frs[0].shape[1] // 6))
+        bar, _ = perturb.sweep_bar(frs, tex, width=width)
+        out.append(Sequence(f"{name} + textured bar", bar, truth_of(None), None,
+                            f"a {width} px bar of {src} texture sweeps across"))  # fmt: skip
     kept, idx = perturb.drop_frames(frs, p=0.3, seed=0)
     dropped = f"{len(frs) - len(kept)} of {len(frs)} frames dropped at random"
-    drops = ReferenceTracks(csv, ignore=ignore, frames=idx.tolist())
-    out.append(Sequence("cmu_hotel + frame drops", kept, drops, None, dropped))
+    out.append(Sequence(f"{name} + frame drops", kept, truth_of(idx.tolist()), None, dropped))
     ramp = "gain 1 -> 0.6, offset 0 -> 20"
-    out.append(Sequence("cmu_hotel + brightness ramp", perturb.brightness(frs),
-                        ReferenceTracks(csv, ignore=ignore), None, ramp))  # fmt: skip
-    out.append(Sequence("cmu_hotel + JPEG q30", perturb.jpeg(frs, quality=30),
-                        ReferenceTracks(csv, ignore=ignore), None, "JPEG quality 30"))  # fmt: skip
+    out.append(Sequence(f"{name} + brightness ramp", perturb.brightness(frs), truth_of(None),
+                        None, ramp))  # fmt: skip
+    out.append(Sequence(f"{name} + JPEG q30", perturb.jpeg(frs, quality=30), truth_of(None),
+                        None, "JPEG quality 30"))  # fmt: skip
     return out
 
 
@@ -264,6 +280,7 @@ def summarise(rec: RunRecord, res: dict, local: dict | None) -> dict[str, float]
             100.0 * sum(m == "affine" for m in rec.modes) / rec.n_frames if rec.modes else math.nan
         ),
         "live": float(np.mean([ids.size for ids in rec.frame_ids])) if rec.n_frames else 0.0,
+        "smooth": track_smoothness(rec),
     }
     for key in ("correct", "false", "median"):
         out[f"lm_{key}"] = math.nan
@@ -413,6 +430,7 @@ def real_table(real: list[tuple[Sequence, dict[str, dict[str, float]]]]) -> str:
         "median err px (local motion)",
         "gaze fixity px",
         "gaze jitter px/f²",
+        "track smoothness px/f²",
     ]
     rows = []
     for seq, runs in real:
@@ -431,6 +449,7 @@ def real_table(real: list[tuple[Sequence, dict[str, dict[str, float]]]]) -> str:
                     fmt(r["lm_median"], ".2f"),
                     fmt(r["fixity"], ".2f"),
                     fmt(r["jitter"], ".2f"),
+                    fmt(r["smooth"], ".2f"),
                 ]
             )
     return md_table(head, rows)

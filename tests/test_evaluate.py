@@ -458,3 +458,27 @@ def test_old_import_paths_are_the_eval_modules():
     assert affinetrack.klt is affinetrack.eval.klt
     assert affinetrack.synthetic.Scene is Scene
     assert hasattr(affinetrack.evaluate, "_aggregate")
+
+
+def test_track_smoothness_is_zero_on_constant_velocity_and_sees_jitter():
+    from affinetrack.eval.metrics import RunRecord, track_smoothness
+
+    n = 12
+    ids = [np.array([1, 2]) for _ in range(n)]
+    steady = [np.array([[10.0 + 2 * k, 5.0], [30.0, 7.0 - 0.5 * k]]) for k in range(n)]
+    obs = [np.array([True, True]) for _ in range(n)]
+    g = np.zeros((n, 2))
+    rec = RunRecord("steady", ids, steady, obs, g, g, 1.0)
+    assert track_smoothness(rec) < 1e-12
+    rng = np.random.default_rng(0)
+    noisy = [p + rng.normal(0, 0.5, p.shape) for p in steady]
+    assert track_smoothness(RunRecord("noisy", ids, noisy, obs, g, g, 1.0)) > 0.5
+    # an unobserved frame breaks the run: a jump across it is not a second difference
+    gap = [p.copy() for p in steady]
+    obs_gap = [o.copy() for o in obs]
+    obs_gap[6][:] = False
+    for k in range(7, n):
+        gap[k] += 100.0
+    assert track_smoothness(RunRecord("gap", ids, gap, obs_gap, g, g, 1.0)) < 1e-12
+    none = [np.array([False, False]) for _ in range(n)]
+    assert np.isnan(track_smoothness(RunRecord("none", ids, steady, none, g, g, 1.0)))

@@ -870,6 +870,32 @@ def reference_as_record(ref: ReferenceTracks, n_frames: int | None = None) -> Ru
     return RunRecord("reference tracks", ids, xys, obs, g, g, 0.0)
 
 
+def track_smoothness(record: RunRecord) -> float:
+    """RMS second difference (px/frame²) of every track's observed positions over runs of
+    three consecutive frames in which it was observed: the truth-free measure of how
+    steadily reports follow a smoothly moving point (lower is smoother; a track that jumps
+    between points or jitters on a noisy detector scores high). NaN without such runs."""
+    last: dict[int, tuple[int, np.ndarray, np.ndarray | None]] = {}
+    acc, cnt = 0.0, 0
+    for k in range(record.n_frames):
+        ids, xy, obs = record.frame_ids[k], record.frame_xy[k], record.frame_observed[k]
+        now: dict[int, tuple[int, np.ndarray, np.ndarray | None]] = {}
+        for tid, p, seen in zip(ids.tolist(), xy, obs.tolist()):
+            if not seen:
+                continue
+            prev = last.get(tid)
+            if prev is not None and prev[0] == k - 1:
+                if prev[2] is not None:
+                    d2 = p - 2.0 * prev[1] + prev[2]
+                    acc += float(d2 @ d2)
+                    cnt += 1
+                now[tid] = (k, p, prev[1])
+            else:
+                now[tid] = (k, p, None)
+        last = now
+    return math.sqrt(acc / cnt) if cnt else math.nan
+
+
 def switch_jumps(record: RunRecord, truth: Any = None) -> list[dict[str, float]]:
     """The gaze's jump at every KALMAN -> AFFINE switch of `record` (needs ``modes``).
 
