@@ -175,11 +175,11 @@ class Tracker:
         self.ego_motion = ego_motion
         self.roi = _check_roi(roi)
         self._core = self._make_core()
-        self._ego = self._make_ego()
+        self._ego = self._make_ego(ego_motion)
         self.reset()
 
-    def _make_ego(self):
-        if self.ego_motion is None:
+    def _make_ego(self, mode: str | None):
+        if mode is None:
             return None
         if self.backend == "reference":
             from affinetrack.reference.egomotion import ReferenceEgoMotion
@@ -409,13 +409,9 @@ class Tracker:
             raise ValueError(
                 "tracker state: ego must be the estimator's dict exactly when ego_motion is set"
             )
-        mode_before, self.ego_motion = getattr(self, "ego_motion", None), ego_mode
-        try:
-            ego = self._make_ego()
-            if ego is not None:
-                ego.set_state(ego_state)
-        finally:
-            self.ego_motion = mode_before
+        ego = self._make_ego(ego_mode)
+        if ego is not None:
+            ego.set_state(ego_state)
         core = self._make_core(config)
         if self.backend == "reference":
             reference_set_state(core, core_state)

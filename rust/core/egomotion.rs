@@ -433,23 +433,17 @@ impl EgoMotion {
     pub fn estimate(&mut self, img: &GreyView, exclude: Option<[f64; 4]>) -> EgoEstimate {
         self.undo = Some((self.prev.is_some(), self.prev_vector));
         self.cur.build(img);
-        let out = match self.prev.take() {
-            Some(prev) if prev.same_shape(&self.cur) => {
-                let e = self.compare(&prev, exclude);
-                self.prev = Some(prev);
-                e
-            }
-            _ => {
-                self.prev = Some(Pyramid::default());
-                EgoEstimate::default()
-            }
+        let old = self.prev.take();
+        let out = match &old {
+            Some(prev) if prev.same_shape(&self.cur) => self.compare(prev, exclude),
+            _ => EgoEstimate::default(),
         };
-        // the current pyramid becomes the previous one; its buffers are reused next frame
-        if let Some(p) = self.prev.as_mut() {
-            std::mem::swap(p, &mut self.cur);
-        }
+        // the current pyramid becomes the previous one; the old one stays in `cur`, for
+        // `undo` and to reuse its buffers next frame
+        let now = std::mem::replace(&mut self.cur, old.unwrap_or_default());
+        let s = now.stride as f64;
+        self.prev = Some(now);
         self.prev_vector = if out.valid {
-            let s = self.prev.as_ref().map_or(1, |p| p.stride) as f64;
             [out.motion[0] / s, out.motion[1] / s]
         } else {
             [0.0; 2]
@@ -714,29 +708,27 @@ fn block_vector(
     if !best.0.is_finite() {
         return None;
     }
-    let stop = EARLY_STOP * (BLOCK * BLOCK) as f64;
-    if best.0 > stop {
-        for _ in 0..MAX_DIAMOND_STEPS {
-            let centre = best.1;
-            for (dx, dy) in LDSP {
-                let d = (centre.0 + dx, centre.1 + dy);
-                let v = sad(p, c, bx, by, d, rmax);
-                if v < best.0 {
-                    best = (v, d);
-                }
-            }
-            if best.1 == centre {
-                break;
-            }
-        }
+    // one step of a search pattern around the current best: the first strictly better
+    // offset in pattern order wins
+    let step = |best: &mut (f64, (i64, i64)), pattern: &[(i64, i64)]| {
         let centre = best.1;
-        for (dx, dy) in SDSP {
+        for &(dx, dy) in pattern {
             let d = (centre.0 + dx, centre.1 + dy);
             let v = sad(p, c, bx, by, d, rmax);
             if v < best.0 {
-                best = (v, d);
+                *best = (v, d);
             }
         }
+        best.1 != centre
+    };
+    let stop = EARLY_STOP * (BLOCK * BLOCK) as f64;
+    if best.0 > stop {
+        for _ in 0..MAX_DIAMOND_STEPS {
+            if !step(&mut best, &LDSP) {
+                break;
+            }
+        }
+        step(&mut best, &SDSP);
     }
     let mut half = (0i64, 0i64);
     if best.0 > 0.0 {

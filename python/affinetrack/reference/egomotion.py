@@ -80,11 +80,9 @@ def _outside_mask(h: int, w: int, ex) -> np.ndarray:
     return m
 
 
-def _count_outside(lv: np.ndarray, ex) -> int:
-    return int(_outside_mask(*lv.shape, ex).sum())
-
-
-def _global_mad(prev, cur, d, ex, min_count):
+def _global_mad(prev, cur, d, outside, min_count):
+    """Mean |prev - cur shifted by d| over the overlap where `outside` (the mask of the
+    samples outside the fovea, computed once per level) holds."""
     h, w = prev.shape
     xa, xb = max(0, -d[0]), min(w, w - d[0])
     ya, yb = max(0, -d[1]), min(h, h - d[1])
@@ -92,7 +90,7 @@ def _global_mad(prev, cur, d, ex, min_count):
         return None
     a = prev[ya:yb, xa:xb].astype(np.float64)
     b = cur[ya + d[1] : yb + d[1], xa + d[0] : xb + d[0]].astype(np.float64)
-    m = _outside_mask(h, w, ex)[ya:yb, xa:xb]
+    m = outside[ya:yb, xa:xb]
     n = int(m.sum())
     if n < min_count or n == 0:
         return None
@@ -106,12 +104,13 @@ def _min_count(lv: np.ndarray) -> int:
 def _refine(prev, cur, lev, c, exclude, use_ex, stride):
     p, q = prev[lev], cur[lev]
     ex = _scaled(exclude, stride * (1 << lev)) if use_ex else None
+    outside = _outside_mask(*p.shape, ex)
     mc = _min_count(p)
     best, bd = math.inf, c
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
             d = (c[0] + dx, c[1] + dy)
-            m = _global_mad(p, q, d, ex, mc)
+            m = _global_mad(p, q, d, outside, mc)
             if m is not None and m < best:
                 best, bd = m, d
     return bd
@@ -200,22 +199,24 @@ def _block_vector(p, c, bx, by, starts, rmax):
             best, bd = v, d
     if not math.isfinite(best):
         return None
-    if best > EARLY_STOP * BLOCK * BLOCK:
-        for _ in range(MAX_DIAMOND_STEPS):
-            centre = bd
-            for dx, dy in LDSP:
-                d = (centre[0] + dx, centre[1] + dy)
-                v = _sad(p, c, bx, by, d, rmax)
-                if v < best:
-                    best, bd = v, d
-            if bd == centre:
-                break
+
+    def step(best, bd, pattern):
+        """One step of `pattern` around bd: the first strictly better offset wins."""
         centre = bd
-        for dx, dy in SDSP:
+        for dx, dy in pattern:
             d = (centre[0] + dx, centre[1] + dy)
             v = _sad(p, c, bx, by, d, rmax)
             if v < best:
                 best, bd = v, d
+        return best, bd
+
+    if best > EARLY_STOP * BLOCK * BLOCK:
+        for _ in range(MAX_DIAMOND_STEPS):
+            centre = bd
+            best, bd = step(best, bd, LDSP)
+            if bd == centre:
+                break
+        best, bd = step(best, bd, SDSP)
     half = (0, 0)
     if best > 0.0:
         b = best
@@ -312,13 +313,15 @@ class ReferenceEgoMotion:
         stride_top = s * float(1 << top)
         ex = _scaled(exclude, stride_top)
         mc = _min_count(p4)
-        if _count_outside(p4, ex) < mc:
+        outside = _outside_mask(*p4.shape, ex)
+        if int(outside.sum()) < mc:
             ex = None
+            outside = _outside_mask(*p4.shape, None)
         r = math.ceil(self.params["max_shift"] / stride_top)
         best, bd = math.inf, (0, 0)
         for dy in range(-r, r + 1):
             for dx in range(-r, r + 1):
-                m = _global_mad(p4, c4, (dx, dy), ex, mc)
+                m = _global_mad(p4, c4, (dx, dy), outside, mc)
                 if m is not None and m < best:
                     best, bd = m, (dx, dy)
         d = bd
