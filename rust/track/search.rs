@@ -22,7 +22,8 @@ use crate::track::state::TrackerState;
 pub const DUPLICATE_PX: f64 = 1.0;
 
 /// Append a searched corner to `ext` for every track found; `ext` holds the frame's
-/// corners on entry. Extends `sc.det.patch`/`valid` and `sc.assign.owner` to match.
+/// corners on entry. Extends `sc.assign.owner` to match (the detections' patches, valid
+/// flags and grid stay those of the frame's corners).
 pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f64; 2]>) -> usize {
     let cfg = &st.cfg;
     let rad = cfg.search_radius as i64;
@@ -116,20 +117,10 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         if taken {
             continue;
         }
-        // the searched corner: its patch at the best integer offset, owned by track i
+        // the searched corner, owned by track i (no patch: a searched corner refreshes no
+        // template, starts no track and is never a candidate of another track)
         let j = ext.len();
         ext.push(z);
-        if sc.det.patch.len() < (j + 1) * side2 {
-            sc.det.patch.resize((j + 1) * side2, 0.0);
-        }
-        let ok = patch::extract_normalised(
-            img,
-            cx + bx as f64,
-            cy + by as f64,
-            half,
-            &mut sc.det.patch[j * side2..(j + 1) * side2],
-        );
-        sc.det.valid.push(ok);
         sc.assign.owner.push(i as i64);
         sc.assign.track[i] = j as i64;
         found += 1;

@@ -406,7 +406,6 @@ class ReferenceCore:
         h_img, w_img = frame.shape
         z_all = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
         m = z_all.shape[0]
-        self._n_real = m
         if self.gaze is None:
             # before any match: the mean of the first corners (or the image centre)
             if m:
@@ -462,13 +461,14 @@ class ReferenceCore:
             found = self._search(frame, preds, match, z_all)
             if found:
                 n_searched = len(found)
-                for k, (i, _, _) in enumerate(found):
+                for k, (i, _) in enumerate(found):
                     match[i] = m + k
-                z_all = np.vstack([z_all] + [z[None] for _, z, _ in found])
-                dpatch = np.vstack(
-                    [dpatch] + [(np.zeros(side2) if pj is None else pj)[None] for *_, pj in found]
-                )
-                dvalid = np.concatenate([dvalid, [pj is not None for *_, pj in found]])
+                # no patches: a searched corner refreshes no template, starts no track and
+                # is never a candidate of another track (rows only to keep the shapes; not
+                # dvalid, so never forced)
+                z_all = np.vstack([z_all] + [z[None] for _, z in found])
+                dpatch = np.vstack([dpatch, np.zeros((len(found), side2))])
+                dvalid = np.concatenate([dvalid, np.zeros(len(found), dtype=bool)])
         kalman_matched = sorted(match)
         if kalman_matched:
             self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
@@ -652,9 +652,9 @@ class ReferenceCore:
     def _search(self, frame, preds, match, z_all) -> list:
         """Tracks seen in the previous frame that took no corner: the template correlation
         hill-climbed from the prediction over integer offsets within search_radius, the
-        peak inside the Kalman gate, refined by a parabola per axis; [(track, z, patch at
-        the peak's integer offset)] for those at least search_correlation, not within
-        DUPLICATE_PX of a corner another track holds."""
+        peak inside the Kalman gate, refined by a parabola per axis; [(track, z)] for those
+        at least search_correlation, not within DUPLICATE_PX of a corner another track
+        holds."""
         cfg = self.cfg
         rad = cfg["search_radius"]
         r = cfg["measurement_sigma"] ** 2
@@ -701,7 +701,7 @@ class ReferenceCore:
             if any(math.hypot(c[0] - z[0], c[1] - z[1]) < DUPLICATE_PX for c in held):
                 continue
             held.append(z)
-            found.append((i, z, extract_patch(frame, float(cx + bx), float(cy + by), half)))
+            found.append((i, z))
         return found
 
     def _force(self, fit, match, z_all, dpatch, dvalid) -> dict[int, int]:
@@ -710,7 +710,6 @@ class ReferenceCore:
         r = cfg["measurement_sigma"] ** 2
         free = np.ones(z_all.shape[0], dtype=bool)
         free[list(match.values())] = False
-        free[self._n_real :] = False  # searched corners are never forced onto another track
         pairs = []
         for i, t in enumerate(self.tracks):
             if i in match or not t.admitted or not free.any():
