@@ -12,7 +12,8 @@ decoding.
 Sequences:
 - the built-in scene (`Scene()`, exact truth, roi = its object box in frame 0);
 - the scene family (`affinetrack.synthetic.scene_family`: seeds 1-5, clutter sparse / old /
-  dense, static and panning background, the motion varied by the seed), reported as mean,
+  dense, static and panning background, the motion varied by the seed; plus old clutter
+  with a second, independently moving object in the fovea), reported as mean,
   standard deviation and worst seed per level, so that no setting rests on one sequence;
 - every sequence with images under ../shared/data (or $AFFINETRACK_DATA, or --data):
   cmu_hotel (reference tracks, suspect ones ignored: scored by displacement since
@@ -570,8 +571,16 @@ def run_family(seeds, n_frames, limit, backend, log) -> dict[str, dict[str, list
     from affinetrack.eval.synthetic import scene_family
 
     fam: dict[str, dict[str, list[dict]]] = {}
-    for label, scene in scene_family(seeds=seeds, n_frames=n_frames):
-        level = label.rsplit("/", 1)[0]
+    # the family, then old clutter with a second, independently moving object in the fovea
+    scenes = [
+        (label.rsplit("/", 1)[0], label, sc)
+        for label, sc in scene_family(seeds=seeds, n_frames=n_frames)
+    ]
+    for label, sc in scene_family(
+        seeds=seeds, clutter=(1.0,), n_frames=n_frames, second_object=True
+    ):
+        scenes.append((label.rsplit("/", 1)[0] + " + second object", label + "+second", sc))
+    for level, label, scene in scenes:
         t0 = time.perf_counter()
         n = scene.n_frames if limit is None else min(limit, scene.n_frames)
         seq = Sequence(

@@ -541,6 +541,7 @@ def test_motion_seed_varies_motion_not_textures():
 _FAMILY_CASES = {
     "default": {},
     "dense_pan": {"clutter": 2.0, "background": "pan", "seed": 3, "motion_seed": 3},
+    "second_object": {"clutter": 1.0, "second_object": True, "seed": 2, "motion_seed": 2},
 }
 
 
@@ -562,8 +563,11 @@ def test_surface_at_locate_round_trip(fscene, k):
     object coords are those of backproject."""
     xy = _random_xy(fscene, 4000, k)
     surface, coords = fscene.surface_at(k, xy)
-    assert set(np.unique(surface)) <= {0, 1, 2}
-    assert (surface == synthetic.SURFACE_OBJECT).sum() >= 300
+    assert set(np.unique(surface)) <= ({0, 1, 2, 3} if fscene.second_object else {0, 1, 2})
+    if fscene.second_object:
+        assert (surface == synthetic.SURFACE_SECOND).sum() >= 50
+    # seed 2 (second_object) has its object half behind the bar at k = 31: 268 of 4000
+    assert (surface == synthetic.SURFACE_OBJECT).sum() >= (200 if fscene.second_object else 300)
     assert (surface == synthetic.SURFACE_BACKGROUND).sum() >= 1000
     if k in (20, 31):  # mid-sweep: the bar is in view
         assert (surface == synthetic.SURFACE_OCCLUDER).sum() >= 100
@@ -582,7 +586,7 @@ def test_locate_visibility_is_what_surface_at_sees(fscene, k0):
     when surface_at(k) sees the same surface point there (within 1e-9). This covers a
     background point passing behind the object or the bar and the bar leaving the image."""
     surface, coords = fscene.surface_at(k0, _random_xy(fscene, 3000, 100 + k0))
-    n_hidden = dict.fromkeys((0, 1, 2), 0)
+    n_hidden = dict.fromkeys((0, 1, 2, 3), 0)
     for k in range(0, fscene.n_frames, 3):
         xy, vis = fscene.locate(k, surface, coords)
         s2, c2 = fscene.surface_at(k, xy)
@@ -593,6 +597,8 @@ def test_locate_visibility_is_what_surface_at_sees(fscene, k0):
         obj = surface == synthetic.SURFACE_OBJECT
         np.testing.assert_array_equal(xy[obj], fscene.project(k, coords[obj])[0])
     assert n_hidden[synthetic.SURFACE_BACKGROUND] > 0  # behind the object or the bar
+    if fscene.second_object:
+        assert n_hidden[synthetic.SURFACE_SECOND] > 0  # behind the object or the bar
 
 
 def test_background_behind_object_is_not_visible(fscene):
@@ -859,3 +865,54 @@ def test_surface_round_trip_property(k, x, y):
     s2, c2 = sc.surface_at(k, xy)
     assert s2[0] == surface[0]
     np.testing.assert_allclose(c2, coords, atol=1e-9, rtol=0)
+
+
+def test_second_object_truth_against_the_pixels():
+    """Absolute check of the second object's truth: the inner corners of its checker patch
+    (``second_checker_points``, card coordinates) are located in every 5th frame of the
+    old-clutter panning scene, seeds 1-4; cv2.cornerSubPix (5x5 window) started 0.7 px away
+    converges on the rendered X-junction. Kept: visible corners whose 6-px ring sees the
+    card. Measured (noise 2.0): 293 corners, median 0.060 px, max 0.182 px. Thresholds:
+    >= 60 corners, median < 0.12 px, max < 0.4 px. The card rendered 0.5 px off fails.
+    Also: the card is hidden by the object where they overlap (never visible inside the
+    object's mask), and second_object=False renders exactly the frames it did before."""
+    ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    ring = 6.0 * np.column_stack((np.cos(ang), np.sin(ang)))
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+    errors, n_hidden = [], 0
+    for seed in (1, 2, 3, 4):
+        sc = Scene(seed=seed, motion_seed=seed, clutter=1.0, background="pan", second_object=True)
+        pts = sc.second_checker_points
+        for k in range(0, sc.n_frames, 5):
+            xy, vis = sc.locate(k, synthetic.SURFACE_SECOND, pts)
+            mask = sc.object_mask(k)
+            inside = np.isfinite(xy).all(axis=1) & sc._in_image(xy[:, 0], xy[:, 1])
+            r = np.rint(xy[inside]).astype(int)
+            on_obj = mask[r[:, 1], r[:, 0]]
+            assert not (vis[inside] & on_obj).any()
+            n_hidden += int(on_obj.sum())
+            card = synthetic.SURFACE_SECOND
+            keep = [
+                i for i in np.flatnonzero(vis) if (sc.surface_at(k, xy[i] + ring)[0] == card).all()
+            ]
+            if not keep:
+                continue
+            p = xy[keep]
+            start = (p + np.array([0.5, -0.5])).astype(np.float32).reshape(-1, 1, 2)
+            found = cv2.cornerSubPix(sc.frame(k), start, (2, 2), (-1, -1), crit).reshape(-1, 2)
+            errors.append(np.linalg.norm(found - p, axis=1))
+    err = np.concatenate(errors)
+    print(
+        f"\nsecond object checker corners vs truth: {len(err)} corners, median "
+        f"{np.median(err):.3f} px, max {err.max():.3f} px; hidden by the object: {n_hidden}"
+    )
+    assert len(err) >= 60
+    assert np.median(err) < 0.12
+    assert err.max() < 0.4
+    plain = Scene(seed=2, motion_seed=2, clutter=1.0)
+    with_flag = Scene(seed=2, motion_seed=2, clutter=1.0, second_object=False)
+    assert np.array_equal(plain.frame(33), with_flag.frame(33))
+    with pytest.raises(ValueError, match="second_object"):
+        Scene(second_object=1)
+    with pytest.raises(ValueError, match="no second object"):
+        plain.second_pose(0)

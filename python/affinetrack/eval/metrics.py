@@ -13,9 +13,9 @@ centre of mass. A truth object says where a tracked point really is in every fra
 
 Binding. Each track id is bound to a truth point at its first observed row (its birth):
 SceneTruth takes the front-most surface point under the birth position — on the object, the
-background or the occluder (`Scene.surface_at`), so every reported track is scored, and the
-figures are also given per surface (``groups``: "object", "background", "occluder"); only a
-track born off the image is unbound. ReferenceTracks takes the nearest reference point
+background, the occluder or the second object (`Scene.surface_at`), so every reported track
+is scored, and the figures are also given per surface (``groups``: "object", "background",
+"occluder", "second object"); only a track born off the image is unbound. ReferenceTracks takes the nearest reference point
 within ``bind_px`` = 1.5 px in that frame (none: unbound; the nearest is an ignored id:
 unbound too); FlowTruth binds every track born in the first frame where the flow is known.
 Unbound tracks are excluded from the accuracy counts but counted (``n_unbound``,
@@ -203,7 +203,7 @@ class SceneTruth:
 
     kind = "exact (synthetic)"
     unbound_word = "off-image"
-    group_names = {0: "object", 1: "background", 2: "occluder"}
+    group_names = {0: "object", 1: "background", 2: "occluder", 3: "second object"}
 
     def __init__(self, scene: Any, frames: Iterable[int] | None = None):
         self.scene = scene

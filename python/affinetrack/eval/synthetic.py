@@ -32,16 +32,20 @@ __all__ = [
     "SURFACE_NONE",
     "SURFACE_OBJECT",
     "SURFACE_OCCLUDER",
+    "SURFACE_SECOND",
     "Scene",
     "scene_family",
 ]
 
 #: Surface codes of :meth:`Scene.surface_at` and :meth:`Scene.locate`.
 SURFACE_NONE, SURFACE_OBJECT, SURFACE_BACKGROUND, SURFACE_OCCLUDER = -1, 0, 1, 2
+#: The second, independently moving object (``Scene(second_object=True)``).
+SURFACE_SECOND = 3
 SURFACE_NAMES = {
     SURFACE_OBJECT: "object",
     SURFACE_BACKGROUND: "background",
     SURFACE_OCCLUDER: "occluder",
+    SURFACE_SECOND: "second object",
     SURFACE_NONE: "none",
 }
 
@@ -95,6 +99,18 @@ _CAM_PAN_X = (60.0, 160.0)  # amplitude (px at 640x480), period (frames)
 _CAM_PAN_Y = (25.0, 110.0)
 _CAM_JITTER = 30.0  # jitter offset uniform in [-30, 30] px per axis: jumps up to +-60 px
 _CAM_JITTER_P = 0.5  # chance per frame that the jitter takes a new value
+
+# second_object=True: a flat textured card (a second object) at depth _Z_SECOND, between the
+# object and the background, facing the camera; it moves on its own: its centre's image
+# position is the object's mean image position plus (side * _SECOND_DX + A_x sin(...),
+# _SECOND_DY + A_y sin(...)) px at 640x480 (scaled with the focal length), and it turns in
+# its plane by _SECOND_ROLL degrees.
+_Z_SECOND = 11.0
+_SECOND_SIZE = 1.0  # side of the card (units at _Z_SECOND, about 109 px at 640x480)
+_SECOND_DX, _SECOND_DY = 160.0, 10.0  # mean offset of its centre from the object's (px)
+_SECOND_X = (70.0, 70.0)  # amplitude (px), period (frames) of its x motion
+_SECOND_Y = (40.0, 55.0)
+_SECOND_ROLL = (12.0, 90.0)  # in-plane rotation: amplitude (degrees), period (frames)
 
 # motion_seed: each rotation and translation amplitude is today's times U(0.6, 1.4) and each
 # period today's times U(0.7, 1.3).
@@ -410,6 +426,15 @@ class Scene:
         image-plane motion (a sensor shift; for a distant scene the same as small pan and
         tilt rotations), so the truth stays exact and the camera's own displacement of
         frame k is ``ego_motion(k)`` (the image moves by minus it). No roll.
+    second_object : a second, independently moving object in the fovea: a flat textured
+        card (1 unit square, about 109 px at 640x480) facing the camera at depth 11, between
+        the object (which hides it where they overlap) and the background. Its centre's
+        image position is the object's mean image position plus (side 160 + 70 sin(2 pi k /
+        70 + p1), 10 + 40 sin(2 pi k / 55 + p2)) px (scaled with the focal length; side = +1
+        or -1), and it turns in its plane by 12 sin(2 pi k / 90 + p3) degrees; side and
+        phases from ``motion_seed`` when given, else from ``seed``, on a stream of their own
+        (so the other draws are those of second_object=False). Its points are
+        SURFACE_SECOND, with card coordinates (a, b, 0), a, b in [0, 1].
     motion_seed : None: the object motion of ``seed`` (rotation phases from the seed, fixed
         amplitudes, periods and translation phases). A non-negative integer: the phases of
         all three rotations and three translations are uniform in [0, 2 pi), every
@@ -440,6 +465,7 @@ class Scene:
         background: str = "static",
         motion_seed: int | None = None,
         camera: str = "still",
+        second_object: bool = False,
     ) -> None:
         self.n_frames = _check_int("n_frames", n_frames, 2, 1_000_000)
         self.width = _check_int("width", width, 64, 4096)
@@ -462,6 +488,7 @@ class Scene:
         if not isinstance(camera, str) or camera not in self.CAMERAS:
             raise ValueError(f"camera must be 'still' or 'shake', got {camera!r}")
         self.camera = camera
+        self.second_object = _check_bool("second_object", second_object)
         self.motion_seed = (
             None if motion_seed is None else _check_int("motion_seed", motion_seed, 0)
         )
@@ -602,8 +629,32 @@ class Scene:
         self._occ_xa = (-0.5 - half_px - 2.0 - cam_margin - self.cx) * _Z_OCCLUDER / self.focal
         self._occ_xb = (w - 0.5 + half_px + 2.0 + cam_margin - self.cx) * _Z_OCCLUDER / self.focal
 
-        # The renderer paints background, object, occluder in this order: the constants keep
-        # occluder < object < background in depth for every pose (tests/test_synthetic.py).
+        # Second object: a textured card on the plane z = _Z_SECOND (its own stream).
+        self._second_tex = None
+        self.second_checker_points = np.zeros((0, 3))
+        if self.second_object:
+            rng_s = np.random.default_rng(
+                np.random.SeedSequence([self.seed if motion_seed is None else motion_seed, 0x5EC0])
+            )
+            self._second_phase = tuple(float(p) for p in rng_s.uniform(0.0, 2.0 * math.pi, 3))
+            self._second_side = 1.0 if rng_s.random() < 0.5 else -1.0
+            self._second_rho = _TEXEL_PER_PX * self.focal / _Z_SECOND
+            tex, inner = _object_face_texture(rng_s, _SECOND_SIZE, _SECOND_SIZE, self._second_rho)
+            # a rim contrasting with the card's base level, so that its outline has corners
+            rim, n_in = 0.04 * self._second_rho, _SECOND_SIZE * self._second_rho
+            level = 40.0 if float(np.median(tex)) > 128.0 else 215.0
+            for x0, y0, x1, y1 in (
+                (0, 0, n_in, rim), (0, n_in - rim, n_in, n_in),
+                (0, 0, rim, n_in), (n_in - rim, 0, n_in, n_in),
+            ):  # fmt: skip
+                _paint_rect(tex, x0, y0, x1, y1, level)
+            self._second_tex = _finish(tex)
+            #: (m, 3) card coordinates (a, b, 0) of the inner corners of its checker patch.
+            self.second_checker_points = np.column_stack((inner, np.zeros(len(inner))))
+
+        # The renderer paints background, second object, object, occluder in this order: the
+        # constants keep occluder < object < second object < background in depth for every
+        # pose (tests/test_synthetic.py).
 
     # ---------------------------------------------------------------- motion and geometry
 
@@ -613,7 +664,8 @@ class Scene:
             f"seed={self.seed}, occluder={self.occluder}, distractors={self.distractors}, "
             f"noise_sigma={self.noise_sigma}, abrupt_change={self.abrupt_change}, "
             f"clutter={self.clutter}, background={self.background!r}, "
-            f"motion_seed={self.motion_seed}, camera={self.camera!r})"
+            f"motion_seed={self.motion_seed}, camera={self.camera!r}, "
+            f"second_object={self.second_object})"
         )
 
     def _check_k(self, k) -> int:
@@ -689,6 +741,56 @@ class Scene:
         """(bx, by): translation of the background plane in frame k, in plane units."""
         o = self._pan_px(k) * (_Z_BACKGROUND / self.focal)
         return float(o[0]), float(o[1])
+
+    def second_pose(self, k: int) -> tuple[np.ndarray, float]:
+        """The second object's pose in frame k: (centre (2,) px, the still-camera image
+        position of the card's centre, roll in radians). Raises ValueError without
+        second_object."""
+        k = self._check_k(k)
+        if not self.second_object:
+            raise ValueError("the scene has no second object (second_object=False)")
+        return self._second_pose(k)
+
+    def _second_pose(self, k: int) -> tuple[np.ndarray, float]:
+        s = self._pan_scale
+        p1, p2, p3 = self._second_phase
+        cx = self.cx + s * (
+            self._second_side * _SECOND_DX
+            + _SECOND_X[0] * math.sin(2 * math.pi * k / _SECOND_X[1] + p1)
+        )
+        cy = (
+            self.cy
+            + self.focal * _TY_OFFSET / _DISTANCE
+            + s * (_SECOND_DY + _SECOND_Y[0] * math.sin(2 * math.pi * k / _SECOND_Y[1] + p2))
+        )
+        roll = math.radians(_SECOND_ROLL[0]) * math.sin(2 * math.pi * k / _SECOND_ROLL[1] + p3)
+        return np.array([cx, cy]), roll
+
+    def _second_card(self, k: int, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Card coordinates (a, b) of image points of frame k and whether they lie on it."""
+        c, roll = self._second_pose(k)
+        m = _Z_SECOND / self.focal  # px -> units on the card's plane
+        u = (x - self._cam[k, 0] - c[0]) * m
+        v = (y - self._cam[k, 1] - c[1]) * m
+        cr, sr = math.cos(roll), math.sin(roll)
+        a = cr * u + sr * v + 0.5 * _SECOND_SIZE
+        b = -sr * u + cr * v + 0.5 * _SECOND_SIZE
+        with np.errstate(invalid="ignore"):
+            on = (a >= 0.0) & (a <= _SECOND_SIZE) & (b >= 0.0) & (b <= _SECOND_SIZE)
+        return a, b, on
+
+    def _second_image(self, k: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """(n, 2) image positions in frame k of card points (a, b)."""
+        c, roll = self._second_pose(k)
+        cr, sr = math.cos(roll), math.sin(roll)
+        u, v = a - 0.5 * _SECOND_SIZE, b - 0.5 * _SECOND_SIZE
+        px = self.focal / _Z_SECOND
+        return np.column_stack(
+            (
+                (cr * u - sr * v) * px + c[0] + self._cam[k, 0],
+                (sr * u + cr * v) * px + c[1] + self._cam[k, 1],
+            )
+        )
 
     def _occluder_span(self, k: int) -> tuple[float, float] | None:
         """(left, right) X extent of the bar on the plane z = _Z_OCCLUDER, or None."""
@@ -836,6 +938,11 @@ class Scene:
         on_obj = inside & np.isfinite(z_obj) & ~occluded
         on_occ = inside & occluded
         on_bg = inside & ~np.isfinite(z_obj) & ~occluded
+        on_second = np.zeros_like(on_bg)
+        if self.second_object:
+            ca, cb, on_card = self._second_card(k, xs, ys)
+            on_second = on_bg & on_card
+            on_bg = on_bg & ~on_card
         n = xy.shape[0]
         surface = np.full(n, SURFACE_NONE, dtype=np.int64)
         coords = np.full((n, 3), np.nan)
@@ -858,6 +965,11 @@ class Scene:
             coords[on_occ, 1] = dy[on_occ] * _Z_OCCLUDER
             coords[on_occ, 2] = 0.0
             surface[on_occ] = SURFACE_OCCLUDER
+        if self.second_object:
+            coords[on_second, 0] = ca[on_second]
+            coords[on_second, 1] = cb[on_second]
+            coords[on_second, 2] = 0.0
+            surface[on_second] = SURFACE_SECOND
         return surface, coords
 
     def locate(self, k: int, surface, coords) -> tuple[np.ndarray, np.ndarray]:
@@ -914,6 +1026,26 @@ class Scene:
             xy[sel] = q
             ok = np.isfinite(q[:, 0]) & np.isfinite(q[:, 1]) & self._in_image(q[:, 0], q[:, 1])
             vis[sel] = ok  # the bar is nearer than everything else
+        sel = surface == SURFACE_SECOND
+        if sel.any() and self.second_object:
+            p = coords[sel]
+            with np.errstate(invalid="ignore"):
+                on = (
+                    (p[:, 2] == 0.0)
+                    & (p[:, 0] >= 0.0)
+                    & (p[:, 0] <= _SECOND_SIZE)
+                    & (p[:, 1] >= 0.0)
+                    & (p[:, 1] <= _SECOND_SIZE)
+                )
+            q = self._second_image(k, p[:, 0], p[:, 1])
+            q[~on] = np.nan
+            xy[sel] = q
+            ok = np.isfinite(q[:, 0]) & np.isfinite(q[:, 1]) & self._in_image(q[:, 0], q[:, 1])
+            v = np.zeros(q.shape[0], dtype=bool)
+            if ok.any():
+                z_obj, _, _, _, occluded = self._cast(k, q[ok, 0], q[ok, 1])
+                v[ok] = ~occluded & ~np.isfinite(z_obj)
+            vis[sel] = v
         return xy, vis
 
     def _sees_background(self, k: int, q: np.ndarray) -> np.ndarray:
@@ -924,6 +1056,8 @@ class Scene:
         if ok.any():
             z_obj, _, _, _, occluded = self._cast(k, q[ok, 0], q[ok, 1])
             out[ok] = ~occluded & ~np.isfinite(z_obj)
+            if self.second_object:
+                out[ok] &= ~self._second_card(k, q[ok, 0], q[ok, 1])[2]
         return out
 
     def object_origin_xy(self, k: int) -> np.ndarray:
@@ -1023,6 +1157,40 @@ class Scene:
             )
         else:
             canvas = np.full((hs, ws), 128.0, dtype=f32)
+
+        # 1b. Second object: a card facing the camera, a similarity map of its texture,
+        #     blended by its warped coverage (anti-aliased edges).
+        if self._second_tex is not None:
+            c, roll = self._second_pose(k)
+            cr, sr = math.cos(roll), math.sin(roll)
+            r = self._second_rho
+            m_px = _Z_SECOND / self.focal  # image px -> card units
+            # fine sample (J, I) -> image (J + 0.5) / s - 0.5 -> card (a, b) -> texel
+            x0 = 0.5 / s - 0.5 - self._cam[k, 0] - c[0]
+            y0 = 0.5 / s - 0.5 - self._cam[k, 1] - c[1]
+            g = m_px * r / s
+            half = 0.5 * _SECOND_SIZE * r - 0.5
+            m = np.array(
+                [
+                    [cr * g, sr * g, (cr * x0 + sr * y0) * m_px * r + half],
+                    [-sr * g, cr * g, (-sr * x0 + cr * y0) * m_px * r + half],
+                ]
+            )
+            flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+            val = cv2.warpAffine(
+                self._second_tex, m, (ws, hs), flags=flags, borderMode=cv2.BORDER_REPLICATE
+            )
+            # coverage: 1 on the card's texels [0, la * r] (texel centres 0.5 .. la*r - 0.5)
+            th, tw = self._second_tex.shape
+            ones = np.zeros((th + 2, tw + 2), dtype=f32)
+            n_in = int(round(_SECOND_SIZE * r))
+            ones[1 : 1 + n_in, 1 : 1 + n_in] = 1.0
+            m1 = m.copy()
+            m1[:, 2] += 1.0
+            cover = cv2.warpAffine(
+                ones, m1, (ws, hs), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+            )
+            canvas = canvas + cover * (val - canvas)
 
         # 2. Object: ray cast every front face over its bounding box with a z-buffer.
         rot, t = self._pose(k)
