@@ -15,11 +15,11 @@ Binding. Each track id is bound to a truth point at its first observed row (its 
 SceneTruth takes the front-most surface point under the birth position — on the object, the
 background, the occluder or the second object (`Scene.surface_at`), so every reported track
 is scored, and the figures are also given per surface (``groups``: "object", "background",
-"occluder", "second object"); only a track born off the image is unbound. ReferenceTracks takes the nearest reference point
-within ``bind_px`` = 1.5 px in that frame (none: unbound; the nearest is an ignored id:
-unbound too); FlowTruth binds every track born in the first frame where the flow is known.
-Unbound tracks are excluded from the accuracy counts but counted (``n_unbound``,
-``unbound_rows``).
+"occluder", "second object"); only a track born off the image is unbound. ReferenceTracks
+takes the nearest reference point within ``bind_px`` = 1.5 px in that frame (none: unbound;
+the nearest is an ignored id: unbound too); FlowTruth binds every track born in the first
+frame where the flow is known. Unbound tracks are excluded from the accuracy counts but
+counted (``n_unbound``, ``unbound_rows``).
 
 Rows. Every later observed row of a bound track is compared with its truth point's
 position moved by the track's offset at birth (birth position minus the truth point's
