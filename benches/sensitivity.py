@@ -5,9 +5,10 @@
 Each tuned default (`harris_min_distance`, `history_frames`, `degenerate_ratio`,
 `harris_rel_threshold`, `basis_corners` = the corners nearest the fixation point taken at
 initialisation, `search_radius` and `search_correlation` of the direct search; 0 turns it
-off) is varied one at a time, all others at their defaults, and the affine
-method is scored on every scene of the family (`affinetrack.synthetic.scene_family`) and on
-cmu_hotel (reference tracks: displacement since association, and the local-motion metric).
+off; `match_distance_weight`, the distance term of the matching score) is varied one at a
+time, all others at their defaults, and the affine method is scored on every scene of the
+family (`affinetrack.synthetic.scene_family`) and on cmu_hotel (reference tracks:
+displacement since association, and the local-motion metric).
 For `harris_min_distance` the fair KLT runs at the same spacing beside it. Writes
 OUT/sensitivity.md (default compare-out/); with --docs also the table between the
 `<!-- BEGIN sensitivity -->` markers of docs/benchmarks.md.
@@ -48,6 +49,7 @@ GRID = {
     "basis_corners": (25, 50, 100),
     "search_radius": (0, 1, 2, 3),
     "search_correlation": (0.85, 0.9, 0.95),
+    "match_distance_weight": (0.0, 0.02, 0.05, 0.1, 0.2),
 }
 
 

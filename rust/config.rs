@@ -32,6 +32,9 @@ pub struct Config {
     pub gaze_hull_px: f64,
     pub search_radius: usize,
     pub search_correlation: f64,
+    /// A candidate's score is its correlation minus this times its normalised distance
+    /// from the prediction (d²/χ² inside a gate, |d|²/radius² without one; 0..1).
+    pub match_distance_weight: f64,
     pub max_tracks: usize,
     pub apply_structure: bool,
 }
@@ -65,6 +68,7 @@ impl Default for Config {
             gaze_hull_px: 20.0,
             search_radius: 2,
             search_correlation: 0.95,
+            match_distance_weight: 0.1,
             max_tracks: 300,
             apply_structure: true,
         }
@@ -120,6 +124,9 @@ impl Config {
         }
         if !(self.search_correlation > 0.0 && self.search_correlation < 1.0) {
             return bad("search_correlation", "must be in (0, 1)");
+        }
+        if !(self.match_distance_weight >= 0.0 && self.match_distance_weight <= 1.0) {
+            return bad("match_distance_weight", "must be in [0, 1]");
         }
         if self.admit_frames < 2 || self.admit_frames > 100 {
             return bad("admit_frames", "must be in [2, 100]");

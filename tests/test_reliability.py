@@ -434,6 +434,7 @@ BAD_CONFIG = {
     "gaze_hull_px": [-1.0, 2e4, math.inf],
     "search_radius": [-1, 17, 2.0],
     "search_correlation": [0.0, 1.0, math.nan],
+    "match_distance_weight": [-0.1, 1.5, math.nan],
     "harris_sigma_d": [0.0, 21.0, math.nan],
     "harris_sigma_i": [0.0, 21.0, -1.0],
     "harris_kappa": [0.0, 0.25, 0.3, math.nan],
@@ -798,6 +799,7 @@ def configs(draw):
         gaze_hull_px=draw(st.floats(0.0, 50.0)),
         search_radius=draw(st.integers(0, 4)),
         search_correlation=draw(st.floats(0.5, 0.99)),
+        match_distance_weight=draw(st.floats(0.0, 1.0)),
     )
     return TrackerConfig(**kw)
 

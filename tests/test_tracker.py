@@ -107,15 +107,17 @@ def test_occluded_corners_come_back_with_their_ids(scene, scene_frames):
     """Corners hidden by the occluder for several frames are forced back with their id, at
     their true position: recoveries checked against the scene's truth.
 
-    Measured (Scene(n_frames=80), first 60 frames): of the tracks born on the object, 43
-    forced matches after >= 3 unseen frames, 32 within 2 px of the truth, 11 not. (Over all
-    tracks 131, of which 33 correct: the recoveries of tracks born on the background are
-    mostly false, the issue "Object-selective structure".) Asserted, object tracks: >= 24
-    correct (measured - 25 %) and correct >= 2x false (measured 2.9x)."""
+    Measured (Scene(n_frames=80), first 60 frames, match_distance_weight 0.1): of the
+    tracks born on the object, 27 forced matches after >= 3 unseen frames, 20 within 2 px of
+    the truth, 7 not. (With match_distance_weight 0 it was 42: 32 correct, 10 false; the
+    distance term makes more of the returning corners Kalman matches instead — returns
+    after >= 3 unseen frames, matched or forced, 244 of which 210 correct before, 248 of
+    which 211 correct now.) Asserted, object tracks: >= 15 correct (measured - 25 %) and
+    correct >= 2x false (measured 2.9x)."""
     res = _run(scene_frames[:60], roi=scene.object_roi(0))
     s = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))["groups"]["object"]
     assert s["recoveries"] == s["recoveries_correct"] + s["recoveries_false"]
-    assert s["recoveries_correct"] >= 24, s["recoveries_correct"]
+    assert s["recoveries_correct"] >= 15, s["recoveries_correct"]
     assert s["recoveries_correct"] >= 2 * s["recoveries_false"], s["recoveries_false"]
 
 
@@ -158,3 +160,46 @@ def test_runs_on_real_sequences(sub):
     assert len(res) >= 10
     assert max(r.n_matched for r in res) > 10
     assert all(np.isfinite(r.gaze).all() for r in res)
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_repeated_texture_takes_the_nearer_of_equal_correlations(backend):
+    """A checkerboard (8 px cells) moves by (2, 1) px; the corners given are its
+    X-junctions. Each junction's diagonal neighbour looks exactly like it (correlation
+    equal to the last bit) and lies (-6, -7) px = 9.2 px from a track's position, inside
+    init_search_radius (10 px), while the true match is 2.2 px away. With the default
+    match_distance_weight every track takes its true junction in its second frame (measured:
+    all of them); with weight 0 the score ties and the lower corner index, the neighbour
+    above-left, wins for every track that has one (measured: all of them), so the test can
+    fail."""
+    cell, n = 8, 20
+    yy, xx = np.mgrid[0 : cell * n, 0 : cell * n]
+
+    def board(dx: int, dy: int) -> np.ndarray:
+        return np.where(((xx - dx) // cell + (yy - dy) // cell) % 2 == 0, 200, 50).astype(np.uint8)
+
+    g = np.arange(2, n - 2) * cell - 0.5  # junctions away from the border
+    junctions = np.array([(x, y) for y in g for x in g], dtype=np.float64)
+    # frame 1 also shows the row and column of junctions above and left of them, so every
+    # track has its diagonal neighbour among the corners
+    g1 = np.arange(1, n - 2) * cell - 0.5
+    junctions1 = np.array([(x, y) for y in g1 for x in g1], dtype=np.float64) + [2.0, 1.0]
+    results = {}
+    for w in (0.1, 0.0):
+        tr = Tracker(method="kalman", backend=backend, match_distance_weight=w)
+        r0 = tr.step(board(0, 0), corners=junctions)
+        r1 = tr.step(board(2, 1), corners=junctions1)
+        pos0 = dict(zip(r0.ids.tolist(), r0.xy))
+        moved = np.array(
+            [
+                r1.xy[k] - pos0[i]
+                for k, i in enumerate(r1.ids.tolist())
+                if r1.state_names[k] == "matched"
+            ]
+        )
+        results[w] = moved
+    true = np.all(np.abs(results[0.1] - [2.0, 1.0]) < 1e-6, axis=1)
+    assert len(results[0.1]) == len(junctions) and true.all(), true.mean()
+    wrong = np.all(np.abs(results[0.0] - [-6.0, -7.0]) < 1e-6, axis=1)
+    print(f"\nweight 0: {wrong.mean():.0%} took the neighbour")
+    assert wrong.mean() > 0.5, wrong.mean()

@@ -90,6 +90,10 @@ class TrackerConfig:
             offset within this many px of its prediction (0 turns the search off).
         search_correlation: the least correlation of such a searched match (it is then
             `matched`, refined to sub-pixel, tested by the structure like any match).
+        match_distance_weight: a candidate corner's score in Kalman and forced matching is
+            its correlation minus this times its normalised distance from the prediction
+            (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;
+            0..1), so that among near-equal correlations the nearer corner wins; in [0, 1].
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -123,6 +127,7 @@ class TrackerConfig:
     gaze_hull_px: float = 20.0
     search_radius: int = 2
     search_correlation: float = 0.95
+    match_distance_weight: float = 0.1
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
@@ -170,6 +175,7 @@ class TrackerConfig:
         _check_float(
             "search_correlation", self.search_correlation, 0.0, 1.0, open_lo=True, open_hi=True
         )
+        _check_float("match_distance_weight", self.match_distance_weight, 0.0, 1.0)
         _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
         _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
         _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True, open_hi=True)
@@ -197,6 +203,7 @@ class TrackerConfig:
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
+            "match_distance_weight",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
         d["max_tracks"] = self.max_corners  # the corner budget caps the live tracks too

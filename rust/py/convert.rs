@@ -297,6 +297,7 @@ config_fields!(
     gaze_hull_px,
     search_radius,
     search_correlation,
+    match_distance_weight,
     max_tracks,
     apply_structure,
 );

@@ -55,6 +55,7 @@ pub fn run(
                 owner,
                 &q,
                 cfg.min_correlation,
+                cfg.match_distance_weight,
                 &mut sc.forced.pairs,
             );
         }

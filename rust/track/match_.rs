@@ -1,7 +1,9 @@
 //! SPEC step 2, Kalman matching (Reid–Murray): every corner inside a track's gate
 //! (S = H P Hᵀ + R; a track without a filter: within `init_search_radius`) is correlated
 //! with the track's template; pairs above `min_correlation` are assigned one-to-one by
-//! score.
+//! score: the correlation minus `match_distance_weight` times the normalised distance
+//! from the prediction, so that among near-equal correlations (a repeated texture, the
+//! diagonal neighbours of a checker's X-junction) the corner nearer the prediction wins.
 
 use nalgebra::Vector2;
 
@@ -24,7 +26,8 @@ pub struct Search<'a> {
 }
 
 /// Push `(track, j)` for every corner `j` near the search centre (within `rad` and, with a
-/// gate, inside it) whose patch correlates with the template at least `min_correlation`.
+/// gate, inside it) whose patch correlates with the template at least `min_correlation`,
+/// scored ncc − `distance_weight` · q with q = d²/χ² (gate) or |d|²/rad² (no gate).
 /// Corners owned by another track (`owner[j] >= 0`, when `owner` is given) are skipped.
 /// Kalman matching and forced matching both search through here.
 pub fn candidates(
@@ -33,6 +36,7 @@ pub fn candidates(
     owner: Option<&[i64]>,
     q: &Search,
     min_correlation: f64,
+    distance_weight: f64,
     pairs: &mut Vec<Pair>,
 ) {
     let side2 = q.tmpl.len();
@@ -43,18 +47,24 @@ pub fn candidates(
                 return;
             }
             let d = Vector2::new(corners[j][0] - c[0], corners[j][1] - c[1]);
-            if d.dot(&d) > rad * rad || !det.valid[j] {
+            let e2 = d.dot(&d);
+            if e2 > rad * rad || !det.valid[j] {
                 return;
             }
-            if let Some((g, chi2)) = q.gate {
-                if g.excludes(&d, chi2) {
-                    return;
+            let near = match q.gate {
+                Some((g, chi2)) => {
+                    let m2 = g.distance2(&d);
+                    if m2 > chi2 {
+                        return;
+                    }
+                    m2 / chi2
                 }
-            }
+                None => e2 / (rad * rad),
+            };
             let sc = patch::ncc(q.tmpl, &det.patch[j * side2..(j + 1) * side2]);
             if sc >= min_correlation {
                 pairs.push(Pair {
-                    score: sc,
+                    score: sc - distance_weight * near,
                     track: q.track as u32,
                     det: j as u32,
                 });
@@ -94,6 +104,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) {
                 None,
                 &q,
                 cfg.min_correlation,
+                cfg.match_distance_weight,
                 &mut sc.match_pairs,
             );
         }

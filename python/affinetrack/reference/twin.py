@@ -445,14 +445,21 @@ class ReferenceCore:
                 s = t.p[:2, :2] + r * np.eye(2)
                 ok = dist2 <= cfg["max_search_radius"] ** 2
                 cand = np.nonzero(ok)[0]
-                cand = [j for j in cand if mahalanobis2(d[j], s) <= cfg["gate_chi2"]]
+                near = {}
+                for j in cand:
+                    m2 = mahalanobis2(d[j], s)
+                    if m2 <= cfg["gate_chi2"]:
+                        near[int(j)] = m2 / cfg["gate_chi2"]
             else:
-                cand = np.nonzero(dist2 <= cfg["init_search_radius"] ** 2)[0]
-            for j in cand:
+                rad2 = cfg["init_search_radius"] ** 2
+                near = {int(j): dist2[j] / rad2 for j in np.nonzero(dist2 <= rad2)[0]}
+            # score: the correlation minus match_distance_weight times the normalised
+            # distance (rust/track/match_.rs)
+            for j, q_near in near.items():
                 if dvalid[j]:
                     sc = float(t.tmpl @ dpatch[j])
                     if sc >= cfg["min_correlation"]:
-                        pairs.append((sc, i, int(j)))
+                        pairs.append((sc - cfg["match_distance_weight"] * q_near, i, j))
         match = greedy_assign(pairs)
         # tracks the detector missed, searched for directly (rust/track/search.rs); the
         # searched corners are appended after the frame's m corners
@@ -719,10 +726,12 @@ class ReferenceCore:
             d = z_all - p
             dist2 = np.einsum("ij,ij->i", d, d)
             for j in np.nonzero(free & dvalid & (dist2 <= cfg["max_force_radius"] ** 2))[0]:
-                if mahalanobis2(d[j], c) <= cfg["structure_gate_chi2"]:
+                m2 = mahalanobis2(d[j], c)
+                if m2 <= cfg["structure_gate_chi2"]:
                     sc = float(t.tmpl @ dpatch[j])
                     if sc >= cfg["min_correlation"]:
-                        pairs.append((sc, i, int(j)))
+                        w = cfg["match_distance_weight"]
+                        pairs.append((sc - w * (m2 / cfg["structure_gate_chi2"]), i, int(j)))
         return greedy_assign(pairs)
 
     def _origin_under_gaze(self, pos, structure, h, rank) -> np.ndarray:
