@@ -75,8 +75,18 @@ fn median(v: &mut [[f64; 2]], a: usize) -> f64 {
 /// Has track i stayed within `background_px` of the background's motion over its last
 /// n = min(hits, F) consecutive frames? None with fewer than `min_frames` of them.
 pub fn moves_with_background(st: &TrackerState, i: usize, min_frames: usize) -> Option<bool> {
+    moves_with_background_within(st, i, min_frames, usize::MAX)
+}
+
+/// [`moves_with_background`] over at most the last `max_frames` frames.
+pub fn moves_with_background_within(
+    st: &TrackerState,
+    i: usize,
+    min_frames: usize,
+    max_frames: usize,
+) -> Option<bool> {
     let f = st.cfg.history_frames;
-    let n = (st.store.hits[i] as usize).min(f);
+    let n = (st.store.hits[i] as usize).min(f).min(max_frames);
     if n < min_frames {
         return None;
     }

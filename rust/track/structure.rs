@@ -41,8 +41,11 @@ pub fn chi2(st: &TrackerState, i: usize) -> f64 {
 }
 
 /// Admission to the object set after a solve: `admit_frames` frames of structure with a
-/// good fit (chi² ≤ `admit_chi2`) and a motion that is not the background's; an admitted
-/// track whose fit degrades (chi² > `revoke_chi2`) leaves the set.
+/// good fit (chi² ≤ `admit_chi2`) and a motion that is not the background's over those
+/// frames (s_count: AFFINE frames since initialisation or birth, whose background motion
+/// was estimated; before initialisation it was assumed static, −u, which a panning
+/// background is not); an admitted track whose fit degrades (chi² > `revoke_chi2`)
+/// leaves the set.
 fn admit(st: &mut TrackerState, i: usize) {
     let chi = chi2(st, i);
     if st.store.admitted[i] {
@@ -54,7 +57,8 @@ fn admit(st: &mut TrackerState, i: usize) {
     let a = st.cfg.admit_frames;
     if st.store.s_count[i] >= a
         && chi <= st.cfg.admit_chi2
-        && background::moves_with_background(st, i, a as usize) == Some(false)
+        && background::moves_with_background_within(st, i, a as usize, st.store.s_count[i] as usize)
+            == Some(false)
     {
         st.store.admitted[i] = true;
     }

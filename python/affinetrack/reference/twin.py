@@ -318,8 +318,11 @@ class ReferenceCore:
                 self._demote(t)
             return
         a = cfg["admit_frames"]
+        # the background test over the frames with structure only (s_count: AFFINE frames
+        # since initialisation or birth), whose background motion was estimated; before
+        # initialisation it was assumed static (-u), which a panning background is not
         if t.s_count >= a and chi <= cfg["admit_chi2"]:
-            if self._moves_with_background(t, a) is False:
+            if self._moves_with_background(t, a, t.s_count) is False:
                 t.admitted = True
 
     @staticmethod
@@ -328,11 +331,14 @@ class ReferenceCore:
         t.admitted = False
         t.bad_run = 0
 
-    def _moves_with_background(self, t: Track, min_frames: int) -> bool | None:
+    def _moves_with_background(
+        self, t: Track, min_frames: int, max_frames: int | None = None
+    ) -> bool | None:
         """Has the track stayed within `background_px` of the background's motion over its
-        last n = min(hits, F) consecutive frames? None with fewer than min_frames."""
+        last n = min(hits, F, max_frames) consecutive frames? None with fewer than
+        min_frames."""
         f = self.cfg["history_frames"]
-        n = min(t.hits, f)
+        n = min(t.hits, f) if max_frames is None else min(t.hits, f, max_frames)
         if n < min_frames:
             return None
         dev = t.bhist[f - n :] - t.bhist[f - n]
