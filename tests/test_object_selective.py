@@ -128,3 +128,30 @@ def test_membership_is_reported_per_corner():
         assert set(r.member_names) <= set(MEMBER_NAMES)
     assert any(r.mode == "affine" for r in res)
     assert (res[-1].member == MEMBER_OBJECT).sum() >= 8
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_panning_background_is_not_admitted_after_the_switch(backend):
+    """On a panning background (dense clutter, seed 1) the background corners must not join
+    the object set just after initialisation. Before initialisation the background is
+    assumed static, so a panning one shows up in every track's background history; the
+    admission test uses only the frames with structure (estimated background motion).
+    Measured (the first 16 frames, initialisation at frame 5): born off the object, of the
+    object set in frames 8-15, 11-23 % (frame 8: 11 of 98); with the test over all of a
+    track's frames (before commit cfa4bf2) 61-65 % (frame 8: 179 of 279). Asserted:
+    <= 35 % in each of frames 8-15."""
+    scene = Scene(seed=1, motion_seed=1, clutter=2.0, background="pan")
+    tr = Tracker(roi=scene.object_roi(0), backend=backend)
+    birth: dict[int, int] = {}
+    shares = []
+    for k in range(16):
+        r = tr.step(scene.frame(k))
+        for j, i in enumerate(r.ids.tolist()):
+            if i not in birth:
+                birth[i] = int(scene.surface_at(k, r.xy[j : j + 1])[0][0])
+        members = [i for i, m in zip(r.ids.tolist(), r.member_names) if m == "object"]
+        if k >= 8:
+            assert members, k
+            shares.append(np.mean([birth[i] != SURFACE_OBJECT for i in members]))
+    print(f"\nshare of the object set born off the object, frames 8-15: {np.round(shares, 2)}")
+    assert max(shares) <= 0.35, shares
