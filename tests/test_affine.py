@@ -679,6 +679,7 @@ def _run_core(frames, corners, config=None):
     for frame, c in zip(frames, corners):
         pre = tracker.get_state()
         log.append((pre, tracker.step(frame, c), c))
+    log.append((tracker.get_state(), None, None))  # the state after the last step
     return log
 
 
@@ -690,7 +691,10 @@ RMS_BOUNDS = {"object": (2.5, 1.2), "full": (4.5, 2.5)}
 def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
     """Every AFFINE frame of the Rust core is consistent with z ≈ h (s, 1).
 
-    With s the structure before the step and h this frame's basis: `rms_error` equals the
+    With s the structure before the step, moved by the frame's re-anchoring shift −c (read
+    off the tracks not observed this frame, whose structure moves by exactly that; all of
+    them must agree to 1e-9, and some frame must re-anchor), and h this frame's basis:
+    `rms_error` equals the
     RMS of |z − h (s, 1)| over the kept Kalman matches of the object set (admitted before
     the step; 1e-9); every
     rejected match lies > √(9.21 R) = 4.55 px from h (s, 1) (C ⪰ R I); every forced match
@@ -711,7 +715,9 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
     log = _run_core(frames, corner_sets[which])
     rms, first_affine = [], None
     min_reject = math.sqrt(GATE * R)
-    for k, (pre, out, corners) in enumerate(log):
+    n_shift = 0
+    for k, (pre, out, corners) in enumerate(log[:-1]):
+        post = log[k + 1][0]
         state = out["state"]
         counts = np.bincount(state, minlength=5)
         where = f"{which} frame {k}"
@@ -737,8 +743,26 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
         prior = np.array([row.get(int(i), -1) for i in out["ids"]])
         known = prior >= 0
         known[known] = pre["s_known"][prior[known]]
+        # h is re-anchored after the structure update (structure.rs): h (s − c, 1) =
+        # fit (s, 1) with every structure moved by the same c. A track not observed this
+        # frame keeps its equations, so its structure moves by exactly −c: all of them agree.
+        prow = {int(i): n for n, i in enumerate(post["id"])}
+        shifts = [
+            pre["s"][row[int(i)]] - post["s"][prow[int(i)]]
+            for n, i in enumerate(out["ids"])
+            if state[n] in (PREDICTED, REJECTED)
+            and int(i) in row
+            and int(i) in prow
+            and pre["s_known"][row[int(i)]]
+            and post["s_known"][prow[int(i)]]
+        ]
+        if not shifts:
+            continue
+        c = shifts[0]
+        np.testing.assert_allclose(shifts, np.broadcast_to(c, (len(shifts), 3)), atol=1e-9)
+        n_shift += bool(np.any(c != 0.0))
         s = np.zeros((len(prior), 3))
-        s[known] = pre["s"][prior[known]]
+        s[known] = pre["s"][prior[known]] - c
         miss = np.hypot(*(out["xy"] - _predict(h, s)).T)
         admitted = np.zeros(len(prior), dtype=bool)  # the object set, before this frame
         admitted[prior >= 0] = pre["admitted"][prior[prior >= 0]]
@@ -756,6 +780,7 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
         rms.append(out["rms_error"])
     assert first_affine is not None and first_affine <= 10
     assert len(rms) >= 15
+    assert n_shift >= 1, "the origin was never re-anchored"
     worst, median = RMS_BOUNDS[which]
     assert max(rms) < worst, np.round(rms, 2)
     assert float(np.median(rms)) < median, np.round(rms, 2)

@@ -155,3 +155,17 @@ def test_panning_background_is_not_admitted_after_the_switch(backend):
             shares.append(np.mean([birth[i] != SURFACE_OBJECT for i in members]))
     print(f"\nshare of the object set born off the object, frames 8-15: {np.round(shares, 2)}")
     assert max(shares) <= 0.35, shares
+
+
+def test_gaze_stays_on_one_point_while_the_structure_settles():
+    """The gaze is re-anchored every frame on the 5 admitted corners nearest it (structure
+    from >= 20 frames): the affine origin follows their structure as the estimates settle,
+    so the gaze stays on the same object point. Without it, on the dense panning scene of
+    seed 1 the origin's structure coordinates drifted with the estimates and the gaze slid
+    across the object. Measured (120 frames): gaze fixity 6.9 px; without the re-anchoring
+    (commit cfa4bf2) 18.8 px. Asserted: <= 10 px (the issue's bar)."""
+    scene = Scene(seed=1, motion_seed=1, clutter=2.0, background="pan")
+    res = _track(scene)
+    fixity = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))["gaze_fixity"]
+    print(f"\ngaze fixity, dense/pan seed 1: {fixity:.2f} px")
+    assert fixity <= 10.0, fixity

@@ -74,7 +74,8 @@ pub fn follow(st: &TrackerState, assign: &[i64], corners: &[[f64; 2]], g: [f64; 
 /// centre of mass.
 pub fn fixate(st: &mut TrackerState, fit: Option<&BasisFit>, follow: [f64; 2]) -> [f64; 2] {
     let gaze = match fit {
-        Some(f) if st.mode == Mode::Affine && st.cfg.apply_structure => [f.h[0][3], f.h[1][3]],
+        // the translation of the fit, re-anchored by the structure stage (st.h)
+        Some(_) if st.mode == Mode::Affine && st.cfg.apply_structure => [st.h[0][3], st.h[1][3]],
         _ if st.cfg.apply_structure => follow,
         _ => st.com,
     };

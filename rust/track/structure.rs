@@ -3,10 +3,17 @@
 //! equations (info += Bᵀ B / r, ivec += Bᵀ (z − t) / r), solved once it has two frames.
 //! `init.rs` seeds the same equations from the factorisation.
 
-use nalgebra::{Matrix2x3, Matrix3, Vector2};
+use nalgebra::{Matrix2x3, Matrix3, SMatrix, Vector2, Vector3, Vector4};
+
+/// Largest |λ| of an anchor weight: beyond it the anchors are nearly degenerate and the
+/// origin is left where it is.
+pub const MAX_ANCHOR_WEIGHT: f64 = 10.0;
+/// Frames of structure an anchor needs (its structure has settled).
+pub const MIN_ANCHOR_FRAMES: usize = 20;
 
 use crate::core::lstsq::{self, BasisFit};
 use crate::track::background;
+use crate::track::init::GAZE_NEIGHBOURS;
 use crate::track::state::TrackerState;
 
 /// The 2 × 3 linear part B of a basis (γ column zeroed for a rank-2 structure).
@@ -70,14 +77,125 @@ pub fn demote(st: &mut TrackerState, i: usize) {
     st.store.bad_run[i] = 0;
 }
 
+/// The gaze's anchors: the `GAZE_NEIGHBOURS` admitted corners with known structure nearest
+/// the previous gaze (this frame's positions; ties: lower id), and the affine weights λ
+/// (Σ λ = 1, least norm) that make their structure the affine origin:
+/// [Sᵀ; 1ᵀ] λ = (0, 1), λ = Aᵀ (A Aᵀ)⁻¹ b. None with fewer anchors, a singular system, or
+/// a weight beyond `MAX_ANCHOR_WEIGHT` (the anchors nearly degenerate).
+fn gaze_anchors(st: &TrackerState) -> Option<([usize; GAZE_NEIGHBOURS], [f64; GAZE_NEIGHBOURS])> {
+    let g = st.gaze?;
+    let s = &st.store;
+    let key = |i: usize| (s.out[i][0] - g[0]).powi(2) + (s.out[i][1] - g[1]).powi(2);
+    let mut best = [usize::MAX; GAZE_NEIGHBOURS];
+    let mut n = 0usize;
+    for i in 0..s.len() {
+        if !(s.admitted[i] && s.s_known[i] && s.s_count[i] as usize >= MIN_ANCHOR_FRAMES) {
+            continue;
+        }
+        let before = |a: usize, b: usize| key(a).total_cmp(&key(b)).then(s.id[a].cmp(&s.id[b]));
+        // insert i into the sorted best-so-far list
+        let mut k = n.min(GAZE_NEIGHBOURS);
+        if k == GAZE_NEIGHBOURS && before(i, best[k - 1]).is_ge() {
+            continue;
+        }
+        if k == GAZE_NEIGHBOURS {
+            k -= 1;
+        }
+        while k > 0 && before(i, best[k - 1]).is_lt() {
+            best[k] = best[k - 1];
+            k -= 1;
+        }
+        best[k] = i;
+        n += 1;
+    }
+    if n < GAZE_NEIGHBOURS {
+        return None;
+    }
+    // A = [S (r x 5); 1ᵀ], solve (A Aᵀ) x = e_r, λ = Aᵀ x (fixed sizes: no allocation)
+    let lam: [f64; GAZE_NEIGHBOURS] = if st.rank == 3 {
+        let mut a = SMatrix::<f64, 4, GAZE_NEIGHBOURS>::zeros();
+        for (col, &i) in best.iter().enumerate() {
+            for row in 0..3 {
+                a[(row, col)] = s.s[i][row];
+            }
+            a[(3, col)] = 1.0;
+        }
+        let x = (a * a.transpose())
+            .lu()
+            .solve(&Vector4::new(0.0, 0.0, 0.0, 1.0))?;
+        (a.transpose() * x).into()
+    } else {
+        let mut a = SMatrix::<f64, 3, GAZE_NEIGHBOURS>::zeros();
+        for (col, &i) in best.iter().enumerate() {
+            for row in 0..2 {
+                a[(row, col)] = s.s[i][row];
+            }
+            a[(2, col)] = 1.0;
+        }
+        let x = (a * a.transpose())
+            .lu()
+            .solve(&Vector3::new(0.0, 0.0, 1.0))?;
+        (a.transpose() * x).into()
+    };
+    let mut out = [0.0; GAZE_NEIGHBOURS];
+    for k in 0..GAZE_NEIGHBOURS {
+        if !(lam[k].is_finite() && lam[k].abs() <= MAX_ANCHOR_WEIGHT) {
+            return None;
+        }
+        out[k] = lam[k];
+    }
+    Some((best, out))
+}
+
+/// Move the affine origin to the anchors' point c = Σ λ s (their structure after this
+/// frame's update): every track's normal equations re-expressed for s' = s − c (ivec −= info
+/// c, zz += cᵀ info c − 2 cᵀ ivec), s −= c, and h's translation += B c, so that every
+/// prediction is unchanged and the gaze (h's translation) stays on the same object point
+/// while the structure estimates settle. Nothing if an anchor lost its structure.
+fn reanchor(
+    st: &mut TrackerState,
+    anchors: ([usize; GAZE_NEIGHBOURS], [f64; GAZE_NEIGHBOURS]),
+    h: &mut [[f64; 4]; 2],
+) {
+    let (idx, lam) = anchors;
+    let r = st.rank;
+    let s = &mut st.store;
+    if idx.iter().any(|&i| !s.s_known[i]) {
+        return;
+    }
+    let mut c = Vector3::zeros();
+    for (k, &i) in idx.iter().enumerate() {
+        for a in 0..r {
+            c[a] += lam[k] * s.s[i][a];
+        }
+    }
+    for i in 0..s.len() {
+        if s.s_count[i] == 0 {
+            continue;
+        }
+        let ic = s.info[i] * c;
+        s.zz[i] = s.zz[i] - 2.0 * c.dot(&s.ivec[i]) + c.dot(&ic);
+        s.ivec[i] -= ic;
+        if s.s_known[i] {
+            s.s[i] -= c;
+        }
+    }
+    let b = linear_part(h, r);
+    let bc = b * c;
+    h[0][3] += bc[0];
+    h[1][3] += bc[1];
+}
+
 /// Accumulate this frame's basis into every observed track (new ones included), after
-/// demoting the admitted tracks that were outliers `revoke_after` frames in a row; the
-/// basis becomes the tracker's `h`. Nothing without a fit.
+/// demoting the admitted tracks that were outliers `revoke_after` frames in a row; then
+/// re-anchor the affine origin on the gaze's anchors (`reanchor`); the basis becomes the
+/// tracker's `h`. Nothing without a fit.
 pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>) {
     let Some(fit) = fit else {
         return;
     };
-    let h = fit.h;
+    let anchors = gaze_anchors(st);
+    let mut h = fit.h;
     let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
     let rank = st.rank;
     let b = linear_part(&h, rank);
@@ -103,6 +221,9 @@ pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>) {
                 st.store.admitted[i] = false;
             }
         }
+    }
+    if let Some(an) = anchors {
+        reanchor(st, an, &mut h);
     }
     st.h = h;
     st.h_valid = true;

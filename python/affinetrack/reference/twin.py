@@ -34,6 +34,10 @@ from affinetrack.codes import (
 #: Initialisation: the affine origin goes under the mean structure of this many corners
 #: nearest the gaze (docs/algorithm.md, "Gaze continuity").
 GAZE_NEIGHBOURS = 5
+#: largest |weight| of a gaze anchor (rust/track/structure.rs MAX_ANCHOR_WEIGHT)
+MAX_ANCHOR_WEIGHT = 10.0
+#: frames of structure a gaze anchor needs (rust/track/structure.rs MIN_ANCHOR_FRAMES)
+MIN_ANCHOR_FRAMES = 20
 #: Background displacement from the surround: at least this many corners outside the
 #: object set's box, and at least MIN_OBJECT_BOX admitted corners to make the box.
 MIN_SURROUND, MIN_OBJECT_BOX = 8, 4
@@ -300,6 +304,57 @@ class ReferenceCore:
             t.s, t.s_cov = sol
             t.s_known = True
             self._admit(t)
+
+    def _gaze_anchors(self):
+        """The gaze's anchors (rust/track/structure.rs): the GAZE_NEIGHBOURS admitted
+        corners with known structure from >= MIN_ANCHOR_FRAMES frames nearest the previous
+        gaze (this frame's positions; ties: lower id) and the least-norm affine weights
+        (sum 1) that make their structure the origin, before this frame's update; None with
+        fewer, a singular system or a weight beyond MAX_ANCHOR_WEIGHT."""
+        g = self.gaze
+        adm = [
+            t for t in self.tracks if t.admitted and t.s_known and t.s_count >= MIN_ANCHOR_FRAMES
+        ]
+        if len(adm) < GAZE_NEIGHBOURS or g is None:
+            return None
+        adm.sort(key=lambda t: (float(np.sum((t.out - g) ** 2)), t.id))
+        anc = adm[:GAZE_NEIGHBOURS]
+        r = self.rank
+        a = np.vstack([np.array([t.s[:r] for t in anc]).T, np.ones(len(anc))])
+        b = np.zeros(r + 1)
+        b[r] = 1.0
+        try:
+            lam = a.T @ np.linalg.solve(a @ a.T, b)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(lam)) or np.abs(lam).max() > MAX_ANCHOR_WEIGHT:
+            return None
+        return anc, lam
+
+    def _reanchor(self, anchors, h):
+        """Move the affine origin to the anchors' point c = sum lam s (their structure after
+        this frame's update): every track's normal equations re-expressed for s' = s - c,
+        s -= c, and h's translation += B c; every prediction is unchanged and the gaze stays
+        on the same object point while the structure estimates settle."""
+        anc, lam = anchors
+        if not all(t.s_known and t in self.tracks for t in anc):
+            return h
+        r = self.rank
+        c = np.zeros(3)
+        c[:r] = sum(w * t.s[:r] for w, t in zip(lam, anc))
+        for t in self.tracks:
+            if t.s_count == 0:
+                continue
+            t.zz = t.zz - 2.0 * float(c @ t.ivec) + float(c @ t.info @ c)
+            t.ivec = t.ivec - t.info @ c
+            if t.s_known:
+                t.s = t.s - c
+        h = h.copy()
+        b = h[:, :3].copy()
+        if r == 2:
+            b[:, 2] = 0.0
+        h[:, 3] = h[:, 3] + b @ c
+        return h
 
     def _structure_chi2(self, t: Track) -> float:
         """Residual of the track's structure fit per degree of freedom:
@@ -574,11 +629,14 @@ class ReferenceCore:
 
         # 7. structure of every corner seen this frame
         if structure_ok:
+            anchors = self._gaze_anchors()
             for t in self.tracks:
                 if t.admitted and t.bad_run >= cfg["revoke_after"]:
                     self._demote(t)
                 if t.state in (MATCHED, FORCED, NEW):
                     self._accumulate(t, t.out, h_frame)
+            if anchors is not None:
+                h_frame = self._reanchor(anchors, h_frame)
             self.h = h_frame.copy()
             self.h_valid = True
 
