@@ -11,6 +11,7 @@ the affine and the Kalman-only method.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gzip
 import hashlib
@@ -18,6 +19,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 
@@ -68,6 +70,60 @@ def _demo_frames() -> tuple[list[np.ndarray], tuple]:
     return [scene.frame(k) for k in range(scene.n_frames)], scene.object_roi(0)
 
 
+class _NoOverlay:
+    """Stands in for report.OverlayWriter in the demo cases: writes nothing."""
+
+    fallback_reason = codec_note = None
+
+    def __init__(self, path, **_kw):
+        self.path = Path(path)  # never created
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def write(self, frame, result) -> None:
+        pass
+
+
+@contextlib.contextmanager
+def _without_report_and_overlay():
+    """`affinetrack demo` without its report.png and overlay.mp4: they are not golden (the
+    demo writes its CSVs before them, from the same results), and drawing them is over
+    half of a demo case's time (measured: 5.3 s of 9.1 s for demo_affine). tests/
+    test_cli.py's demo tests check that the demo writes both."""
+    from affinetrack import report
+
+    def no_report(_results, path, **_kw):
+        return Path(path)
+
+    with (
+        mock.patch.object(report, "plot_report", no_report),
+        mock.patch.object(report, "OverlayWriter", _NoOverlay),
+    ):
+        yield
+
+
+@contextlib.contextmanager
+def _demo_scene_rendered(frames):
+    """While the demo renders its scene, hand it `frames` (the demo scene's, rendered by
+    `_demo_frames` for the digest run) instead of rendering them again: a second render is
+    a fifth of a demo case's time. Only a Scene equal to the demo scene (same repr: every
+    parameter) gets them; any other renders as usual."""
+    from affinetrack.eval.synthetic import Scene
+
+    key = repr(Scene(n_frames=DEMO_FRAMES, seed=DEMO_SEED))
+    render = Scene.frame
+
+    def frame(self, k):
+        return frames[k] if repr(self) == key else render(self, k)
+
+    with mock.patch.object(Scene, "frame", frame):
+        yield
+
+
 def run_case(case: str, demo_frames=None) -> dict[str, bytes | str]:
     """Run one case; returns {"tracks": csv bytes, "gaze": csv bytes, "digest": hex}."""
     from affinetrack import cli
@@ -79,8 +135,9 @@ def run_case(case: str, demo_frames=None) -> dict[str, bytes | str]:
         if name == "demo":
             argv = ["demo", "--method", method, "--out", str(t), "--quiet"]
             argv += ["--frames", str(DEMO_FRAMES), "--seed", str(DEMO_SEED)]
-            rc = cli.main(argv)
             frames, roi = demo_frames if demo_frames is not None else _demo_frames()
+            with _without_report_and_overlay(), _demo_scene_rendered(frames):
+                rc = cli.main(argv)
             tracker = Tracker(method=method, roi=roi)
             results = [tracker.step(f) for f in frames]
         else:
