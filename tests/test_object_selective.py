@@ -73,15 +73,20 @@ def test_object_set_is_mostly_the_object(cluttered):
     moved with it for a few frames. Asserted: <= 20 %."""
     _clutter, scene, res = cluttered
     truth = SceneTruth(scene)
-    birth: dict[int, int] = {}
+    # birth surface per track id (-2: not born yet; SURFACE_NONE is -1), bound where the
+    # track is first seen new, matched or forced: ids are unique within a frame, so one
+    # bind per frame for that frame's births. Vectorised from a per-row loop (one bind
+    # per track, 4.2 s of the test): the same birth surface for every id and the same
+    # counts, measured 23773 rows / 2871 off (old density), 22093 / 3782 (twice).
+    birth = np.full(max(int(r.ids.max(initial=-1)) for r in res) + 1, -2, dtype=np.int64)
     rows = off = 0
     for k, r in enumerate(res):
-        for i, xy, st, member in zip(r.ids.tolist(), r.xy, r.state, r.member):
-            if i not in birth and st <= 2:
-                birth[i] = int(truth.bind(k, xy[None])[0][0][0])
-            if member == MEMBER_OBJECT and i in birth:
-                rows += 1
-                off += birth[i] != SURFACE_OBJECT
+        first = (birth[r.ids] == -2) & (r.state <= 2)
+        if first.any():
+            birth[r.ids[first]] = truth.bind(k, r.xy[first])[0][:, 0].astype(np.int64)
+        counted = (r.member == MEMBER_OBJECT) & (birth[r.ids] != -2)
+        rows += int(counted.sum())
+        off += int((birth[r.ids[counted]] != SURFACE_OBJECT).sum())
     assert rows > 1000, rows
     assert off <= 0.2 * rows, (off, rows)
 
