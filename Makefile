@@ -22,8 +22,10 @@ test-rust: ## Rust unit and property tests (pure Rust; the fuzz is in make test-
 test-slow: ## Rust unit and property tests plus the 300-case fuzz (tests/fuzz_core.rs)
 	cargo test --release --lib --tests
 
+# worksteal: an idle worker takes tests still queued on the other, so the suite does not
+# end waiting for one worker's last long tests (parity, goldens, batch).
 test-python: ## Python tests, one worker per core (needs `pip install '.[test]'` first)
-	$(PY) -m pytest -q -n auto tests
+	$(PY) -m pytest -q -n auto --dist worksteal tests
 
 lint: ## rustfmt, clippy (core, and with the bindings), ruff
 	cargo fmt --check
