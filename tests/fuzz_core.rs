@@ -596,8 +596,11 @@ fn check_invariants(t: &Tracker, s: &FrameSummary, m: usize, bound: usize) -> Re
     {
         return Err(format!("counts do not match the states: {s:?}"));
     }
-    if s.n_matched + s.n_forced + s.n_new > m {
-        return Err(format!("more observations than corners ({m}): {s:?}"));
+    // the searched matches (search.rs) observe a track without a detected corner
+    if s.n_matched + s.n_forced + s.n_new > m + s.n_searched {
+        return Err(format!(
+            "more observations than corners ({m}) plus searched matches: {s:?}"
+        ));
     }
     if n > bound {
         return Err(format!("{n} tracks exceed the bound {bound}"));
@@ -705,7 +708,14 @@ fn run_scenario(sc: &Scenario) -> Result<(), String> {
             .step(&view, &r.corners, r.ego)
             .map_err(|e| format!("frame {k}: step failed: {e}"))?;
         recent.push(r.corners.len());
-        let start = recent.len().saturating_sub(lifetime);
+        // every track was born from a corner of its last `lifetime` frames; the direct
+        // search (search.rs) keeps a track alive without a corner, so with it on only
+        // the corners of every frame so far bound the store (a search never spawns)
+        let start = if sc.cfg.search_radius > 0 {
+            0
+        } else {
+            recent.len().saturating_sub(lifetime)
+        };
         let bound: usize = recent[start..].iter().sum();
         check_invariants(&t, &s, r.corners.len(), bound).map_err(|e| format!("frame {k}: {e}"))?;
         tally(&s, was_affine, t.state.mode == Mode::Affine);
