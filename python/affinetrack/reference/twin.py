@@ -199,8 +199,16 @@ def solve_structure(info: np.ndarray, vec: np.ndarray, rank: int):
 
 
 def mahalanobis2(d: np.ndarray, c: np.ndarray) -> float:
-    """d^T C^-1 d for a 2-vector and a 2 x 2 covariance."""
-    return float(d @ np.linalg.solve(c, d))
+    """d^T C^-1 d for a 2-vector and a 2 x 2 covariance, through the explicit inverse in
+    the order of rust/track/gate.rs (nalgebra's 2 x 2 `try_inverse`); inf for a singular C
+    (no gate: outside it)."""
+    c00, c01, c10, c11 = float(c[0, 0]), float(c[0, 1]), float(c[1, 0]), float(c[1, 1])
+    det = c00 * c11 - c10 * c01
+    if det == 0.0:
+        return math.inf
+    i00, i01, i10, i11 = c11 / det, -c01 / det, -c10 / det, c00 / det
+    d0, d1 = float(d[0]), float(d[1])
+    return d0 * (i00 * d0 + i01 * d1) + d1 * (i10 * d0 + i11 * d1)
 
 
 def greedy_assign(pairs: list[tuple[float, int, int]]) -> dict[int, int]:
