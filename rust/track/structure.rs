@@ -3,7 +3,7 @@
 //! equations (info += Bᵀ B / r, ivec += Bᵀ (z − t) / r), solved once it has two frames.
 //! `init.rs` seeds the same equations from the factorisation.
 
-use nalgebra::{Matrix2x3, Matrix3, SMatrix, Vector2, Vector3, Vector4};
+use nalgebra::{Const, DimMin, Matrix2x3, Matrix3, SMatrix, SVector, ToTypenum, Vector2, Vector3};
 
 /// Largest |λ| of an anchor weight: beyond it the anchors are nearly degenerate and the
 /// origin is left where it is.
@@ -111,40 +111,37 @@ fn gaze_anchors(st: &TrackerState) -> Option<([usize; GAZE_NEIGHBOURS], [f64; GA
     if n < GAZE_NEIGHBOURS {
         return None;
     }
-    // A = [S (r x 5); 1ᵀ], solve (A Aᵀ) x = e_r, λ = Aᵀ x (fixed sizes: no allocation)
-    let lam: [f64; GAZE_NEIGHBOURS] = if st.rank == 3 {
-        let mut a = SMatrix::<f64, 4, GAZE_NEIGHBOURS>::zeros();
-        for (col, &i) in best.iter().enumerate() {
-            for row in 0..3 {
-                a[(row, col)] = s.s[i][row];
-            }
-            a[(3, col)] = 1.0;
-        }
-        let x = (a * a.transpose())
-            .lu()
-            .solve(&Vector4::new(0.0, 0.0, 0.0, 1.0))?;
-        (a.transpose() * x).into()
+    let lam = if st.rank == 3 {
+        anchor_weights::<4>(st, &best)?
     } else {
-        let mut a = SMatrix::<f64, 3, GAZE_NEIGHBOURS>::zeros();
-        for (col, &i) in best.iter().enumerate() {
-            for row in 0..2 {
-                a[(row, col)] = s.s[i][row];
-            }
-            a[(2, col)] = 1.0;
-        }
-        let x = (a * a.transpose())
-            .lu()
-            .solve(&Vector3::new(0.0, 0.0, 1.0))?;
-        (a.transpose() * x).into()
+        anchor_weights::<3>(st, &best)?
     };
-    let mut out = [0.0; GAZE_NEIGHBOURS];
-    for k in 0..GAZE_NEIGHBOURS {
-        if !(lam[k].is_finite() && lam[k].abs() <= MAX_ANCHOR_WEIGHT) {
-            return None;
+    lam.iter()
+        .all(|w| w.is_finite() && w.abs() <= MAX_ANCHOR_WEIGHT)
+        .then_some((best, lam))
+}
+
+/// The least-norm λ of [S; 1ᵀ] λ = e: A = the first N − 1 = rank structure coordinates of
+/// the anchors over a row of ones, λ = Aᵀ (A Aᵀ)⁻¹ e (fixed sizes: no allocation).
+fn anchor_weights<const N: usize>(
+    st: &TrackerState,
+    idx: &[usize; GAZE_NEIGHBOURS],
+) -> Option<[f64; GAZE_NEIGHBOURS]>
+where
+    Const<N>: DimMin<Const<N>, Output = Const<N>> + ToTypenum,
+{
+    let mut a = SMatrix::<f64, N, GAZE_NEIGHBOURS>::zeros();
+    for (col, &i) in idx.iter().enumerate() {
+        for row in 0..N - 1 {
+            a[(row, col)] = st.store.s[i][row];
         }
-        out[k] = lam[k];
+        a[(N - 1, col)] = 1.0;
     }
-    Some((best, out))
+    let mut e = SVector::<f64, N>::zeros();
+    e[N - 1] = 1.0;
+    let x = (a * a.transpose()).lu().solve(&e)?;
+    let lam = a.transpose() * x;
+    Some(std::array::from_fn(|k| lam[k]))
 }
 
 /// Move the affine origin to the anchors' point c = Σ λ s (their structure after this

@@ -345,7 +345,7 @@ class ReferenceCore:
         s -= c, and h's translation += B c; every prediction is unchanged and the gaze stays
         on the same object point while the structure estimates settle."""
         anc, lam = anchors
-        if not all(t.s_known and t in self.tracks for t in anc):
+        if not all(t.s_known for t in anc):  # (tracks are dropped after this stage)
             return h
         r = self.rank
         c = np.zeros(3)
