@@ -151,9 +151,10 @@ def test_panning_background_is_not_admitted_after_the_switch(backend):
     shares = []
     for k in range(16):
         r = tr.step(scene.frame(k))
-        for j, i in enumerate(r.ids.tolist()):
-            if i not in birth:
-                birth[i] = int(scene.surface_at(k, r.xy[j : j + 1])[0][0])
+        new = [j for j, i in enumerate(r.ids.tolist()) if i not in birth]
+        if new:  # one surface lookup per frame for the tracks first seen in it
+            for j, code in zip(new, scene.surface_at(k, r.xy[new])[0].tolist()):
+                birth[int(r.ids[j])] = code
         members = [i for i, m in zip(r.ids.tolist(), r.member_names) if m == "object"]
         if k >= 8:
             assert members, k

@@ -171,6 +171,17 @@ def test_truth_matches_rendered_corners(scene):
     assert median < 0.2
 
 
+_SUBPIX_CRIT = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+
+
+def _subpix_errors(frame: np.ndarray, pts: np.ndarray, half: int) -> np.ndarray:
+    """px distance from each true corner `pts` (n, 2) to where cv2.cornerSubPix, started
+    0.7 px away ((+0.5, -0.5)) with a (2 half + 1)^2 window, converges in `frame`."""
+    start = (pts + np.array([0.5, -0.5])).astype(np.float32).reshape(-1, 1, 2)
+    found = cv2.cornerSubPix(frame, start, (half, half), (-1, -1), _SUBPIX_CRIT)
+    return np.linalg.norm(found.reshape(-1, 2) - pts, axis=1)
+
+
 def test_checker_corners_are_where_the_truth_projects_them(scene):
     """Absolute check of the truth against the pixels, in every 5th frame.
 
@@ -186,7 +197,6 @@ def test_checker_corners_are_where_the_truth_projects_them(scene):
     """
     ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
     ring = 6.0 * np.column_stack((np.cos(ang), np.sin(ang)))
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
     errors = []
     for k in range(0, scene.n_frames, 5):
         xy, vis = scene.project(k, scene.checker_points)
@@ -196,10 +206,7 @@ def test_checker_corners_are_where_the_truth_projects_them(scene):
         keep = np.nanmin(dist, axis=1) >= 7.0
         for i in np.flatnonzero(keep):
             keep[i] = scene.backproject(k, pts[i] + ring)[1].all()
-        pts = pts[keep]
-        start = (pts + np.array([0.5, -0.5])).astype(np.float32).reshape(-1, 1, 2)
-        found = cv2.cornerSubPix(scene.frame(k), start, (3, 3), (-1, -1), crit).reshape(-1, 2)
-        errors.append(np.linalg.norm(found - pts, axis=1))
+        errors.append(_subpix_errors(scene.frame(k), pts[keep], 3))
     err = np.concatenate(errors)
     print(
         f"\nchecker corners vs truth: {len(err)} corners, median {np.median(err):.3f} px, "
@@ -703,7 +710,6 @@ def test_background_checker_corners_are_where_locate_puts_them(fscene):
     sc = fscene
     ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
     ring = 5.0 * np.column_stack((np.cos(ang), np.sin(ang)))
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
     points = sc.background_checker_points
     assert points.shape[1] == 3 and np.all(points[:, 2] == 0.0)
     errors = []
@@ -715,10 +721,7 @@ def test_background_checker_corners_are_where_locate_puts_them(fscene):
         keep = np.nanmin(dist, axis=1) >= 5.0
         for i in np.flatnonzero(keep):
             keep[i] = (sc.surface_at(k, pts[i] + ring)[0] == synthetic.SURFACE_BACKGROUND).all()
-        pts = pts[keep]
-        start = (pts + np.array([0.5, -0.5])).astype(np.float32).reshape(-1, 1, 2)
-        found = cv2.cornerSubPix(sc.frame(k), start, (2, 2), (-1, -1), crit).reshape(-1, 2)
-        errors.append(np.linalg.norm(found - pts, axis=1))
+        errors.append(_subpix_errors(sc.frame(k), pts[keep], 2))
     err = np.concatenate(errors)
     print(
         f"\nbackground checker corners vs truth: {len(err)} corners, median "
@@ -878,7 +881,6 @@ def test_second_object_truth_against_the_pixels():
     object's mask), and second_object=False renders exactly the frames it did before."""
     ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
     ring = 6.0 * np.column_stack((np.cos(ang), np.sin(ang)))
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
     errors, n_hidden = [], 0
     for seed in (1, 2, 3, 4):
         sc = Scene(seed=seed, motion_seed=seed, clutter=1.0, background="pan", second_object=True)
@@ -897,10 +899,7 @@ def test_second_object_truth_against_the_pixels():
             ]
             if not keep:
                 continue
-            p = xy[keep]
-            start = (p + np.array([0.5, -0.5])).astype(np.float32).reshape(-1, 1, 2)
-            found = cv2.cornerSubPix(sc.frame(k), start, (2, 2), (-1, -1), crit).reshape(-1, 2)
-            errors.append(np.linalg.norm(found - p, axis=1))
+            errors.append(_subpix_errors(sc.frame(k), xy[keep], 2))
     err = np.concatenate(errors)
     print(
         f"\nsecond object checker corners vs truth: {len(err)} corners, median "

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from affinetrack.config import METHODS
 from affinetrack.errors import AffineTrackError, ConfigError
 
 # The module, not the lazily exported function `affinetrack.frames` of the same name.
@@ -209,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument(
         "--method",
-        choices=("affine", "kalman"),
+        choices=METHODS,
         default="affine",
         help="affine: Kalman matching + affine structure (default); kalman: Kalman matching only",
     )
@@ -332,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     b.add_argument(
         "--method",
-        choices=("affine", "kalman"),
+        choices=METHODS,
         default="affine",
         help="affine (default) or kalman, as for track",
     )

@@ -649,6 +649,11 @@ class Scene:
             ):  # fmt: skip
                 _paint_rect(tex, x0, y0, x1, y1, level)
             self._second_tex = _finish(tex)
+            # coverage: 1 on the card's texels [0, size * rho], padded by one texel of 0
+            th, tw = self._second_tex.shape
+            n_cover = int(round(_SECOND_SIZE * self._second_rho))
+            self._second_cover = np.zeros((th + 2, tw + 2), dtype=np.float32)
+            self._second_cover[1 : 1 + n_cover, 1 : 1 + n_cover] = 1.0
             #: (m, 3) card coordinates (a, b, 0) of the inner corners of its checker patch.
             self.second_checker_points = np.column_stack((inner, np.zeros(len(inner))))
 
@@ -1180,15 +1185,15 @@ class Scene:
             val = cv2.warpAffine(
                 self._second_tex, m, (ws, hs), flags=flags, borderMode=cv2.BORDER_REPLICATE
             )
-            # coverage: 1 on the card's texels [0, la * r] (texel centres 0.5 .. la*r - 0.5)
-            th, tw = self._second_tex.shape
-            ones = np.zeros((th + 2, tw + 2), dtype=f32)
-            n_in = int(round(_SECOND_SIZE * r))
-            ones[1 : 1 + n_in, 1 : 1 + n_in] = 1.0
             m1 = m.copy()
-            m1[:, 2] += 1.0
+            m1[:, 2] += 1.0  # the coverage raster is padded by one texel
             cover = cv2.warpAffine(
-                ones, m1, (ws, hs), flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+                self._second_cover,
+                m1,
+                (ws, hs),
+                flags=flags,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=0.0,
             )
             canvas = canvas + cover * (val - canvas)
 
