@@ -3,7 +3,7 @@
 # feature, which maturin and build-dev switch on), so no LD_LIBRARY_PATH is needed.
 PY ?= python3
 
-.PHONY: help build-dev test test-rust test-python test-slow lint bench compare demo soak docs
+.PHONY: help build-dev test test-rust test-python test-slow test-explore lint bench compare demo soak docs
 
 help: ## show this help
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -21,6 +21,9 @@ test-rust: ## Rust unit and property tests (pure Rust; the fuzz is in make test-
 
 test-slow: ## Rust unit and property tests plus the 300-case fuzz (tests/fuzz_core.rs)
 	cargo test --release --lib --tests
+
+test-explore: ## the Python suite with fresh random property examples (make test repeats fixed ones)
+	HYPOTHESIS_PROFILE=explore $(PY) -m pytest -q -n auto --dist worksteal tests
 
 # worksteal: an idle worker takes tests still queued on the other, so the suite does not
 # end waiting for one worker's last long tests (parity, goldens, batch).

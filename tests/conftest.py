@@ -26,6 +26,15 @@ if "numpy" in sys.modules:  # a plugin loaded it first: the variables come too l
     )
 
 import numpy as np  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# The property tests draw the same examples on every run (derandomize), so the suite, and
+# CI, pass or fail on the code alone; `make test-explore` (HYPOTHESIS_PROFILE=explore)
+# draws fresh ones each run to search further. A failure found exploring becomes a
+# directed test (e.g. test_tracker.py's off-the-frame search).
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 DATA = Path(
     os.environ.get("AFFINETRACK_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")

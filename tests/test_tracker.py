@@ -203,3 +203,23 @@ def test_repeated_texture_takes_the_nearer_of_equal_correlations(backend):
     wrong = np.all(np.abs(results[0.0] - [-6.0, -7.0]) < 1e-6, axis=1)
     print(f"\nweight 0: {wrong.mean():.0%} took the neighbour")
     assert wrong.mean() > 0.5, wrong.mean()
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_a_track_that_runs_off_the_frame_is_not_searched_off_it(backend):
+    """Vertical stripes (every row alike) and one corner walking down 2 px/frame off the
+    bottom of a 40-row frame; the detector stops reporting it at the last row. Its
+    prediction then lies off the frame, where the border-replicated patch correlates as
+    well as any on it: the search must not make it a matched corner there (it did, at
+    y = 41, 43, 45, before the search was limited to centres on the frame)."""
+    rng = np.random.default_rng(3)
+    h, w = 40, 60
+    img = np.ascontiguousarray(np.repeat(rng.integers(0, 256, (1, w), dtype=np.uint8), h, 0))
+    tr = Tracker(backend=backend, method="kalman")
+    for k in range(8):
+        y = h - 9 + 2 * k
+        r = tr.step(img, corners=np.array([[30.0, y]]) if y <= h - 1 else np.zeros((0, 2)))
+        on = r.state == STATE_NAMES.index("matched")
+        assert np.all(r.xy[on, 1] <= h - 1), f"frame {k}: matched off the frame at {r.xy[on]}"
+        if y > h - 1:
+            assert r.n_searched == 0 and r.state.tolist() == [STATE_NAMES.index("predicted")]

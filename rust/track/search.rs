@@ -1,8 +1,9 @@
 //! Tracks that outlive the detector: a filtered track that was seen in the previous frame
 //! and took no corner this frame is searched for directly: its template's correlation
 //! with the frame is climbed from the prediction over integer offsets (each step to the
-//! best of the 3×3 neighbourhood, within `search_radius` px). The peak, inside the Kalman
-//! gate and refined to sub-pixel by a parabola through its neighbours on each axis,
+//! best of the 3×3 neighbourhood, within `search_radius` px, centres on the frame only).
+//! The peak, inside the Kalman gate and refined to sub-pixel by a parabola through its
+//! neighbours on each axis (unless flat: `FLAT_CURVATURE`),
 //! becomes a *searched* corner owned by the track when it correlates at least
 //! `search_correlation`. Searched corners are appended after the
 //! detections (index ≥ the frame's corner count): the structure tests them like any match
@@ -21,6 +22,11 @@ use crate::track::state::TrackerState;
 /// A searched corner closer than this (px) to a corner another track holds is dropped.
 pub const DUPLICATE_PX: f64 = 1.0;
 
+/// The parabola refines a peak only when its curvature (the second difference of the
+/// correlation) is below −this: a flatter peak (equal neighbours, whose difference is
+/// rounding) stays on its integer offset.
+pub const FLAT_CURVATURE: f64 = 1e-9;
+
 /// Append a searched corner to `ext` for every track found; `ext` holds the frame's
 /// corners on entry. Extends `sc.assign.owner` to match (the detections' patches, valid
 /// flags and grid stay those of the frame's corners).
@@ -37,6 +43,8 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     let half = cfg.patch_size / 2;
     let side2 = cfg.patch_size * cfg.patch_size;
     let w = (2 * rad + 3) as usize; // the search window plus a ring for the parabola
+    let (rows, cols) = img.dim();
+    let (rows_max, cols_max) = (rows as f64 - 1.0, cols as f64 - 1.0);
     sc.search_patch.resize(side2, 0.0);
     let mut found = 0;
     for i in 0..s.len() {
@@ -66,12 +74,16 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
                 let k = idx(nx, ny);
                 if sc.search_ncc[k].is_nan() {
                     let (x, y) = (cx + nx as f64, cy + ny as f64);
-                    sc.search_ncc[k] =
-                        if patch::extract_normalised(img, x, y, half, &mut sc.search_patch) {
-                            patch::ncc(tmpl, &sc.search_patch)
-                        } else {
-                            f64::NEG_INFINITY
-                        };
+                    // a centre off the frame correlates border-replicated pixels (ties
+                    // that only rounding breaks): it is no candidate
+                    let inside = x >= 0.0 && y >= 0.0 && x <= cols_max && y <= rows_max;
+                    sc.search_ncc[k] = if inside
+                        && patch::extract_normalised(img, x, y, half, &mut sc.search_patch)
+                    {
+                        patch::ncc(tmpl, &sc.search_patch)
+                    } else {
+                        f64::NEG_INFINITY
+                    };
                 }
                 if nx.abs() <= rad
                     && ny.abs() <= rad
@@ -94,7 +106,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         let at = |dx: i64, dy: i64| sc.search_ncc[idx(dx, dy)];
         let sub = |m: f64, c: f64, p: f64| {
             let den = m - 2.0 * c + p;
-            if den < 0.0 && m.is_finite() && p.is_finite() {
+            if den < -FLAT_CURVATURE && m.is_finite() && p.is_finite() {
                 (0.5 * (m - p) / den).clamp(-0.5, 0.5)
             } else {
                 0.0

@@ -43,6 +43,9 @@ MIN_ANCHOR_FRAMES = 20
 MIN_SURROUND, MIN_OBJECT_BOX = 8, 4
 #: A searched corner closer than this (px) to a corner another track holds is dropped.
 DUPLICATE_PX = 1.0
+#: The search's parabola refines a peak only when its second difference is below -this
+#: (rust/track/search.rs FLAT_CURVATURE): a flat peak stays on its integer offset.
+FLAT_CURVATURE = 1e-9
 
 F_MAT = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
 
@@ -730,8 +733,9 @@ class ReferenceCore:
 
     def _search(self, frame, preds, match, z_all) -> list:
         """Tracks seen in the previous frame that took no corner: the template correlation
-        hill-climbed from the prediction over integer offsets within search_radius, the
-        peak inside the Kalman gate, refined by a parabola per axis; [(track, z)] for those
+        hill-climbed from the prediction over integer offsets within search_radius (centres
+        on the frame only), the peak inside the Kalman gate, refined by a parabola per axis
+        unless flat; [(track, z)] for those
         at least search_correlation, not within DUPLICATE_PX of a corner another track
         holds."""
         cfg = self.cfg
@@ -756,7 +760,9 @@ class ReferenceCore:
                 ring = [(nx, ny) for ny in range(by - 1, by + 2) for nx in range(bx - 1, bx + 2)]
                 for nx, ny in [(bx, by)] + ring:
                     if (nx, ny) not in ncc:
-                        pj = extract_patch(frame, float(cx + nx), float(cy + ny), half)
+                        x, y = cx + nx, cy + ny
+                        inside = 0 <= x <= frame.shape[1] - 1 and 0 <= y <= frame.shape[0] - 1
+                        pj = extract_patch(frame, float(x), float(y), half) if inside else None
                         ncc[nx, ny] = -math.inf if pj is None else float(t.tmpl @ pj)
                     if abs(nx) <= rad and abs(ny) <= rad and ncc[nx, ny] > ncc[nxt]:
                         nxt = (nx, ny)
@@ -770,7 +776,7 @@ class ReferenceCore:
 
             def sub(lo, c, hi):
                 den = lo - 2.0 * c + hi
-                if den < 0.0 and math.isfinite(lo) and math.isfinite(hi):
+                if den < -FLAT_CURVATURE and math.isfinite(lo) and math.isfinite(hi):
                     return min(max(0.5 * (lo - hi) / den, -0.5), 0.5)
                 return 0.0
 
