@@ -99,9 +99,12 @@ def extract_patch(img: np.ndarray, x: float, y: float, half: int) -> np.ndarray 
     """
     h, w = img.shape
     cx, cy = math.floor(x + 0.5), math.floor(y + 0.5)
-    rows = np.clip(np.arange(cy - half, cy + half + 1), 0, h - 1)
-    cols = np.clip(np.arange(cx - half, cx + half + 1), 0, w - 1)
-    p = img[np.ix_(rows, cols)].astype(np.float64).ravel()
+    if half <= cx < w - half and half <= cy < h - half:  # inside: the same pixels, sliced
+        p = img[cy - half : cy + half + 1, cx - half : cx + half + 1].astype(np.float64).ravel()
+    else:
+        rows = np.clip(np.arange(cy - half, cy + half + 1), 0, h - 1)
+        cols = np.clip(np.arange(cx - half, cx + half + 1), 0, w - 1)
+        p = img[np.ix_(rows, cols)].astype(np.float64).ravel()
     p = p - p.mean()
     ss = float(p @ p)
     if ss <= 1e-12 * p.size:
@@ -211,6 +214,18 @@ def mahalanobis2(d: np.ndarray, c: np.ndarray) -> float:
         return math.inf
     i00, i01, i10, i11 = c11 / det, -c01 / det, -c10 / det, c00 / det
     d0, d1 = float(d[0]), float(d[1])
+    return d0 * (i00 * d0 + i01 * d1) + d1 * (i10 * d0 + i11 * d1)
+
+
+def mahalanobis2_rows(d: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """mahalanobis2 of every row of d (k x 2) against one C: the same operations in the
+    same order, elementwise, so each entry equals mahalanobis2(d[i], c) to the bit."""
+    c00, c01, c10, c11 = float(c[0, 0]), float(c[0, 1]), float(c[1, 0]), float(c[1, 1])
+    det = c00 * c11 - c10 * c01
+    if det == 0.0:
+        return np.full(d.shape[0], math.inf)
+    i00, i01, i10, i11 = c11 / det, -c01 / det, -c10 / det, c00 / det
+    d0, d1 = d[:, 0], d[:, 1]
     return d0 * (i00 * d0 + i01 * d1) + d1 * (i10 * d0 + i11 * d1)
 
 
@@ -517,11 +532,9 @@ class ReferenceCore:
                 s = t.p[:2, :2] + r * np.eye(2)
                 ok = dist2 <= cfg["max_search_radius"] ** 2
                 cand = np.nonzero(ok)[0]
-                near = {}
-                for j in cand:
-                    m2 = mahalanobis2(d[j], s)
-                    if m2 <= cfg["gate_chi2"]:
-                        near[int(j)] = m2 / cfg["gate_chi2"]
+                m2 = mahalanobis2_rows(d[cand], s)
+                inside = m2 <= cfg["gate_chi2"]
+                near = dict(zip(cand[inside].tolist(), (m2[inside] / cfg["gate_chi2"]).tolist()))
             else:
                 rad2 = cfg["init_search_radius"] ** 2
                 near = {int(j): dist2[j] / rad2 for j in np.nonzero(dist2 <= rad2)[0]}
@@ -803,13 +816,13 @@ class ReferenceCore:
             c = prediction_cov(fit, t.s, t.s_cov, r, self.rank)
             d = z_all - p
             dist2 = np.einsum("ij,ij->i", d, d)
-            for j in np.nonzero(free & dvalid & (dist2 <= cfg["max_force_radius"] ** 2))[0]:
-                m2 = mahalanobis2(d[j], c)
+            cand = np.nonzero(free & dvalid & (dist2 <= cfg["max_force_radius"] ** 2))[0]
+            for j, m2 in zip(cand.tolist(), mahalanobis2_rows(d[cand], c).tolist()):
                 if m2 <= cfg["structure_gate_chi2"]:
                     sc = float(t.tmpl @ dpatch[j])
                     if sc >= cfg["min_correlation"]:
                         w = cfg["match_distance_weight"]
-                        pairs.append((sc - w * (m2 / cfg["structure_gate_chi2"]), i, int(j)))
+                        pairs.append((sc - w * (m2 / cfg["structure_gate_chi2"]), i, j))
         return greedy_assign(pairs)
 
     def _origin_under_gaze(self, pos, structure, h, rank) -> np.ndarray:
