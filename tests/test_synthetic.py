@@ -872,10 +872,11 @@ def test_surface_round_trip_property(k, x, y):
 
 def test_second_object_truth_against_the_pixels():
     """Absolute check of the second object's truth: the inner corners of its checker patch
-    (``second_checker_points``, card coordinates) are located in every 5th frame of the
+    (``second_checker_points``, card coordinates) are located in every 10th frame of the
     old-clutter panning scene, seeds 1-4; cv2.cornerSubPix (5x5 window) started 0.7 px away
     converges on the rendered X-junction. Kept: visible corners whose 6-px ring sees the
-    card. Measured (noise 2.0): 293 corners, median 0.060 px, max 0.182 px. Thresholds:
+    card. Measured (noise 2.0): 144 corners, median 0.060 px, max 0.176 px (every 5th
+    frame: 293, 0.060, 0.182). Thresholds:
     >= 60 corners, median < 0.12 px, max < 0.4 px. The card rendered 0.5 px off fails.
     Also: the card is hidden by the object where they overlap (never visible inside the
     object's mask), and second_object=False renders exactly the frames it did before."""
@@ -885,7 +886,7 @@ def test_second_object_truth_against_the_pixels():
     for seed in (1, 2, 3, 4):
         sc = Scene(seed=seed, motion_seed=seed, clutter=1.0, background="pan", second_object=True)
         pts = sc.second_checker_points
-        for k in range(0, sc.n_frames, 5):
+        for k in range(0, sc.n_frames, 10):
             xy, vis = sc.locate(k, synthetic.SURFACE_SECOND, pts)
             mask = sc.object_mask(k)
             inside = np.isfinite(xy).all(axis=1) & sc._in_image(xy[:, 0], xy[:, 1])

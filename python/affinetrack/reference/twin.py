@@ -48,6 +48,8 @@ DUPLICATE_PX = 1.0
 FLAT_CURVATURE = 1e-9
 
 F_MAT = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
+_EYE2, _EYE4 = np.eye(2), np.eye(4)  # read-only identities (not rebuilt per call)
+_EYE2.flags.writeable = _EYE4.flags.writeable = False
 
 
 # --------------------------------------------------------------------------- Kalman filter
@@ -70,11 +72,11 @@ def kalman_predict(x, p, q, u):
 
 def kalman_update(x, p, z, r):
     """Standard update with the Joseph form (as filterpy's KalmanFilter.update)."""
-    s = p[:2, :2] + r * np.eye(2)  # S = H P H^T + R
+    s = p[:2, :2] + r * _EYE2  # S = H P H^T + R
     pht = p[:, :2]  # P H^T
     k = np.linalg.solve(s, pht.T).T  # K = P H^T S^-1
     x = x + k @ (np.asarray(z) - x[:2])
-    ikh = np.eye(4)
+    ikh = _EYE4.copy()
     ikh[:, :2] -= k
     p = ikh @ p @ ikh.T + r * (k @ k.T)
     return x, 0.5 * (p + p.T)
@@ -182,7 +184,7 @@ def prediction_cov(fit, s, s_cov, r, rank) -> np.ndarray:
     if rank == 2:
         a[2] = 0.0
     b = fit["h"][:, :3]
-    return fit["sigma2"] * float(a @ fit["cov"] @ a) * np.eye(2) + b @ s_cov @ b.T + r * np.eye(2)
+    return fit["sigma2"] * float(a @ fit["cov"] @ a) * _EYE2 + b @ s_cov @ b.T + r * _EYE2
 
 
 def solve_structure(info: np.ndarray, vec: np.ndarray, rank: int):
@@ -529,7 +531,7 @@ class ReferenceCore:
             d = z_all - preds[i]
             dist2 = np.einsum("ij,ij->i", d, d)
             if t.has_filter:
-                s = t.p[:2, :2] + r * np.eye(2)
+                s = t.p[:2, :2] + r * _EYE2
                 ok = dist2 <= cfg["max_search_radius"] ** 2
                 cand = np.nonzero(ok)[0]
                 m2 = mahalanobis2_rows(d[cand], s)
@@ -760,7 +762,7 @@ class ReferenceCore:
         for i, t in enumerate(self.tracks):
             if i in match or not t.has_filter or t.missed != 0:
                 continue
-            s = t.p[:2, :2] + r * np.eye(2)
+            s = t.p[:2, :2] + r * _EYE2
             if np.linalg.det(s) == 0.0:
                 continue
             p = preds[i]
