@@ -11,10 +11,13 @@ pub const MIN_SURROUND: usize = 8;
 pub const MIN_OBJECT_BOX: usize = 4;
 
 /// This frame's background displacement (px): `measured` when given (the image motion of
-/// the surround, `EgoMotion`); else in AFFINE mode the median displacement of
-/// the Kalman-matched, non-admitted corners seen in the previous frame outside the box of the admitted
-/// ones' previous positions (≥ `MIN_SURROUND` of them, ≥ `MIN_OBJECT_BOX` admitted),
-/// else the static world moved by the ego-motion, −u. `buf` is scratch.
+/// the surround, `EgoMotion`); else in AFFINE mode the median displacement of the
+/// Kalman-matched, non-admitted corners seen in the previous frame outside the box of the
+/// object's core — the previous positions of the `basis_corners` admitted ones with the
+/// longest structure history (ties: lower id), not of every admitted one, so that corners
+/// wrongly admitted at the object's edge do not swallow the surround — (≥ `MIN_SURROUND`
+/// of them, ≥ `MIN_OBJECT_BOX` in the core), else the static world moved by the
+/// ego-motion, −u. `buf` and `core` are scratch.
 pub fn displacement(
     st: &TrackerState,
     assign: &[i64],
@@ -22,6 +25,7 @@ pub fn displacement(
     u: [f64; 2],
     measured: Option<[f64; 2]>,
     buf: &mut Vec<[f64; 2]>,
+    core: &mut Vec<usize>,
 ) -> [f64; 2] {
     if let Some(b) = measured {
         return b; // measured from the image (the ego-motion estimator), in every mode
@@ -31,18 +35,19 @@ pub fn displacement(
         return bg;
     }
     let s = &st.store;
-    let (mut lo, mut hi, mut n_obj) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2], 0usize);
-    for (i, &j) in assign.iter().enumerate() {
-        if j >= 0 && s.admitted[i] {
-            for a in 0..2 {
-                lo[a] = lo[a].min(s.pos[i][a]);
-                hi[a] = hi[a].max(s.pos[i][a]);
-            }
-            n_obj += 1;
-        }
-    }
-    if n_obj < MIN_OBJECT_BOX {
+    core.clear();
+    core.extend((0..assign.len()).filter(|&i| assign[i] >= 0 && s.admitted[i]));
+    if core.len() < MIN_OBJECT_BOX {
         return bg;
+    }
+    core.sort_by(|&x, &y| s.s_count[y].cmp(&s.s_count[x]).then(s.id[x].cmp(&s.id[y])));
+    core.truncate(st.cfg.basis_corners);
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for &i in core.iter() {
+        for a in 0..2 {
+            lo[a] = lo[a].min(s.pos[i][a]);
+            hi[a] = hi[a].max(s.pos[i][a]);
+        }
     }
     buf.clear();
     for (i, &j) in assign.iter().enumerate() {
@@ -114,5 +119,84 @@ pub fn member(st: &TrackerState, i: usize) -> Member {
 pub fn classify(st: &mut TrackerState) {
     for i in 0..st.store.len() {
         st.store.member[i] = member(st, i);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    /// The surround is bounded by the object's core, not by every admitted corner: ten
+    /// long-structured corners in a 20 px box, six just-admitted ones far out at the edges
+    /// (wrongly admitted background, say), ten non-admitted corners between them. The box
+    /// of every admitted corner would contain the ten (no surround: the static fallback
+    /// 0); the core's box leaves them outside, and their median displacement is measured.
+    #[test]
+    fn the_surround_is_outside_the_core_not_outside_every_admitted_corner() {
+        let cfg = Config {
+            basis_corners: 10,
+            ..Config::default()
+        };
+        let mut st = TrackerState::new(cfg);
+        st.mode = Mode::Affine;
+        let dims = st.dims();
+        let mut corners = Vec::new();
+        let mut add =
+            |st: &mut TrackerState, pos: [f64; 2], d: [f64; 2], s_count: u32, admitted: bool| {
+                let i = st.store.grow(dims);
+                st.store.id[i] = i as i64;
+                st.store.pos[i] = pos;
+                st.store.s_count[i] = s_count;
+                st.store.admitted[i] = admitted;
+                corners.push([pos[0] + d[0], pos[1] + d[1]]);
+            };
+        for k in 0..10 {
+            let pos = [100.0 + 2.0 * k as f64, 100.0 + 2.0 * (k % 5) as f64];
+            add(&mut st, pos, [1.0, 0.0], 50, true);
+        }
+        for pos in [
+            [50.0, 50.0],
+            [200.0, 50.0],
+            [50.0, 200.0],
+            [200.0, 200.0],
+            [125.0, 40.0],
+            [125.0, 210.0],
+        ] {
+            add(&mut st, pos, [-2.0, 1.0], 5, true);
+        }
+        for k in 0..10 {
+            add(
+                &mut st,
+                [60.0 + 13.0 * k as f64, 160.0],
+                [-2.0, 1.0],
+                5,
+                false,
+            );
+        }
+        let assign: Vec<i64> = (0..corners.len() as i64).collect();
+        let (mut buf, mut core) = (Vec::new(), Vec::new());
+        let d = displacement(
+            &st,
+            &assign,
+            &corners,
+            [0.0, 0.0],
+            None,
+            &mut buf,
+            &mut core,
+        );
+        assert_eq!(d, [-2.0, 1.0]);
+        // with the core as large as the object set, the surround is swallowed: fallback −u
+        st.cfg.basis_corners = 50;
+        let d = displacement(
+            &st,
+            &assign,
+            &corners,
+            [0.5, 0.0],
+            None,
+            &mut buf,
+            &mut core,
+        );
+        assert_eq!(d, [-0.5, 0.0]);
     }
 }

@@ -163,6 +163,7 @@ impl Tracker {
             u,
             background,
             &mut sc.surround,
+            &mut sc.core,
         );
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners); // 5–6. basis, outliers, re-fit

@@ -438,17 +438,20 @@ class ReferenceCore:
         """This frame's background displacement: `measured` when given (the surround's image
         motion from the ego-motion estimator); else in AFFINE mode the median displacement
         of the Kalman-matched, non-admitted corners seen in the previous frame outside the
-        box of the admitted ones (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX admitted),
-        else the static world moved by the ego-motion, -u."""
+        box of the object's core, the basis_corners admitted ones with the longest
+        structure history (ties: lower id) (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX in
+        the core), else the static world moved by the ego-motion, -u."""
         if measured is not None:
             return np.array(measured, dtype=np.float64)
         bg = -np.array(u, dtype=np.float64)
         if self.mode != AFFINE:
             return bg
-        obj = [self.tracks[i].pos for i in sorted(match) if self.tracks[i].admitted]
-        if len(obj) < MIN_OBJECT_BOX:
+        # the object's core: the basis_corners admitted with the longest structure history
+        core = [i for i in sorted(match) if self.tracks[i].admitted]
+        core.sort(key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
+        if len(core) < MIN_OBJECT_BOX:
             return bg
-        obj = np.array(obj)
+        obj = np.array([self.tracks[i].pos for i in core[: self.cfg["basis_corners"]]])
         lo, hi = obj.min(axis=0), obj.max(axis=0)
         d = []
         for i in sorted(match):
