@@ -60,11 +60,16 @@ import cv2  # noqa: E402
 
 from affinetrack import harris  # noqa: E402
 from affinetrack.config import TrackerConfig  # noqa: E402
+from affinetrack.eval.klt import klt_config, run_klt  # noqa: E402
 from affinetrack.synthetic import Scene  # noqa: E402
 from affinetrack.tracker import Tracker  # noqa: E402
 
 BUDGET_MS = 40.0  # 25 Hz
-SIZES = ((320, 240), (640, 480), (1280, 960), (1920, 1080))
+SIZES = ((320, 240), (640, 480), (1280, 960), (1920, 1080), (3840, 2160))
+#: issue 14's end-to-end targets per frame in AFFINE mode with a fovea, 300 corners (ms)
+TARGET_MS = {(640, 480): 1.5, (1920, 1080): 4.0, (3840, 2160): 8.0}
+#: ... and the frame-rate ratio to the fair KLT it asks for
+TARGET_RATIO = 3.0
 CORNER_BUDGETS = (100, 300, 1000, 3000)
 CORNER_SIZES = ((640, 480), (1920, 1080))
 CORNER_REL_THRESHOLD = 0.001
@@ -130,6 +135,10 @@ class Config:
     nodet: list[float] = field(default_factory=list)  # step(frame, corners=...) total
     n: list[int] = field(default_factory=list)
     affine: list[bool] = field(default_factory=list)
+    # per run: the mean ms per frame over all its frames (warm-up included), of the step and
+    # (fovea rows of the size sweep) of the fair KLT on the same frames, run after it
+    run_mean: list[float] = field(default_factory=list)
+    klt: list[float] = field(default_factory=list)
 
     @property
     def label(self) -> str:
@@ -172,13 +181,15 @@ def run_lockstep(cfgs: list[Config], frames: dict, rois: dict, n_frames: int, wa
         core = _TimedCore(tracker._core)  # bench-only instrumentation of a private attribute
         tracker._core = core
         runs.append((cfg, tracker, core, Tracker(roi=roi, **cfg.kwargs())))
+    sums = [0.0] * len(runs)
     with _TimedDetect() as det:
         for k in range(n_frames):
-            for cfg, tracker, core, fed in runs:
+            for r, (cfg, tracker, core, fed) in enumerate(runs):
                 frame = frames[cfg.size][k]
                 t0 = time.perf_counter()
                 res = tracker.step(frame)
                 total = time.perf_counter() - t0
+                sums[r] += total
                 t1 = time.perf_counter()
                 fed.step(frame, corners=res.corners)
                 nodet = time.perf_counter() - t1
@@ -191,6 +202,18 @@ def run_lockstep(cfgs: list[Config], frames: dict, rois: dict, n_frames: int, wa
                 cfg.nodet.append(nodet * 1e3)
                 cfg.n.append(res.n_detected)
                 cfg.affine.append(res.mode == "affine")
+    for (cfg, *_), sm in zip(runs, sums):
+        cfg.run_mean.append(sm / n_frames * 1e3)
+
+
+def run_klt_fovea(cfgs: list[Config], frames: dict, rois: dict) -> None:
+    """One run of the fair KLT (the same budget, spacing and fovea as the tracker:
+    `klt_config("fair")`, roi = the object's box, LK and detection cropped to the fovea)
+    on the frames of every fovea row of the size sweep; its mean ms per frame."""
+    for cfg in cfgs:
+        if cfg.sweep == "size" and cfg.fovea:
+            rec = run_klt(frames[cfg.size], roi=rois[cfg.size], **klt_config("fair"))
+            cfg.klt.append(rec.seconds / len(frames[cfg.size]) * 1e3)
 
 
 def harris_stages(frame: np.ndarray, runs: int) -> list[tuple[str, float]]:
@@ -316,12 +339,34 @@ def row(cfg: Config) -> str:
     )
 
 
-def tables(cfgs: list[Config]) -> tuple[str, str]:
+def tables(cfgs: list[Config]) -> tuple[str, str, str]:
     corners = [c for c in cfgs if c.sweep == "corners"]
     sizes = [c for c in cfgs if c.sweep == "size"]
     t1 = "\n".join([HEADER, RULE, *(row(c) for c in corners)])
     t2 = "\n".join([HEADER, RULE, *(row(c) for c in sizes)])
-    return t1, t2
+    return t1, t2, klt_table(sizes)
+
+
+def klt_table(sizes: list[Config]) -> str:
+    """affinetrack vs the fair KLT per resolution (fovea rows): mean ms per frame of each
+    run, median over the runs, and the frame-rate ratio; issue 14's targets beside."""
+    head = (
+        "| frame | affinetrack step (ms/frame) | fair KLT (ms/frame) | affinetrack / KLT "
+        "frame rate | target ms | target met | >= 3x KLT |\n|---|---:|---:|---:|---:|---|---|"
+    )
+    rows = [head]
+    for c in sizes:
+        if not (c.fovea and c.klt):
+            continue
+        a, k = median(c.run_mean), median(c.klt)
+        tgt = TARGET_MS.get(c.size)
+        w, h = c.size
+        rows.append(
+            f"| {w}x{h} | {a:.2f} | {k:.2f} | {k / a:.2f}x | "
+            + (f"{tgt:.1f} | {'yes' if a <= tgt else 'no'}" if tgt else "- | -")
+            + f" | {'yes' if k / a >= TARGET_RATIO else 'no'} |"
+        )
+    return "\n".join(rows)
 
 
 def plot(cfgs: list[Config], path: Path) -> None:
@@ -441,6 +486,7 @@ def measure(args: argparse.Namespace, cfgs: list[Config]):
 
     for rep in range(args.repeats):
         run_lockstep(cfgs, frames, rois, args.frames, args.warmup)
+        run_klt_fovea(cfgs, frames, rois)
         print(f"repeat {rep + 1}/{args.repeats} done", flush=True)
 
     runs = 8 if args.quick else 25
@@ -500,7 +546,7 @@ def main() -> None:
                                                           args.warmup, runs)))
         )  # fmt: skip
 
-    t_corners, t_sizes = tables(cfgs)
+    t_corners, t_sizes, t_klt = tables(cfgs)
     samples = args.repeats * (args.frames - args.warmup)
     note = (
         f"Medians over {samples} frames per row ({args.repeats} runs of {args.frames} "
@@ -521,10 +567,21 @@ def main() -> None:
         f"harris_rel_threshold={CORNER_REL_THRESHOLD})\n\n{t_corners}"
     )
     text_sizes = f"### Frame time vs image size (max_corners=300)\n\n{t_sizes}"
+    text_klt = (
+        "### Against the fair KLT, side by side (fovea, 300 corners)\n\n"
+        "Each repeat steps the tracker over the preloaded frames, then runs the fair KLT "
+        '(`affinetrack.eval.klt.run_klt(frames, roi=..., **klt_config("fair"))`: the same '
+        "corner budget, spacing and fovea, LK and detection cropped to it) over the same "
+        "frames; mean ms per frame of each run (the first frames included), median over "
+        f"the runs. Targets: issue 14 (end to end per frame; >= {TARGET_RATIO:.0f}x the "
+        f"fair KLT's frame rate).\n\n{t_klt}"
+    )
     print()
     print(text_corners)
     print()
     print(text_sizes)
+    print()
+    print(text_klt)
     print()
     print(note)
     print("\n### Harris stages (the OpenCV calls of detect_corners, replayed one by one)")
@@ -557,6 +614,8 @@ follows the gaze (as `affinetrack demo`); "whole frame": roi=None. {capped}
 {text_corners}
 
 {text_sizes}
+
+{text_klt}
 
 {note}
 
