@@ -12,7 +12,16 @@ build-dev: ## build the extension in place (release) for PYTHONPATH=python work
 	cargo build --release --features extension-module
 	cp target/release/libaffinetrack.so python/affinetrack/_core.abi3.so
 
-test: test-rust test-python ## the suite: cargo test, then pytest on the installed package
+# The Rust tests compile and run beside pytest (the two overlap where pytest waits on
+# subprocesses, Ray or I/O; ~10 s less than one after the other on 2 cores); cargo's
+# output is printed after pytest's, and the target fails if either fails.
+test: ## the suite: cargo test beside pytest on the installed package
+	@log=$$(mktemp); \
+	( $(MAKE) --no-print-directory test-rust > $$log 2>&1; echo $$? > $$log.rc ) & \
+	$(MAKE) --no-print-directory test-python; py=$$?; wait; \
+	echo "--- make test-rust (ran beside pytest) ---"; cat $$log; rs=$$(cat $$log.rc); \
+	rm -f $$log $$log.rc; echo "make test: pytest exit $$py, cargo test exit $$rs"; \
+	[ $$py -eq 0 ] && [ $$rs -eq 0 ]
 
 # `--release` shares the dependencies maturin built for `pip install .` (same profile, and
 # the release profile has no LTO); the core needs no Python, so pyo3 is not built again.
