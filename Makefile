@@ -16,11 +16,11 @@ build-dev: ## build the extension in place (release) for PYTHONPATH=python work
 # subprocesses, Ray or I/O; ~10 s less than one after the other on 2 cores); cargo's
 # output is printed after pytest's, and the target fails if either fails.
 test: ## the suite: cargo test beside pytest on the installed package
-	@log=$$(mktemp); \
+	@t0=$$(date +%s); log=$$(mktemp); \
 	( $(MAKE) --no-print-directory test-rust > $$log 2>&1; echo $$? > $$log.rc ) & \
 	$(MAKE) --no-print-directory test-python; py=$$?; wait; \
 	echo "--- make test-rust (ran beside pytest) ---"; cat $$log; rs=$$(cat $$log.rc); \
-	rm -f $$log $$log.rc; echo "make test: pytest exit $$py, cargo test exit $$rs"; \
+	rm -f $$log $$log.rc; echo "make test: pytest exit $$py, cargo test exit $$rs, $$(( $$(date +%s) - t0 )) s"; \
 	[ $$py -eq 0 ] && [ $$rs -eq 0 ]
 
 # `--release` shares the dependencies maturin built for `pip install .` (same profile, and
