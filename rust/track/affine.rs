@@ -32,7 +32,7 @@ pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> Aff
     if st.mode != Mode::Affine {
         return out;
     }
-    select(st, &mut sc.affine, &sc.assign.track);
+    // the candidates and the basis set were selected before the background stage (`select`)
     let assign = &sc.assign.track;
     let a = &mut sc.affine;
     let fit2 = match fit(st, a, assign, corners, false) {
@@ -73,8 +73,9 @@ pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> Aff
 
 /// Candidates (Kalman-matched, structure known, track order) and the basis set: the
 /// `basis_corners` admitted ones (the object set) with the longest structure history
-/// (ties: lower id).
-fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64]) {
+/// (ties: lower id). Run once per frame after matching and the search, before the
+/// background stage, which bounds the surround by the basis set (the object's core).
+pub fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64]) {
     let s = &st.store;
     a.candidates.clear();
     for (i, &j) in assign.iter().enumerate() {

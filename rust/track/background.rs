@@ -13,11 +13,11 @@ pub const MIN_OBJECT_BOX: usize = 4;
 /// This frame's background displacement (px): `measured` when given (the image motion of
 /// the surround, `EgoMotion`); else in AFFINE mode the median displacement of the
 /// Kalman-matched, non-admitted corners seen in the previous frame outside the box of the
-/// object's core — the previous positions of the `basis_corners` admitted ones with the
-/// longest structure history (ties: lower id), not of every admitted one, so that corners
-/// wrongly admitted at the object's edge do not swallow the surround — (≥ `MIN_SURROUND`
-/// of them, ≥ `MIN_OBJECT_BOX` in the core), else the static world moved by the
-/// ego-motion, −u. `buf` and `core` are scratch.
+/// object's core `core` — the previous positions of the basis set (`affine::select`: the
+/// `basis_corners` Kalman-matched admitted ones with the longest structure history), not
+/// of every admitted one, so that corners wrongly admitted at the object's edge do not
+/// swallow the surround — (≥ `MIN_SURROUND` of them, ≥ `MIN_OBJECT_BOX` in the core),
+/// else the static world moved by the ego-motion, −u. `buf` is scratch.
 pub fn displacement(
     st: &TrackerState,
     assign: &[i64],
@@ -25,7 +25,7 @@ pub fn displacement(
     u: [f64; 2],
     measured: Option<[f64; 2]>,
     buf: &mut Vec<[f64; 2]>,
-    core: &mut Vec<usize>,
+    core: &[usize],
 ) -> [f64; 2] {
     if let Some(b) = measured {
         return b; // measured from the image (the ego-motion estimator), in every mode
@@ -35,13 +35,9 @@ pub fn displacement(
         return bg;
     }
     let s = &st.store;
-    core.clear();
-    core.extend((0..assign.len()).filter(|&i| assign[i] >= 0 && s.admitted[i]));
     if core.len() < MIN_OBJECT_BOX {
         return bg;
     }
-    core.sort_by(|&x, &y| s.s_count[y].cmp(&s.s_count[x]).then(s.id[x].cmp(&s.id[y])));
-    core.truncate(st.cfg.basis_corners);
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for &i in core.iter() {
         for a in 0..2 {
@@ -126,8 +122,11 @@ pub fn classify(st: &mut TrackerState) {
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::track::affine;
+    use crate::track::scratch::AffineScratch;
 
-    /// The surround is bounded by the object's core, not by every admitted corner: ten
+    /// The surround is bounded by the object's core (the basis set), not by every admitted
+    /// corner: ten
     /// long-structured corners in a 20 px box, six just-admitted ones far out at the edges
     /// (wrongly admitted background, say), ten non-admitted corners between them. The box
     /// of every admitted corner would contain the ten (no surround: the static fallback
@@ -149,6 +148,7 @@ mod tests {
                 st.store.pos[i] = pos;
                 st.store.s_count[i] = s_count;
                 st.store.admitted[i] = admitted;
+                st.store.s_known[i] = true;
                 corners.push([pos[0] + d[0], pos[1] + d[1]]);
             };
         for k in 0..10 {
@@ -175,28 +175,15 @@ mod tests {
             );
         }
         let assign: Vec<i64> = (0..corners.len() as i64).collect();
-        let (mut buf, mut core) = (Vec::new(), Vec::new());
-        let d = displacement(
-            &st,
-            &assign,
-            &corners,
-            [0.0, 0.0],
-            None,
-            &mut buf,
-            &mut core,
-        );
+        let mut buf = Vec::new();
+        let mut a = AffineScratch::default();
+        affine::select(&st, &mut a, &assign);
+        let d = displacement(&st, &assign, &corners, [0.0; 2], None, &mut buf, &a.basis);
         assert_eq!(d, [-2.0, 1.0]);
         // with the core as large as the object set, the surround is swallowed: fallback −u
         st.cfg.basis_corners = 50;
-        let d = displacement(
-            &st,
-            &assign,
-            &corners,
-            [0.5, 0.0],
-            None,
-            &mut buf,
-            &mut core,
-        );
+        affine::select(&st, &mut a, &assign);
+        let d = displacement(&st, &assign, &corners, [0.5, 0.0], None, &mut buf, &a.basis);
         assert_eq!(d, [-0.5, 0.0]);
     }
 }

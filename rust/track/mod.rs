@@ -156,6 +156,7 @@ impl Tracker {
         let n_searched = search::run(st, sc, img, &mut ext);
         let corners = &ext[..];
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
+        affine::select(st, &mut sc.affine, &sc.assign.track); // candidates, basis set
         sc.background = background::displacement(
             st,
             &sc.assign.track,
@@ -163,7 +164,7 @@ impl Tracker {
             u,
             background,
             &mut sc.surround,
-            &mut sc.core,
+            &sc.affine.basis,
         );
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners); // 5–6. basis, outliers, re-fit

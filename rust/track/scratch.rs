@@ -78,8 +78,6 @@ pub struct Scratch {
     /// the surround's displacements it is the median of.
     pub background: [f64; 2],
     pub surround: Vec<[f64; 2]>,
-    /// `background.rs`: the object's core (the admitted tracks whose box bounds the surround).
-    pub core: Vec<usize>,
     /// `search.rs`: the frame's corner count (searched corners are appended after it),
     /// the NCC window of one track and a patch buffer; `ext` the corners and the
     /// searched ones (moved out for the step, so stages can borrow it beside `self`).

@@ -434,24 +434,21 @@ class ReferenceCore:
             return MEMBER_BACKGROUND
         return MEMBER_UNKNOWN
 
-    def _background(self, match: dict[int, int], z_all: np.ndarray, u, measured=None):
+    def _background(self, match: dict[int, int], z_all: np.ndarray, u, core, measured=None):
         """This frame's background displacement: `measured` when given (the surround's image
         motion from the ego-motion estimator); else in AFFINE mode the median displacement
         of the Kalman-matched, non-admitted corners seen in the previous frame outside the
-        box of the object's core, the basis_corners admitted ones with the longest
-        structure history (ties: lower id) (>= MIN_SURROUND of them, >= MIN_OBJECT_BOX in
-        the core), else the static world moved by the ego-motion, -u."""
+        box of the object's core `core` (the basis set: the basis_corners admitted ones
+        with the longest structure history, ties: lower id) (>= MIN_SURROUND of them,
+        >= MIN_OBJECT_BOX in the core), else the static world moved by the ego-motion, -u."""
         if measured is not None:
             return np.array(measured, dtype=np.float64)
         bg = -np.array(u, dtype=np.float64)
         if self.mode != AFFINE:
             return bg
-        # the object's core: the basis_corners admitted with the longest structure history
-        core = [i for i in sorted(match) if self.tracks[i].admitted]
-        core.sort(key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
         if len(core) < MIN_OBJECT_BOX:
             return bg
-        obj = np.array([self.tracks[i].pos for i in core[: self.cfg["basis_corners"]]])
+        obj = np.array([self.tracks[i].pos for i in core])
         lo, hi = obj.min(axis=0), obj.max(axis=0)
         d = []
         for i in sorted(match):
@@ -569,9 +566,15 @@ class ReferenceCore:
         kalman_matched = sorted(match)
         if kalman_matched:
             self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
+        # the structure's candidates and the basis set (rust/track/affine.rs select): the
+        # basis_corners admitted with the longest structure history, the object's core
+        cand = [i for i in kalman_matched if self.tracks[i].s_known]
+        admitted = [i for i in cand if self.tracks[i].admitted]
+        basis_set = sorted(admitted, key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
+        basis_set = basis_set[: cfg["basis_corners"]]
         # background motion (used by the observations below) and the KALMAN-mode gaze,
         # both from this frame's Kalman matches
-        self.bg_d = self._background(match, z_all, u, background)
+        self.bg_d = self._background(match, z_all, u, basis_set, background)
         kalman_gaze = self._kalman_gaze(prev_gaze, match, z_all)
 
         # 5-8. affine structure
@@ -582,10 +585,6 @@ class ReferenceCore:
         structure_ok = False
         h_frame = None
         if self.mode == AFFINE:
-            cand = [i for i in kalman_matched if self.tracks[i].s_known]
-            admitted = [i for i in cand if self.tracks[i].admitted]
-            basis_set = sorted(admitted, key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
-            basis_set = basis_set[: cfg["basis_corners"]]
             fit1 = self._fit(basis_set, match, z_all)
             fit2 = None
             if fit1 is not None:
