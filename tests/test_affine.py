@@ -848,3 +848,42 @@ def test_planted_false_matches_rejected_by_structure(scene_run):
                 outcomes.append(results[1] == (REJECTED, True))
     assert len(outcomes) >= 100, len(outcomes)
     assert np.mean(outcomes) >= 0.90, (np.mean(outcomes), len(outcomes))
+
+
+def test_model_health_flags_a_coherent_false_group(scene_run):
+    """The model's health figures (`basis_residual`, `basis_inliers`) see a basis set that
+    has lost consensus: at frame 18 (AFFINE mode) the first 40 % of the object set's
+    Kalman-matched corners (in output order) are replaced by copies of themselves 10 px
+    to the right, one coherent false group, as a repeated texture or a reflection gives.
+
+    Measured (same state before the frame): basis_residual 0.047 clean → 3.99 planted
+    (85×), basis_inliers 1.00 → 0.84, and the gaze moved 3.9 px (the least squares is
+    dragged: only 18 of the 36 planted matches are rejected). Required: ≥ 20× the clean
+    residual (a quarter of the measured ratio) and at most 0.95 inside the gate, while the
+    clean frame keeps ≥ 0.98.
+    """
+    frames, corner_sets = scene_run
+    k = 18
+    log = _run_core(frames[: k + 1], corner_sets["object"][: k + 1])
+    pre, clean, corners = log[k]
+    assert clean["mode"] == 1 and clean["basis_inliers"] >= 0.98
+    row = {int(i): n for n, i in enumerate(pre["id"])}
+    group = []
+    for n, tid in enumerate(clean["ids"]):
+        p = row.get(int(tid))
+        if clean["state"][n] == MATCHED and p is not None and pre["admitted"][p]:
+            group.append(int(np.argmin(np.hypot(*(corners - clean["xy"][n]).T))))
+    frame, moved = frames[k], corners
+    for j in group[: int(0.4 * len(group))]:
+        planted = _plant(frame, moved, j, (10, 0), CFG.patch_size // 2)
+        if planted is not None:
+            frame, moved = planted
+    tracker = core.CoreTracker(pre["config"])
+    tracker.set_state(pre)
+    out = tracker.step(frame, moved)
+    assert out["mode"] == 1
+    assert out["basis_residual"] >= 20 * clean["basis_residual"], (
+        out["basis_residual"],
+        clean["basis_residual"],
+    )
+    assert out["basis_inliers"] <= 0.95, out["basis_inliers"]

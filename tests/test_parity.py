@@ -46,10 +46,14 @@ def _compare_runs(frame_list, roi=None, ego=None, **kwargs):
         np.testing.assert_allclose(a.xy_sigma, b.xy_sigma, rtol=1e-9, atol=1e-12, err_msg=where)
         assert a.n_searched == b.n_searched, where
         np.testing.assert_equal(a.ego_confidence, b.ego_confidence, err_msg=where)
-        for c in ("rms_error", "structure_variance", "gaze_speed"):
+        for c in ("rms_error", "structure_variance", "gaze_speed", "basis_inliers"):
             np.testing.assert_allclose(
                 getattr(a, c), getattr(b, c), rtol=1e-7, atol=1e-9, err_msg=f"{where}: {c}"
             )
+        # the median of values that agree to rounding: equal to it unless two tie
+        np.testing.assert_allclose(
+            a.basis_residual, b.basis_residual, rtol=1e-7, atol=1e-9, err_msg=f"{where}: health"
+        )
         modes.append(a.mode)
     return modes
 

@@ -27,6 +27,7 @@ from affinetrack.io_csv import (
     GAZE_COLUMNS,
     GAZE_COLUMNS_V1,
     GAZE_COLUMNS_V2,
+    GAZE_COLUMNS_V3,
     read_gaze,
     read_tracks,
 )
@@ -535,9 +536,11 @@ def test_gaze_csv_t_column(avi_path, tmp_path, capsys, decoder):
     code, _, err = run(track(avi_path, tmp_path, "--decoder", decoder), capsys)
     assert code == 0, err
     header = (tmp_path / "gaze.csv").read_text().splitlines()[0].split(",")
-    assert header == list(GAZE_COLUMNS) and header[-4] == "t"
-    # appended, not reordered: t after the first columns, the ego-motion columns after t
-    assert header[:-4] == list(GAZE_COLUMNS_V1) and header[:-3] == list(GAZE_COLUMNS_V2)
+    assert header == list(GAZE_COLUMNS) and header[-6] == "t"
+    # appended, not reordered: t after the first columns, the ego-motion columns after t,
+    # the model-health columns last
+    assert header[:-6] == list(GAZE_COLUMNS_V1) and header[:-5] == list(GAZE_COLUMNS_V2)
+    assert header[:-2] == list(GAZE_COLUMNS_V3)
     t = read_gaze(tmp_path / "gaze.csv")["t"]
     np.testing.assert_allclose(t, np.arange(N) / 25.0, atol=1e-3)
 
@@ -553,6 +556,13 @@ def test_old_gaze_files_still_read(tmp_path):
     v2.write_text(",".join(GAZE_COLUMNS_V2) + "\n" + ",".join(row + ["0.04"]) + "\n")
     g = read_gaze(v2)
     assert g["t"][0] == 0.04 and g["ego_dy"][0] == 0.0 and math.isnan(g["ego_conf"][0])
+    v3 = tmp_path / "v3.csv"
+    v3.write_text(
+        ",".join(GAZE_COLUMNS_V3) + "\n" + ",".join(row + ["0.04", "1", "2", "0.5"]) + "\n"
+    )
+    g = read_gaze(v3)
+    assert g["ego_dx"][0] == 1.0 and g["ego_conf"][0] == 0.5
+    assert math.isnan(g["basis_inliers"][0]) and math.isnan(g["basis_residual"][0])
 
 
 # ---------------------------------------------------------------------------- Rerun

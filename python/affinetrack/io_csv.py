@@ -76,6 +76,13 @@ without it (their member is ``unknown``).
                                ``--ego-motion``, or the first frame). Appended after ``t``;
                                files without these three columns read with ego_dx = ego_dy
                                = 0, ego_conf = nan.
+    basis_inliers       float  the model's health in AFFINE mode: the share of the basis
+                               set (the object set's core h is fitted to) inside the
+                               structure gate under the first fit; nan in KALMAN mode
+    basis_residual      float  the basis set's median normalised residual d^T C^-1 d under
+                               that fit (C without the fit's own variance; the median of
+                               chi^2(2) is 1.39); nan in KALMAN mode. Both appended after
+                               ``ego_conf``; older files read with nan.
 
 `read_tracks` and `read_gaze` return NumPy structured arrays with these field names
 (``state`` and ``mode`` as strings, ``h_valid`` as bool).
@@ -96,6 +103,7 @@ __all__ = [
     "GAZE_COLUMNS",
     "GAZE_COLUMNS_V1",
     "GAZE_COLUMNS_V2",
+    "GAZE_COLUMNS_V3",
     "GAZE_DTYPE",
     "STATE_WORDS",
     "LEGACY_TRACKS_COLUMNS",
@@ -124,10 +132,12 @@ GAZE_COLUMNS = (
     "n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted",
     "n_tracks", "n_total", "rms_error", "structure_variance", "gaze_speed", "h_valid",
     "h11", "h12", "h13", "h14", "h21", "h22", "h23", "h24", "t",
-    "ego_dx", "ego_dy", "ego_conf",
+    "ego_dx", "ego_dy", "ego_conf", "basis_inliers", "basis_residual",
 )  # fmt: skip
+#: The columns of gaze.csv files written before the model-health columns were appended.
+GAZE_COLUMNS_V3 = GAZE_COLUMNS[:-2]
 #: The columns of gaze.csv files written before the ego-motion columns were appended.
-GAZE_COLUMNS_V2 = GAZE_COLUMNS[:-3]
+GAZE_COLUMNS_V2 = GAZE_COLUMNS_V3[:-3]
 #: The columns of gaze.csv files written before the ``t`` column was appended.
 GAZE_COLUMNS_V1 = GAZE_COLUMNS_V2[:-1]
 
@@ -151,6 +161,7 @@ GAZE_DTYPE = np.dtype(
     + [(c, np.float64) for c in _H_COLUMNS]
     + [("t", np.float64)]
     + [("ego_dx", np.float64), ("ego_dy", np.float64), ("ego_conf", np.float64)]
+    + [("basis_inliers", np.float64), ("basis_residual", np.float64)]
 )  # fmt: skip
 
 
@@ -321,6 +332,8 @@ class GazeWriter(_CsvWriter):
         ego = getattr(result, "ego_motion", (0.0, 0.0))
         fields += [_fmt(ego[0], ".3f"), _fmt(ego[1], ".3f")]
         fields.append(_fmt(getattr(result, "ego_confidence", math.nan), ".4f"))
+        fields.append(_fmt(getattr(result, "basis_inliers", math.nan), ".4f"))
+        fields.append(_fmt(getattr(result, "basis_residual", math.nan), ".6g"))
         self._emit(",".join(fields) + "\n")
 
 
@@ -390,13 +403,14 @@ def read_gaze(path: str | os.PathLike[str]) -> np.ndarray:
     """Read ``gaze.csv`` into a structured array with one record per frame (dtype
     `GAZE_DTYPE`, field names = `GAZE_COLUMNS`; ``mode`` is the word, ``h_valid`` a bool).
     A file written before the ``t`` column existed reads with ``t`` = nan, one written
-    before the ego-motion columns with ego_dx = ego_dy = 0 and ego_conf = nan.
+    before the ego-motion columns with ego_dx = ego_dy = 0 and ego_conf = nan, one
+    written before the model-health columns with basis_inliers = basis_residual = nan.
     Raises ValueError on a wrong header or malformed row, FileNotFoundError if missing."""
-    rows = _read_rows(path, GAZE_COLUMNS, GAZE_COLUMNS_V2, GAZE_COLUMNS_V1)
+    rows = _read_rows(path, GAZE_COLUMNS, GAZE_COLUMNS_V3, GAZE_COLUMNS_V2, GAZE_COLUMNS_V1)
     out = np.empty(len(rows), dtype=GAZE_DTYPE)
     out["t"] = math.nan
     out["ego_dx"] = out["ego_dy"] = 0.0
-    out["ego_conf"] = math.nan
+    out["ego_conf"] = out["basis_inliers"] = out["basis_residual"] = math.nan
     if rows:
         cols = list(zip(*rows))
         for j, name in enumerate(GAZE_COLUMNS[: len(cols)]):
@@ -435,4 +449,6 @@ def gaze_array(results: Any) -> np.ndarray:
         ego = getattr(r, "ego_motion", (0.0, 0.0))
         rec["ego_dx"], rec["ego_dy"] = float(ego[0]), float(ego[1])
         rec["ego_conf"] = float(getattr(r, "ego_confidence", math.nan))
+        rec["basis_inliers"] = float(getattr(r, "basis_inliers", math.nan))
+        rec["basis_residual"] = float(getattr(r, "basis_residual", math.nan))
     return out

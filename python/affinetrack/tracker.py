@@ -68,6 +68,13 @@ class FrameResult:
         n_searched: tracks the detector missed this frame that were found by correlating
         their template around the prediction (config search_radius); they are among
         n_matched (state "matched") unless the structure rejected them.
+        The model's health (AFFINE frames; NaN otherwise), from the first least-squares
+        fit of h to the basis set (the object set's core): basis_inliers, the share of the
+        basis set inside the structure gate (the corners the re-fit keeps);
+        basis_residual, the basis set's median d^T C^-1 d (C from the corner's structure
+        and measurement_sigma, without the fit's own residual variance; the median of
+        chi^2(2) is 1.39; with the conservative default measurement_sigma a sound model
+        stays far below it, a model that fits the basis set badly rises above it).
     """
 
     frame_index: int
@@ -97,6 +104,8 @@ class FrameResult:
     ego_confidence: float = math.nan
     n_searched: int = 0
     xy_sigma: np.ndarray | None = field(default=None, repr=False)
+    basis_inliers: float = math.nan
+    basis_residual: float = math.nan
 
     def __repr__(self) -> str:
         """One line: frame, mode, counts, gaze and error; the per-corner arrays are left
@@ -325,6 +334,8 @@ class Tracker:
             n_predicted=int(out["n_predicted"]),
             n_tracks=int(out["n_tracks"]),
             rms_error=float(out["rms_error"]),
+            basis_inliers=float(out["basis_inliers"]),
+            basis_residual=float(out["basis_residual"]),
             structure_variance=float(out["structure_variance"]),
             gaze_speed=float(out["gaze_speed"]),
             fovea=fovea,

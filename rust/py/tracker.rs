@@ -191,6 +191,8 @@ fn pack<'py>(py: Python<'py>, t: &Tracker, s: &FrameSummary) -> PyResult<Bound<'
     d.set_item("n_predicted", s.n_predicted)?;
     d.set_item("n_tracks", s.n_tracks)?;
     d.set_item("rms_error", s.rms_error)?;
+    d.set_item("basis_inliers", s.basis_inliers)?;
+    d.set_item("basis_residual", s.basis_residual)?;
     d.set_item("structure_variance", s.structure_variance)?;
     d.set_item("gaze_speed", s.gaze_speed)?;
     Ok(d)

@@ -2,6 +2,10 @@
 //! corners with known structure and the longest structure history), drop the basis set's
 //! outliers and re-fit; then test every candidate under the final fit and, when the
 //! structure is applied, unmatch the outliers. Without a fit, fall back to KALMAN mode.
+//!
+//! Model health, measured every AFFINE frame and reported (not acted on): the share of
+//! the basis set inside the structure gate under the first fit, and the basis set's median
+//! normalised residual under it.
 
 use nalgebra::Vector2;
 
@@ -18,6 +22,12 @@ pub struct AffineOutcome {
     /// RMS px error of the structure prediction over the candidates that passed.
     pub rms_error: f64,
     pub n_rejected: usize,
+    /// Model health: the share of the basis set inside the structure gate under the first
+    /// fit (the corners the re-fit keeps); NaN without a first fit.
+    pub basis_inliers: f64,
+    /// Model health: the basis set's median normalised residual under the first fit
+    /// (`median_residual`); NaN without a first fit.
+    pub basis_residual: f64,
 }
 
 /// The affine stage; `sc.affine.rejected[i]` = the corner track i was unmatched from.
@@ -25,6 +35,8 @@ pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> Aff
     let n = st.store.len();
     let mut out = AffineOutcome {
         rms_error: f64::NAN,
+        basis_inliers: f64::NAN,
+        basis_residual: f64::NAN,
         ..AffineOutcome::default()
     };
     sc.affine.rejected.clear();
@@ -38,8 +50,12 @@ pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> Aff
     let fit2 = match fit(st, a, assign, corners, false) {
         None => None,
         Some(fit1) => {
-            // drop the basis set's outliers under fit1, re-fit
+            // drop the basis set's outliers under fit1, re-fit; the model's health
             outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
+            out.basis_residual = median_residual(st, &fit1, a, assign, corners);
+            let nb = a.basis.len();
+            let n_in = a.basis_outlier.iter().filter(|&&o| !o).count();
+            out.basis_inliers = n_in as f64 / nb as f64;
             fit(st, a, assign, corners, true)
         }
     };
@@ -114,6 +130,38 @@ fn fit(
         return None;
     }
     a.solver.fit(&a.fit_s, &a.fit_xy, st.rank).ok()
+}
+
+/// The basis set's median normalised residual under `fit`: the median over the basis set
+/// of dᵀ C⁻¹ d with C the prediction covariance of the corner's structure and the
+/// measurement only (the fit's own residual variance left out: a fit dragged by outliers
+/// is not excused by the variance they inflate); ∞ for a singular C; of an even count the
+/// upper median (the element at n / 2 of the sorted values). `a.q` is its buffer.
+fn median_residual(
+    st: &TrackerState,
+    fit: &BasisFit,
+    a: &mut AffineScratch,
+    assign: &[i64],
+    corners: &[[f64; 2]],
+) -> f64 {
+    let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
+    let mut f0 = *fit;
+    f0.sigma2 = 0.0;
+    a.q.clear();
+    for &i in &a.basis {
+        let s = vec3(&st.store.s[i]);
+        let c = lstsq::prediction_cov(&f0, s, &st.store.s_cov[i], r, st.rank);
+        let p = lstsq::predict(&f0.h, s);
+        let z = corners[assign[i] as usize];
+        let d = Vector2::new(z[0] - p[0], z[1] - p[1]);
+        a.q.push(match Gate::new(&c) {
+            Some(g) => g.distance2(&d),
+            None => f64::INFINITY,
+        });
+    }
+    let mid = a.q.len() / 2;
+    let (_, m, _) = a.q.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
 }
 
 /// `flags[k]` = track `idx[k]`'s match is an outlier under `fit`: dᵀ C⁻¹ d >

@@ -59,6 +59,10 @@ pub struct FrameSummary {
     pub n_predicted: usize,
     pub n_tracks: usize,
     pub rms_error: f64,
+    /// Model health: share of the basis set inside the structure gate (NaN without a fit).
+    pub basis_inliers: f64,
+    /// The basis set's median normalised residual under the first fit (NaN without one).
+    pub basis_residual: f64,
     pub structure_variance: f64,
     pub gaze_speed: f64,
 }
@@ -191,6 +195,8 @@ impl Tracker {
         summary.n_forced = n_forced;
         summary.n_new = n_new;
         summary.rms_error = affine.rms_error;
+        summary.basis_inliers = affine.basis_inliers;
+        summary.basis_residual = affine.basis_residual;
         summary.gaze_speed = (gaze[0] - gaze0[0]).hypot(gaze[1] - gaze0[1]);
         Ok(summary)
     }
@@ -228,6 +234,8 @@ impl Tracker {
             n_predicted,
             n_tracks: s.len(),
             rms_error: f64::NAN,
+            basis_inliers: f64::NAN,
+            basis_residual: f64::NAN,
             structure_variance: if var_n > 0 {
                 var_sum / var_n as f64
             } else {

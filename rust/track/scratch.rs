@@ -32,6 +32,9 @@ pub struct AffineScratch {
     pub fit_s: Vec<[f64; 3]>,
     pub fit_xy: Vec<[f64; 2]>,
     pub solver: BasisSolver,
+    /// The basis set's normalised residuals under the first fit, sorted in place for the
+    /// median.
+    pub q: Vec<f64>,
     /// Corner each rejected track was Kalman-matched to, or −1.
     pub rejected: Vec<i64>,
 }

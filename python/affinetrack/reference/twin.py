@@ -206,6 +206,11 @@ def solve_structure(info: np.ndarray, vec: np.ndarray, rank: int):
     return s, cov
 
 
+def _median(q: np.ndarray) -> float:
+    """The element at n // 2 of the sorted values (the upper median; rust/track/affine.rs)."""
+    return float(np.sort(q)[len(q) // 2])
+
+
 def mahalanobis2(d: np.ndarray, c: np.ndarray) -> float:
     """d^T C^-1 d for a 2-vector and a 2 x 2 covariance, through the explicit inverse in
     the order of rust/track/gate.rs (nalgebra's 2 x 2 `try_inverse`); inf for a singular C
@@ -580,6 +585,7 @@ class ReferenceCore:
         # 5-8. affine structure
         n_rejected = n_forced = 0
         rms_error = math.nan
+        basis_inliers = basis_residual = math.nan
         forced: dict[int, int] = {}
         rejected: dict[int, int] = {}
         structure_ok = False
@@ -589,6 +595,10 @@ class ReferenceCore:
             fit2 = None
             if fit1 is not None:
                 out1 = self._outliers(fit1, basis_set, match, z_all)
+                # the model's health (reported): the median normalised residual, the share
+                # inside the gate
+                basis_residual = _median(self._normalised(fit1, basis_set, match, z_all))
+                basis_inliers = (len(basis_set) - len(out1)) / len(basis_set)
                 fit2 = self._fit([i for i in basis_set if i not in out1], match, z_all)
             if fit2 is None:
                 self.mode = KALMAN
@@ -726,6 +736,8 @@ class ReferenceCore:
             n_predicted=int(np.sum(states == PREDICTED)),
             n_tracks=int(n),
             rms_error=float(rms_error),
+            basis_inliers=float(basis_inliers),
+            basis_residual=float(basis_residual),
             structure_variance=float(np.mean(var)) if var else math.nan,
             gaze_speed=float(np.hypot(*(self.gaze - prev_gaze))),
         )
@@ -736,6 +748,19 @@ class ReferenceCore:
         s = np.array([self.tracks[i].s for i in idx])
         xy = np.array([z_all[match[i]] for i in idx])
         return fit_basis(s, xy, self.rank)
+
+    def _normalised(self, fit, idx, match, z_all) -> np.ndarray:
+        """d^T C^-1 d per corner, C without the fit's residual variance (inf when C is
+        singular): rust/track/affine.rs median_residual."""
+        r = self.cfg["measurement_sigma"] ** 2
+        f0 = dict(fit, sigma2=0.0)
+        q = np.empty(len(idx))
+        for k, i in enumerate(idx):
+            t = self.tracks[i]
+            c = prediction_cov(f0, t.s, t.s_cov, r, self.rank)
+            d = z_all[match[i]] - predict_xy(f0["h"], t.s)
+            q[k] = mahalanobis2(d, c)
+        return q
 
     def _outliers(self, fit, idx, match, z_all) -> set[int]:
         r = self.cfg["measurement_sigma"] ** 2
