@@ -315,7 +315,9 @@ frame-to-frame image motion from the surround of the fovea by block matching in 
 core (`rust/core/egomotion.rs`: a four-level pyramid, a full global search on the coarsest
 level refined to level 2, up to 32 textured 16x16 blocks on level 1 spread over a 4x4 grid,
 each predicted from the global vector, the last frame's vector and zero, then a large and a
-small diamond and a half-pixel step on bilinear samples; the consensus is the mode of the
+small diamond, a half-pixel step on bilinear samples and, below half a pixel, an
+equiangular (V) fit per axis through the SADs half a pixel either side; the consensus is
+the mode of the
 block vectors with a 1 px inlier band on level 1). A translation model: the scene's camera
 pans and jumps without roll, and the shaken real sequence is pure translation; a roll or a
 zoom spreads the block vectors, which then fall outside the band (fewer inliers, lower

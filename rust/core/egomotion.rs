@@ -14,8 +14,9 @@
 //!    outside the fovea (texture measured on level 2), the most textured of each of 4×4
 //!    regions in turn, each start from the best of three predictions (the global vector,
 //!    last frame's vector, zero), descend a large then a small diamond (SAD, early stop
-//!    when the block already matches to half a grey level per pixel) and refine to half a
-//!    pixel on bilinear samples.
+//!    when the block already matches to half a grey level per pixel), refine to half a
+//!    pixel on bilinear samples, then below it by an equiangular (V) fit per axis through
+//!    the SADs half a pixel either side (`v_fit`).
 //! 3. **Consensus**: the mode of the block vectors (the vector with the most others
 //!    within `inlier_px` level-1 px on both axes); the blocks within that band of it are
 //!    inliers, and their mean, times `s`, is the image motion of the background.
@@ -687,8 +688,8 @@ fn sad_half(p: &Level, c: &Level, bx: usize, by: usize, d: (i64, i64), h: (i64, 
     s
 }
 
-/// One block's motion vector (level-1 px, half-pixel resolution): the best of the
-/// predictions, a large-diamond descent, one small-diamond step, a half-pixel step. None
+/// One block's motion vector (level-1 px): the best of the predictions, a large-diamond
+/// descent, one small-diamond step, a half-pixel step, a V fit per axis. None
 /// when no prediction lies inside the frame.
 fn block_vector(
     p: &Level,
@@ -731,20 +732,51 @@ fn block_vector(
         step(&mut best, &SDSP);
     }
     let mut half = (0i64, 0i64);
+    let mut s0 = best.0;
     if best.0 > 0.0 {
-        let mut b = best.0;
         for h in HALF {
             let v = sad_half(p, c, bx, by, best.1, h);
-            if v < b {
-                b = v;
+            if v < s0 {
+                s0 = v;
                 half = h;
             }
         }
     }
+    // sub-pixel: an equiangular (V) fit per axis through the SADs half a pixel either side
+    let q2 = (2 * best.1 .0 + half.0, 2 * best.1 .1 + half.1);
+    let at = |q: (i64, i64)| sad_q2(p, c, bx, by, q);
+    let fx = v_fit(at((q2.0 - 1, q2.1)), s0, at((q2.0 + 1, q2.1)));
+    let fy = v_fit(at((q2.0, q2.1 - 1)), s0, at((q2.0, q2.1 + 1)));
     Some([
-        best.1 .0 as f64 + 0.5 * half.0 as f64,
-        best.1 .1 as f64 + 0.5 * half.1 as f64,
+        best.1 .0 as f64 + 0.5 * half.0 as f64 + 0.5 * fx,
+        best.1 .1 as f64 + 0.5 * half.1 as f64 + 0.5 * fy,
     ])
+}
+
+/// SAD at the level displacement q2 / 2 (half-pixel units: bilinear half-pixel samples
+/// where q2 is odd); +∞ when a sample leaves `c`.
+fn sad_q2(p: &Level, c: &Level, bx: usize, by: usize, q2: (i64, i64)) -> f64 {
+    let d = (q2.0.div_euclid(2), q2.1.div_euclid(2));
+    let h = (q2.0.rem_euclid(2), q2.1.rem_euclid(2));
+    if h == (0, 0) {
+        sad(p, c, bx, by, d, i64::MAX)
+    } else {
+        sad_half(p, c, bx, by, d, h)
+    }
+}
+
+/// The minimum of a V (equal slopes, the shape of a SAD near its minimum) through the
+/// samples `m`, `s0`, `p` at −1, 0, +1: δ = (m − p) / (2 (max(m, p) − s0)), clamped to
+/// ±0.5 (sample units); 0 when a sample is off the level or the samples are flat.
+fn v_fit(m: f64, s0: f64, p: f64) -> f64 {
+    if !(m.is_finite() && p.is_finite()) {
+        return 0.0;
+    }
+    let den = m.max(p) - s0; // finite: the three samples are
+    if den <= 0.0 {
+        return 0.0;
+    }
+    (0.5 * (m - p) / den).clamp(-0.5, 0.5)
 }
 
 #[cfg(test)]
@@ -848,6 +880,15 @@ mod tests {
         g.estimate(&GreyView::U8(a.view()), None);
         g.undo();
         assert!(g.prev.is_none());
+    }
+
+    #[test]
+    fn v_fit_finds_the_minimum_of_a_v() {
+        // samples of 2 |x − 0.3| + 0 at −1, 0, 1; mirrored; flat; a sample off the level
+        assert!((v_fit(2.6, 0.6, 1.4) - 0.3).abs() < 1e-12);
+        assert!((v_fit(1.4, 0.6, 2.6) + 0.3).abs() < 1e-12);
+        assert_eq!(v_fit(1.0, 1.0, 1.0), 0.0);
+        assert_eq!(v_fit(f64::INFINITY, 0.5, 1.0), 0.0);
     }
 
     #[test]

@@ -218,13 +218,40 @@ def _block_vector(p, c, bx, by, starts, rmax):
                 break
         best, bd = step(best, bd, SDSP)
     half = (0, 0)
+    s0 = best
     if best > 0.0:
-        b = best
         for hv in HALF:
             v = _sad_half(p, c, bx, by, bd, hv)
-            if v < b:
-                b, half = v, hv
-    return (bd[0] + 0.5 * half[0], bd[1] + 0.5 * half[1])
+            if v < s0:
+                s0, half = v, hv
+    # sub-pixel: a V fit per axis through the SADs half a pixel either side
+    q2 = (2 * bd[0] + half[0], 2 * bd[1] + half[1])
+    fx = _v_fit(
+        _sad_q2(p, c, bx, by, (q2[0] - 1, q2[1])), s0, _sad_q2(p, c, bx, by, (q2[0] + 1, q2[1]))
+    )
+    fy = _v_fit(
+        _sad_q2(p, c, bx, by, (q2[0], q2[1] - 1)), s0, _sad_q2(p, c, bx, by, (q2[0], q2[1] + 1))
+    )
+    return (bd[0] + 0.5 * half[0] + 0.5 * fx, bd[1] + 0.5 * half[1] + 0.5 * fy)
+
+
+def _sad_q2(p, c, bx, by, q2) -> float:
+    """SAD at the displacement q2 / 2 (half-pixel units; rust/core/egomotion.rs sad_q2)."""
+    d = (q2[0] // 2, q2[1] // 2)
+    h = (q2[0] % 2, q2[1] % 2)
+    if h == (0, 0):
+        return _sad(p, c, bx, by, d, math.inf)
+    return _sad_half(p, c, bx, by, d, h)
+
+
+def _v_fit(m: float, s0: float, p: float) -> float:
+    """The minimum of a V through samples at -1, 0, +1 (rust/core/egomotion.rs v_fit)."""
+    if not (math.isfinite(m) and math.isfinite(p)):
+        return 0.0
+    den = max(m, p) - s0
+    if den <= 0.0:
+        return 0.0
+    return min(max(0.5 * (m - p) / den, -0.5), 0.5)
 
 
 def _invalid(n_blocks: int = 0, n_inliers: int = 0, glob=None) -> dict[str, Any]:
