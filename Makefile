@@ -41,13 +41,13 @@ test-python: ## Python tests, one worker per core (needs `pip install '.[test]'`
 
 lint: ## rustfmt, clippy (core, and with the bindings), ruff
 	cargo fmt --check
-	cargo clippy --release --all-targets --features bench -- -D warnings
+	cargo clippy --release --all-targets -- -D warnings
 	cargo clippy --release --lib --features python -- -D warnings
 	$(PY) -m ruff check python tests benches
 	$(PY) -m ruff format --check python tests benches
 
 bench: ## criterion benches of the core against the 25 Hz budget
-	cargo bench --features bench --bench core
+	cargo bench --bench core
 
 compare: ## affinetrack vs OpenCV KLT on the built-in scene and ../shared/data
 	$(PY) benches/compare.py
