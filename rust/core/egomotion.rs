@@ -733,9 +733,13 @@ fn block_vector(
     }
     let mut half = (0i64, 0i64);
     let mut s0 = best.0;
+    // the SADs around the integer best at half-pixel offsets (centre: best), for the V fit
+    let mut near = [[f64::NAN; 3]; 3];
+    near[1][1] = best.0;
     if best.0 > 0.0 {
         for h in HALF {
             let v = sad_half(p, c, bx, by, best.1, h);
+            near[(h.1 + 1) as usize][(h.0 + 1) as usize] = v;
             if v < s0 {
                 s0 = v;
                 half = h;
@@ -743,8 +747,21 @@ fn block_vector(
         }
     }
     // sub-pixel: an equiangular (V) fit per axis through the SADs half a pixel either side
+    // (from `near` where the half step computed them)
     let q2 = (2 * best.1 .0 + half.0, 2 * best.1 .1 + half.1);
-    let at = |q: (i64, i64)| sad_q2(p, c, bx, by, q);
+    let at = |q: (i64, i64)| {
+        let (rx, ry) = (q.0 - 2 * best.1 .0, q.1 - 2 * best.1 .1);
+        let cached = if rx.abs() <= 1 && ry.abs() <= 1 {
+            near[(ry + 1) as usize][(rx + 1) as usize]
+        } else {
+            f64::NAN
+        };
+        if cached.is_nan() {
+            sad_q2(p, c, bx, by, q)
+        } else {
+            cached
+        }
+    };
     let fx = v_fit(at((q2.0 - 1, q2.1)), s0, at((q2.0 + 1, q2.1)));
     let fy = v_fit(at((q2.0, q2.1 - 1)), s0, at((q2.0, q2.1 + 1)));
     Some([
