@@ -32,6 +32,7 @@ from affinetrack.io_csv import (
     read_tracks,
 )
 from affinetrack.synthetic import Scene
+from affinetrack.tracker import Tracker
 
 frames_mod = importlib.import_module("affinetrack.frames")
 
@@ -583,6 +584,33 @@ def test_rerun_recording_reads_back(png_dir, tmp_path, capsys):
         rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
         assert "frame" in c.timeline_names
     assert rows["/video/image"] == N and rows["/video/tracks"] == N
+
+
+def test_rerun_logs_the_model_health(tmp_path):
+    """plots/health/basis_inliers and basis_residual: one row per AFFINE frame, the values
+    of the FrameResults."""
+    rr = pytest.importorskip("rerun", reason="rerun-sdk not installed (pip install rerun-sdk)")
+    from affinetrack.rerun_log import RerunRecorder
+
+    sc = Scene(n_frames=14, width=200, height=150, seed=5)
+    tracker = Tracker(roi=sc.object_roi(0), backend=BACKEND)
+    rec = RerunRecorder(tmp_path / "h.rrd")
+    results = []
+    for k in range(sc.n_frames):
+        frame = sc.frame(k)
+        results.append(tracker.step(frame))
+        rec.log(frame, results[-1])
+    assert rec.close() == tmp_path / "h.rrd"
+    affine = [r for r in results if r.mode == "affine"]
+    assert affine, [r.mode for r in results]
+    chunks = rr.chunk.RrdReader(tmp_path / "h.rrd").stream().collect().stream().to_chunks()
+    rows: dict[str, int] = {}
+    for c in chunks:
+        if not c.is_static:
+            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    for key in ("basis_inliers", "basis_residual"):
+        assert rows.get(f"/plots/health/{key}") == len(affine), (key, rows)
+        assert all(math.isfinite(getattr(r, key)) for r in affine)
 
 
 def test_rerun_missing_is_a_clear_usage_error(monkeypatch, png_dir, tmp_path, capsys):

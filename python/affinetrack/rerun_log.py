@@ -10,6 +10,7 @@ seconds when the source has timestamps):
     video/gaze           the gaze point; video/com the centre of mass
     plots/matches/...    matched, forced, rejected, total per frame
     plots/gaze/x, y      the gaze coordinates; plots/rms_error
+    plots/health/...     the model's health in AFFINE frames: basis_inliers, basis_residual
 
 Open it with ``rerun out.rrd``. The file is written under a temporary name next to
 `path` and renamed onto it by `close()`.
@@ -118,6 +119,10 @@ class RerunRecorder:
         rec.log("plots/matches/total", rr.Scalars(float(result.n_matched + result.n_forced)))
         if math.isfinite(float(result.rms_error)):
             rec.log("plots/rms_error", rr.Scalars(float(result.rms_error)))
+        for key in ("basis_inliers", "basis_residual"):
+            v = float(getattr(result, key, math.nan))
+            if math.isfinite(v):
+                rec.log(f"plots/health/{key}", rr.Scalars(v))
         self.frames_logged += 1
 
     def close(self) -> Path | None:
