@@ -144,20 +144,11 @@ fn median_residual(
     assign: &[i64],
     corners: &[[f64; 2]],
 ) -> f64 {
-    let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
     let mut f0 = *fit;
     f0.sigma2 = 0.0;
     a.q.clear();
     for &i in &a.basis {
-        let s = vec3(&st.store.s[i]);
-        let c = lstsq::prediction_cov(&f0, s, &st.store.s_cov[i], r, st.rank);
-        let p = lstsq::predict(&f0.h, s);
-        let z = corners[assign[i] as usize];
-        let d = Vector2::new(z[0] - p[0], z[1] - p[1]);
-        a.q.push(match Gate::new(&c) {
-            Some(g) => g.distance2(&d),
-            None => f64::INFINITY,
-        });
+        a.q.push(distance2(st, &f0, i, assign, corners));
     }
     let mid = a.q.len() / 2;
     let (_, m, _) = a.q.select_nth_unstable_by(mid, f64::total_cmp);
@@ -174,19 +165,30 @@ fn outliers(
     corners: &[[f64; 2]],
     flags: &mut Vec<bool>,
 ) {
-    let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
     flags.clear();
     for &i in idx {
-        let s = vec3(&st.store.s[i]);
-        let c = lstsq::prediction_cov(fit, s, &st.store.s_cov[i], r, st.rank);
-        let p = lstsq::predict(&fit.h, s);
-        let z = corners[assign[i] as usize];
-        let d = Vector2::new(z[0] - p[0], z[1] - p[1]);
-        let out = match Gate::new(&c) {
-            Some(g) => g.excludes(&d, st.cfg.structure_gate_chi2),
-            None => true,
-        };
-        flags.push(out);
+        flags.push(distance2(st, fit, i, assign, corners) > st.cfg.structure_gate_chi2);
+    }
+}
+
+/// dᵀ C⁻¹ d of track i's match under `fit`, C its prediction covariance
+/// (`lstsq::prediction_cov`); ∞ for a singular C.
+fn distance2(
+    st: &TrackerState,
+    fit: &BasisFit,
+    i: usize,
+    assign: &[i64],
+    corners: &[[f64; 2]],
+) -> f64 {
+    let r = st.cfg.measurement_sigma * st.cfg.measurement_sigma;
+    let s = vec3(&st.store.s[i]);
+    let c = lstsq::prediction_cov(fit, s, &st.store.s_cov[i], r, st.rank);
+    let p = lstsq::predict(&fit.h, s);
+    let z = corners[assign[i] as usize];
+    let d = Vector2::new(z[0] - p[0], z[1] - p[1]);
+    match Gate::new(&c) {
+        Some(g) => g.distance2(&d),
+        None => f64::INFINITY,
     }
 }
 

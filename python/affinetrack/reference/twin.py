@@ -597,7 +597,9 @@ class ReferenceCore:
                 out1 = self._outliers(fit1, basis_set, match, z_all)
                 # the model's health (reported): the median normalised residual, the share
                 # inside the gate
-                basis_residual = _median(self._normalised(fit1, basis_set, match, z_all))
+                # (C without the fit's own variance: rust/track/affine.rs median_residual)
+                f0 = dict(fit1, sigma2=0.0)
+                basis_residual = _median(self._distances(f0, basis_set, match, z_all))
                 basis_inliers = (len(basis_set) - len(out1)) / len(basis_set)
                 fit2 = self._fit([i for i in basis_set if i not in out1], match, z_all)
             if fit2 is None:
@@ -749,29 +751,21 @@ class ReferenceCore:
         xy = np.array([z_all[match[i]] for i in idx])
         return fit_basis(s, xy, self.rank)
 
-    def _normalised(self, fit, idx, match, z_all) -> np.ndarray:
-        """d^T C^-1 d per corner, C without the fit's residual variance (inf when C is
-        singular): rust/track/affine.rs median_residual."""
+    def _distances(self, fit, idx, match, z_all) -> np.ndarray:
+        """d^T C^-1 d of each track's match under `fit`, C its prediction covariance (inf
+        when singular): rust/track/affine.rs distance2."""
         r = self.cfg["measurement_sigma"] ** 2
-        f0 = dict(fit, sigma2=0.0)
         q = np.empty(len(idx))
         for k, i in enumerate(idx):
             t = self.tracks[i]
-            c = prediction_cov(f0, t.s, t.s_cov, r, self.rank)
-            d = z_all[match[i]] - predict_xy(f0["h"], t.s)
+            c = prediction_cov(fit, t.s, t.s_cov, r, self.rank)
+            d = z_all[match[i]] - predict_xy(fit["h"], t.s)
             q[k] = mahalanobis2(d, c)
         return q
 
     def _outliers(self, fit, idx, match, z_all) -> set[int]:
-        r = self.cfg["measurement_sigma"] ** 2
-        out = set()
-        for i in idx:
-            t = self.tracks[i]
-            c = prediction_cov(fit, t.s, t.s_cov, r, self.rank)
-            d = z_all[match[i]] - predict_xy(fit["h"], t.s)
-            if mahalanobis2(d, c) > self.cfg["structure_gate_chi2"]:
-                out.add(i)
-        return out
+        chi2 = self.cfg["structure_gate_chi2"]
+        return {i for i, q in zip(idx, self._distances(fit, idx, match, z_all)) if q > chi2}
 
     def _search(self, frame, preds, match, z_all) -> list:
         """Tracks seen in the previous frame that took no corner: the template correlation
