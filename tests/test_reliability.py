@@ -412,6 +412,7 @@ BAD_CONFIG = {
     "measurement_sigma": [0.0, -1.0, 51.0, math.inf],
     "process_noise": [0.0, 101.0, math.nan],
     "fovea_margin": [-1, 10_001, 1.5],
+    "object_fovea": [1, 0, "true", None],
     "gate_chi2": [0.0, -1.0, 2e6, math.inf],
     "init_search_radius": [0.0, 2e4, math.nan],
     "max_search_radius": [0.0, -3.0, 2e4],

@@ -270,6 +270,8 @@ def test_load_state_checks_the_front_state_and_changes_nothing_on_error(frames):
         ({**good, "shape": None}, ValueError),
         ({**good, "frame_index": "3"}, ValueError),
         ({**good, "roi": (9, 9, 1, 1)}, ConfigError),
+        ({**good, "object_seen": -1}, ValueError),
+        ({**good, "object_seen": "7"}, ValueError),
         ({**good, "core": {**good["core"], "rank": 1}}, ValueError),
     ]
     for bad, exc in cases:

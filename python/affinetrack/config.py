@@ -15,6 +15,12 @@ from typing import Any
 from affinetrack.errors import ConfigError
 
 METHODS = ("affine", "kalman")
+#: object_fovea: the whole frame again when fewer than this share of the object set's
+#: corners were seen in a frame (the object set is losing corners) ...
+OBJECT_FOVEA_MIN_SEEN = 0.8
+#: ... or when the basis set's share inside the structure gate is below this (the model
+#: is unhealthy; on the scene family it averages 0.97-1.00 per scene, see docs/scaling.md).
+OBJECT_FOVEA_MIN_INLIERS = 0.9
 
 
 def _check_int(name: str, value: Any, lo: int, hi: int) -> None:
@@ -55,6 +61,14 @@ class TrackerConfig:
         measurement_sigma: corner localisation std (px); R = sigma^2 I.
         process_noise: white-acceleration std of the constant-velocity filter (px/frame^2).
         fovea_margin: detection extends this far beyond the fovea (px).
+        object_fovea: without an roi, detect only around the object once it is tracked:
+            in AFFINE mode the next frame's fovea is the box of the object set's corners
+            seen this frame, widened by the largest search radius (max_search_radius,
+            max_force_radius) and the gaze's speed; back to the whole frame while the
+            object set is losing corners (fewer than OBJECT_FOVEA_MIN_SEEN of its corners
+            seen), the model is unhealthy (basis_inliers below OBJECT_FOVEA_MIN_INLIERS)
+            or in KALMAN mode. False (the default): without an roi the whole frame, every
+            frame. No effect with an roi (the fovea then follows the gaze).
 
     Internal (defaults are the tested ones):
         gate_chi2: Kalman gate on d^T S^-1 d (chi^2_2 at 99 % = 9.21).
@@ -105,6 +119,7 @@ class TrackerConfig:
     measurement_sigma: float = 1.5
     process_noise: float = 1.0
     fovea_margin: int = 16
+    object_fovea: bool = False
     gate_chi2: float = 9.21
     init_search_radius: float = 10.0
     max_search_radius: float = 25.0
@@ -146,6 +161,8 @@ class TrackerConfig:
         _check_float("measurement_sigma", self.measurement_sigma, 0.0, 50.0, open_lo=True)
         _check_float("process_noise", self.process_noise, 0.0, 100.0, open_lo=True)
         _check_int("fovea_margin", self.fovea_margin, 0, 10_000)
+        if not isinstance(self.object_fovea, bool):
+            raise ConfigError(f"object_fovea must be True or False; got {self.object_fovea!r}")
         _check_float("gate_chi2", self.gate_chi2, 0.0, 1e6, open_lo=True)
         _check_float("init_search_radius", self.init_search_radius, 0.0, 1e4, open_lo=True)
         _check_float("max_search_radius", self.max_search_radius, 0.0, 1e4, open_lo=True)

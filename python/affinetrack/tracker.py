@@ -15,8 +15,16 @@ from typing import Any
 
 import numpy as np
 
-from affinetrack.codes import MEMBER_NAMES, MODE_NAMES, STATE_NAMES
-from affinetrack.config import TrackerConfig
+from affinetrack.codes import (
+    FORCED,
+    MATCHED,
+    MEMBER_NAMES,
+    MEMBER_OBJECT,
+    MODE_NAMES,
+    NEW,
+    STATE_NAMES,
+)
+from affinetrack.config import OBJECT_FOVEA_MIN_INLIERS, OBJECT_FOVEA_MIN_SEEN, TrackerConfig
 from affinetrack.errors import ConfigError, FrameError
 from affinetrack.grey import to_grey
 
@@ -156,7 +164,8 @@ class Tracker:
 
     Tracker(method="affine", roi=None, backend="rust", ego_motion=None, **config):
     `roi=(x0, y0, x1, y1)` sets the initial fovea (px, x1/y1 exclusive); the fovea then
-    follows the gaze. Without roi the whole frame is searched. `ego_motion="auto"`
+    follows the gaze. Without roi the whole frame is searched, or with `object_fovea=True`
+    only the object set's box once the object is tracked (see `TrackerConfig`). `ego_motion="auto"`
     estimates the camera's image motion every frame from the surround of the fovea
     (`affinetrack._core.EgoMotion`, block matching), subtracts it in the prediction and
     takes it as the background's motion for the object/background decision; an ego-motion
@@ -215,6 +224,7 @@ class Tracker:
             self._ego.reset()
         self._shape: tuple[int, int] | None = None
         self._fovea: tuple[int, int, int, int] | None = None
+        self._object_seen: int | None = None  # object_fovea: the object set's seen corners
         self.frame_index = -1
 
     def _detection_roi(self, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
@@ -341,14 +351,19 @@ class Tracker:
             fovea=fovea,
             corners=pts,
         )
-        if self._fovea is not None:
+        if self.roi is not None:
             self._fovea = _centre_box(self._fovea, result.gaze, shape)
+        elif self.config.object_fovea:
+            # the count is compared only after a frame that had a fovea
+            before = self._object_seen if self._fovea is not None else None
+            self._fovea, self._object_seen = _object_box(result, self.config, shape, before)
         return result
 
     # -- saving and restoring a run
     def save_state(self) -> dict[str, Any]:
         """Everything needed to resume this run exactly, as a dict of plain values and NumPy
-        arrays: the config, roi, fovea, frame size and index, the core's tracks (`core`,
+        arrays: the config, roi, fovea (and object_fovea's last count of the object set's
+        seen corners, `object_seen`), frame size and index, the core's tracks (`core`,
         the layout of `CoreTracker.get_state()`, the same for both backends), and the
         ego-motion mode and estimator (`ego`: `EgoMotion.get_state()`, or None).
 
@@ -369,6 +384,7 @@ class Tracker:
             "roi": self.roi,
             "shape": self._shape,
             "fovea": self._fovea,
+            "object_seen": self._object_seen,
             "frame_index": self.frame_index,
             "core": core,
             "ego_motion": self.ego_motion,
@@ -402,6 +418,11 @@ class Tracker:
         if shape is not None and min(shape) < min_frame_side(config):
             raise ValueError(f"tracker state: shape {shape} is smaller than a usable frame")
         fovea = _check_int_tuple(state["fovea"], 4, "fovea")
+        seen = state.get("object_seen")  # absent in states saved before object_fovea
+        if seen is not None and (
+            isinstance(seen, bool) or not isinstance(seen, (int, np.integer)) or seen < 0
+        ):
+            raise ValueError(f"tracker state: object_seen must be None or an int >= 0; got {seen!r}")
         frame_index = state["frame_index"]
         if isinstance(frame_index, bool) or not isinstance(frame_index, (int, np.integer)):
             raise ValueError(f"tracker state: frame_index must be an int; got {frame_index!r}")
@@ -436,6 +457,7 @@ class Tracker:
         self._ego = ego
         self._shape = shape
         self._fovea = fovea
+        self._object_seen = None if seen is None else int(seen)
         self.frame_index = int(frame_index)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -501,6 +523,37 @@ def _centre_box(box, centre, shape) -> tuple[int, int, int, int]:
     nx0 = min(max(nx0, 0), max(w - bw, 0))
     ny0 = min(max(ny0, 0), max(h - bh, 0))
     return (nx0, ny0, min(nx0 + bw, w), min(ny0 + bh, h))
+
+
+def _object_box(
+    result: FrameResult, cfg: TrackerConfig, shape, seen_before: int | None
+) -> tuple[tuple[int, int, int, int] | None, int | None]:
+    """`object_fovea`: the next frame's fovea after `result` (None: the whole frame) and
+    the object set's corners seen in `result` (None outside AFFINE mode).
+    The fovea is the box of the object set's corners seen this frame (new/matched/forced
+    rows of `member` "object"), widened by the largest search radius and the gaze's speed;
+    None in KALMAN mode, when the model is unhealthy (basis_inliers below
+    OBJECT_FOVEA_MIN_INLIERS, or NaN), or when the object set is losing corners: fewer
+    than min_basis_corners seen, or, after a frame with a fovea (`seen_before` its count),
+    fewer than OBJECT_FOVEA_MIN_SEEN of that count (one frame on the whole frame then)."""
+    if result.mode != "affine":
+        return None, None
+    obj = result.member == MEMBER_OBJECT
+    seen = obj & np.isin(result.state, (NEW, MATCHED, FORCED))
+    n_seen = int(seen.sum())
+    if not result.basis_inliers >= OBJECT_FOVEA_MIN_INLIERS or n_seen < cfg.min_basis_corners:
+        return None, n_seen
+    if seen_before is not None and n_seen < OBJECT_FOVEA_MIN_SEEN * seen_before:
+        return None, n_seen
+    xy = result.xy[seen]
+    speed = result.gaze_speed if math.isfinite(result.gaze_speed) else 0.0
+    reach = max(cfg.max_search_radius, cfg.max_force_radius) + speed
+    h, w = shape
+    x0 = max(0, int(math.floor(float(xy[:, 0].min()) - reach)))
+    y0 = max(0, int(math.floor(float(xy[:, 1].min()) - reach)))
+    x1 = min(w, int(math.ceil(float(xy[:, 0].max()) + reach)) + 1)
+    y1 = min(h, int(math.ceil(float(xy[:, 1].max()) + reach)) + 1)
+    return (x0, y0, x1, y1), n_seen
 
 
 def _check_ego(ego: Any) -> tuple[float, float]:
