@@ -107,7 +107,7 @@ def family_table(fam: dict[str, dict[str, list[dict]]]) -> str:
         for key, label in RUNS:
             rs = runs[key]
 
-            def mw(name: str, spec: str, worst: str | None = None) -> str:
+            def mw(name: str, spec: str, worst: str | None = None, rs=rs) -> str:
                 vals = [r.get(name, math.nan) for r in rs]
                 m = _f(float(np.nanmean(vals)) if vals else math.nan, spec)
                 if worst is None or not vals:

@@ -422,7 +422,9 @@ class Tracker:
         if seen is not None and (
             isinstance(seen, bool) or not isinstance(seen, (int, np.integer)) or seen < 0
         ):
-            raise ValueError(f"tracker state: object_seen must be None or an int >= 0; got {seen!r}")
+            raise ValueError(
+                f"tracker state: object_seen must be None or an int >= 0; got {seen!r}"
+            )
         frame_index = state["frame_index"]
         if isinstance(frame_index, bool) or not isinstance(frame_index, (int, np.integer)):
             raise ValueError(f"tracker state: frame_index must be an int; got {frame_index!r}")
