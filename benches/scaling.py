@@ -10,9 +10,10 @@ background, occluder), frames rendered once per size before any timing. Two swee
   1920x1080, with harris_rel_threshold=0.001 so that max_corners rather than the relative
   threshold limits n (the scene holds about 650 / 1250 Harris corners at those sizes, so
   the largest budgets are capped by the scene: the table reports the n actually detected);
-* image size: 320x240, 640x480, 1280x960, 1920x1080 at the default max_corners=300, both
-  with the fovea (roi = the object's box in frame 0, the fovea then follows the gaze, as
-  `affinetrack demo` runs) and on the whole frame (roi=None).
+* image size: 320x240, 640x480, 1280x960, 1920x1080, 3840x2160 at the default
+  max_corners=300, with the fovea (roi = the object's box in frame 0, the fovea then
+  follows the gaze, as `affinetrack demo` runs), on the whole frame (roi=None), and with
+  roi=None and object_fovea=True (detection around the object set once it is tracked).
 
 Per frame the time of `Tracker.step(frame)` is split into Harris (`detect_corners`,
 timed by wrapping `affinetrack.harris.detect_corners`), core (`CoreTracker.step`, the Rust
@@ -127,6 +128,7 @@ class Config:
     max_corners: int
     fovea: bool  # roi = object box of frame 0 (else the whole frame)
     rel_threshold: float
+    object_fovea: bool = False  # roi=None, object_fovea=True (with fovea False)
     # per-frame samples over all repeats (ms), after warm-up
     total: list[float] = field(default_factory=list)
     det: list[float] = field(default_factory=list)
@@ -143,11 +145,19 @@ class Config:
     @property
     def label(self) -> str:
         w, h = self.size
-        where = "fovea" if self.fovea else "frame"
-        return f"{w}x{h} {where} max_corners={self.max_corners}"
+        return f"{w}x{h} {self.where} max_corners={self.max_corners}"
+
+    @property
+    def where(self) -> str:
+        if self.fovea:
+            return "fovea"
+        return "object fovea" if self.object_fovea else "whole frame"
 
     def kwargs(self) -> dict[str, Any]:
-        return {"max_corners": self.max_corners, "harris_rel_threshold": self.rel_threshold}
+        kw = {"max_corners": self.max_corners, "harris_rel_threshold": self.rel_threshold}
+        if self.object_fovea:
+            kw["object_fovea"] = True
+        return kw
 
 
 def make_configs(quick: bool) -> list[Config]:
@@ -161,6 +171,7 @@ def make_configs(quick: bool) -> list[Config]:
     for size in SIZES:
         for fovea in (True, False):
             out.append(Config("size", size, default_n, fovea, default_rel))
+        out.append(Config("size", size, default_n, False, default_rel, object_fovea=True))
     return out
 
 
@@ -207,12 +218,15 @@ def run_lockstep(cfgs: list[Config], frames: dict, rois: dict, n_frames: int, wa
 
 
 def run_klt_fovea(cfgs: list[Config], frames: dict, rois: dict) -> None:
-    """One run of the fair KLT (the same budget, spacing and fovea as the tracker:
-    `klt_config("fair")`, roi = the object's box, LK and detection cropped to the fovea)
-    on the frames of every fovea row of the size sweep; its mean ms per frame."""
+    """One run of the fair KLT (the same budget and spacing as the tracker:
+    `klt_config("fair")`) on the frames of every fovea and object-fovea row of the size
+    sweep; its mean ms per frame. Fovea rows: roi = the object's box, LK and detection
+    cropped to the fovea, as the tracker; object-fovea rows: roi=None (the whole frame),
+    as the tracker is given no roi either."""
     for cfg in cfgs:
-        if cfg.sweep == "size" and cfg.fovea:
-            rec = run_klt(frames[cfg.size], roi=rois[cfg.size], **klt_config("fair"))
+        if cfg.sweep == "size" and (cfg.fovea or cfg.object_fovea):
+            roi = rois[cfg.size] if cfg.fovea else None
+            rec = run_klt(frames[cfg.size], roi=roi, **klt_config("fair"))
             cfg.klt.append(rec.seconds / len(frames[cfg.size]) * 1e3)
 
 
@@ -332,7 +346,7 @@ def row(cfg: Config) -> str:
     aff = 100.0 * statistics.fmean(cfg.affine) if cfg.affine else math.nan
     per = 1e3 * median(cfg.core) / n if n > 0 else math.nan
     return (
-        f"| {w}x{h} | {'fovea' if cfg.fovea else 'whole frame'} | {cfg.max_corners} "
+        f"| {w}x{h} | {cfg.where} | {cfg.max_corners} "
         f"| {n:.0f} | {aff:.0f}% | {tot:.2f} | {median(cfg.det):.2f} | {median(cfg.core):.2f} "
         f"| {median(cfg.glue):.2f} | {median(cfg.nodet):.2f} | {per:.2f} "
         f"| {100.0 * tot / BUDGET_MS:.0f}% |"
@@ -348,21 +362,25 @@ def tables(cfgs: list[Config]) -> tuple[str, str, str]:
 
 
 def klt_table(sizes: list[Config]) -> str:
-    """affinetrack vs the fair KLT per resolution (fovea rows): mean ms per frame of each
-    run, median over the runs, and the frame-rate ratio; issue 14's targets beside."""
+    """affinetrack vs the fair KLT per resolution (fovea and object-fovea rows): mean ms
+    per frame of each run, median over the runs, and the frame-rate ratio; issue 14's
+    targets beside."""
     head = (
-        "| frame | affinetrack step (ms/frame) | fair KLT (ms/frame) | affinetrack / KLT "
-        "frame rate | target ms | target met | >= 3x KLT |\n|---|---:|---:|---:|---:|---|---|"
+        "| frame | affinetrack | KLT's roi | affinetrack step (ms/frame) | fair KLT (ms/frame) "
+        "| affinetrack / KLT frame rate | target ms | target met | >= 3x KLT |\n"
+        "|---|---|---|---:|---:|---:|---:|---|---|"
     )
     rows = [head]
-    for c in sizes:
-        if not (c.fovea and c.klt):
+    for c in sorted(sizes, key=lambda c: c.object_fovea):
+        if not ((c.fovea or c.object_fovea) and c.klt):
             continue
         a, k = median(c.run_mean), median(c.klt)
         tgt = TARGET_MS.get(c.size)
         w, h = c.size
+        how = "fovea (roi)" if c.fovea else "object fovea (no roi)"
+        kroi = "object box" if c.fovea else "none (whole frame)"
         rows.append(
-            f"| {w}x{h} | {a:.2f} | {k:.2f} | {k / a:.2f}x | "
+            f"| {w}x{h} | {how} | {kroi} | {a:.2f} | {k:.2f} | {k / a:.2f}x | "
             + (f"{tgt:.1f} | {'yes' if a <= tgt else 'no'}" if tgt else "- | -")
             + f" | {'yes' if k / a >= TARGET_RATIO else 'no'} |"
         )
@@ -385,7 +403,7 @@ def plot(cfgs: list[Config], path: Path) -> None:
         ("core", "core (Rust CoreTracker.step)", "tab:red", 1.4),
         ("glue", "Python glue", "tab:gray", 1.4),
     )
-    styles = (("o", "-"), ("s", "--"))
+    styles = (("o", "-"), ("s", "--"), ("^", ":"))
 
     def series(ax: Any, group: list[Config], x: list[float], style: tuple[str, str]) -> None:
         for key, _, colour, lw in parts:
@@ -421,13 +439,17 @@ def plot(cfgs: list[Config], path: Path) -> None:
     ax1.set_xticklabels([str(t) for t in ticks])
 
     handles = []
-    for i, fovea in enumerate((True, False)):
-        group = [c for c in cfgs if c.sweep == "size" and c.fovea == fovea]
+    names = {
+        "fovea": "fovea (roi = object box)",
+        "whole frame": "whole frame (roi=None)",
+        "object fovea": "object fovea (roi=None, object_fovea=True)",
+    }
+    for i, (where, name) in enumerate(names.items()):
+        group = [c for c in cfgs if c.sweep == "size" and c.where == where]
         if not group:
             continue
         x = [c.size[0] * c.size[1] / 1e6 for c in group]
         series(ax2, group, x, styles[i])
-        name = "fovea (roi = object box)" if fovea else "whole frame (roi=None)"
         handles.append(
             Line2D([], [], color="black", marker=styles[i][0], ls=styles[i][1], label=name)
         )
@@ -568,11 +590,13 @@ def main() -> None:
     )
     text_sizes = f"### Frame time vs image size (max_corners=300)\n\n{t_sizes}"
     text_klt = (
-        "### Against the fair KLT, side by side (fovea, 300 corners)\n\n"
+        "### Against the fair KLT, side by side (fovea and object fovea, 300 corners)\n\n"
         "Each repeat steps the tracker over the preloaded frames, then runs the fair KLT "
         '(`affinetrack.eval.klt.run_klt(frames, roi=..., **klt_config("fair"))`: the same '
-        "corner budget, spacing and fovea, LK and detection cropped to it) over the same "
-        "frames; mean ms per frame of each run (the first frames included), median over "
+        "corner budget and spacing; with the tracker's roi, the same fovea, LK and "
+        "detection cropped to it; for the object-fovea rows, where the tracker has no roi, "
+        "roi=None: the whole frame) over the same frames; mean ms per frame of each run "
+        "(the first frames included), median over "
         f"the runs. Targets: issue 14 (end to end per frame; >= {TARGET_RATIO:.0f}x the "
         f"fair KLT's frame rate).\n\n{t_klt}"
     )
@@ -609,7 +633,9 @@ Machine:
 
 Scene: `affinetrack.synthetic.Scene(width, height)` with its defaults (occluder,
 textured background, noise). "fovea": roi = the object's box in frame 0, the fovea then
-follows the gaze (as `affinetrack demo`); "whole frame": roi=None. {capped}
+follows the gaze (as `affinetrack demo`); "whole frame": roi=None; "object fovea":
+roi=None with `object_fovea=True` (the whole frame until the object is tracked, then the
+object set's box; docs/object_fovea.md). {capped}
 
 {text_corners}
 

@@ -124,3 +124,27 @@ def test_object_fovea_resumes_exactly_and_matches_the_reference():
         r = resumed.step(frames[k])
         assert r.fovea == a[k].fovea
         np.testing.assert_array_equal(r.xy, a[k].xy)
+
+
+def test_cli_passes_object_fovea(tmp_path, capsys):
+    import cv2
+
+    from affinetrack.cli import main
+    from affinetrack.io_csv import read_gaze
+
+    sc = Scene(n_frames=14)
+    frames = [sc.frame(k) for k in range(sc.n_frames)]
+    d = tmp_path / "frames"
+    d.mkdir()
+    for k, f in enumerate(frames):
+        assert cv2.imwrite(str(d / f"f{k:02d}.png"), f)
+    gaze = tmp_path / "gaze.csv"
+    argv = ["track", str(d), "--tracks", str(tmp_path / "t.csv"), "--gaze", str(gaze), "-q",
+            "--config", "object_fovea=true"]  # fmt: skip
+    assert main(argv) == 0, capsys.readouterr().err
+    tr = Tracker(object_fovea=True)
+    res = [tr.step(f) for f in frames]
+    assert any(r.fovea != FULL for r in res)  # the fovea did narrow
+    got = read_gaze(gaze)
+    assert got["n_detected"].tolist() == [r.n_detected for r in res]
+    np.testing.assert_allclose(got["x"], [r.gaze[0] for r in res], atol=1e-3)
