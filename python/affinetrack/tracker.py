@@ -40,6 +40,8 @@ EGO_MODES = (None, "auto", "background")
 _HARRIS_BORDER = 6
 #: Largest ego-motion accepted per axis, px per frame (the Rust core's MAX_EGO_MOTION).
 MAX_EGO_MOTION = 1e6
+#: state code -> the row claims the corner was seen (new, matched, forced)
+_SEEN_STATE = np.isin(np.arange(len(STATE_NAMES)), (NEW, MATCHED, FORCED))
 #: Layout version of `Tracker.save_state()`.
 STATE_VERSION = 1
 
@@ -541,20 +543,21 @@ def _object_box(
     if result.mode != "affine":
         return None, None
     obj = result.member == MEMBER_OBJECT
-    seen = obj & np.isin(result.state, (NEW, MATCHED, FORCED))
-    n_seen = int(seen.sum())
+    seen = obj & _SEEN_STATE[result.state]
+    n_seen = int(np.count_nonzero(seen))
     if not result.basis_inliers >= OBJECT_FOVEA_MIN_INLIERS or n_seen < cfg.min_basis_corners:
         return None, n_seen
     if seen_before is not None and n_seen < OBJECT_FOVEA_MIN_SEEN * seen_before:
         return None, n_seen
     xy = result.xy[seen]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
     speed = result.gaze_speed if math.isfinite(result.gaze_speed) else 0.0
     reach = max(cfg.max_search_radius, cfg.max_force_radius) + speed
     h, w = shape
-    x0 = max(0, int(math.floor(float(xy[:, 0].min()) - reach)))
-    y0 = max(0, int(math.floor(float(xy[:, 1].min()) - reach)))
-    x1 = min(w, int(math.ceil(float(xy[:, 0].max()) + reach)) + 1)
-    y1 = min(h, int(math.ceil(float(xy[:, 1].max()) + reach)) + 1)
+    x0 = max(0, math.floor(float(lo[0]) - reach))
+    y0 = max(0, math.floor(float(lo[1]) - reach))
+    x1 = min(w, math.ceil(float(hi[0]) + reach) + 1)
+    y1 = min(h, math.ceil(float(hi[1]) + reach) + 1)
     return (x0, y0, x1, y1), n_seen
 
 
