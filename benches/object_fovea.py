@@ -9,7 +9,9 @@ dense clutter, static / panning background, the given seeds, 120 frames) scored 
 exact truth, and the real sequences of benches/compare.py (plain and perturbed, the same
 loader) scored with their reference tracks where they have them (cmu_hotel also by the
 local-motion metric). Trackers: affinetrack affine with the defaults, the same with
-object_fovea=True, and the fair KLT (`klt_config("fair")`, roi=None: the whole frame).
+object_fovea=True, and the fair KLT (`klt_config("fair")`, roi=None: the whole frame);
+then object_fovea's two thresholds (`OBJECT_FOVEA_MIN_SEEN`, `OBJECT_FOVEA_MIN_INLIERS`)
+varied one at a time (`THRESHOLDS`), a sensitivity table.
 Figures are compare.py's (`compare.summarise`); in addition "narrow" is the share of
 frames whose fovea (`FrameResult.fovea`) was smaller than the frame and "area" the mean
 share of the frame it covered. ms/frame is each run's wall clock while `--workers`
@@ -32,6 +34,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import compare  # noqa: E402  (the same loaders, runners and metrics)
+from affinetrack import tracker as tracker_mod  # noqa: E402
 from affinetrack.eval.klt import klt_config, run_klt  # noqa: E402
 from affinetrack.eval.metrics import (  # noqa: E402
     ReferenceTracks,
@@ -48,24 +51,41 @@ RUNS = (
     ("object", "affine, object_fovea=True"),
     ("klt_fair", "fair KLT, whole frame"),
 )
+#: object_fovea's two thresholds (OBJECT_FOVEA_MIN_SEEN, OBJECT_FOVEA_MIN_INLIERS in
+#: affinetrack.config): the defaults, then each varied alone (the sensitivity table).
+THRESHOLDS = ((tracker_mod.OBJECT_FOVEA_MIN_SEEN, tracker_mod.OBJECT_FOVEA_MIN_INLIERS),
+              (0.6, 0.9), (0.9, 0.9), (0.8, 0.8), (0.8, 0.95))  # fmt: skip
 
 
 def run_one(key: str, frames: list[np.ndarray]) -> tuple[RunRecord, dict[str, float]]:
+    """One run; key "default", "klt_fair", "object" or "object@SEEN,INLIERS" (the
+    thresholds set on affinetrack.tracker for this run, bench-only)."""
     if key == "klt_fair":
         return run_klt(frames, roi=None, **klt_config("fair")), {}
-    tr = Tracker(method="affine", roi=None, object_fovea=key == "object")
-    t0 = time.perf_counter()
-    res = [tr.step(f) for f in frames]
+    saved = (tracker_mod.OBJECT_FOVEA_MIN_SEEN, tracker_mod.OBJECT_FOVEA_MIN_INLIERS)
+    if "@" in key:
+        seen, inl = (float(v) for v in key.split("@")[1].split(","))
+        tracker_mod.OBJECT_FOVEA_MIN_SEEN, tracker_mod.OBJECT_FOVEA_MIN_INLIERS = seen, inl
+    try:
+        tr = Tracker(method="affine", roi=None, object_fovea=key.startswith("object"))
+        t0 = time.perf_counter()
+        res = [tr.step(f) for f in frames]
+    finally:
+        tracker_mod.OBJECT_FOVEA_MIN_SEEN, tracker_mod.OBJECT_FOVEA_MIN_INLIERS = saved
     rec = RunRecord.from_results(f"affine {key}", res, time.perf_counter() - t0)
     full = frames[0].shape[0] * frames[0].shape[1]
     areas = [(r.fovea[2] - r.fovea[0]) * (r.fovea[3] - r.fovea[1]) / full for r in res]
     return rec, {"narrow": float(np.mean([a < 1.0 for a in areas])), "area": float(np.mean(areas))}
 
 
+def variant_keys() -> list[str]:
+    return [f"object@{a},{b}" for a, b in THRESHOLDS[1:]]
+
+
 def run_sequence(item: tuple[str, str, list[np.ndarray], object]) -> tuple[str, str, dict]:
     group, label, frames, truth = item
     out = {}
-    for key, _ in RUNS:
+    for key in [k for k, _ in RUNS] + variant_keys():
         rec, extra = run_one(key, frames)
         local = None
         if isinstance(truth, ReferenceTracks) and rec.n_frames > compare.HORIZON:
@@ -139,6 +159,33 @@ def real_table(real: list[tuple[str, dict]]) -> str:
     return compare.md_table(head, rows)
 
 
+def sensitivity_table(fam: dict[str, dict[str, list[dict]]], real: list[tuple[str, dict]]) -> str:
+    """Per threshold pair: over the family (every level and seed) the mean object
+    correct/frame, object false rate, gaze fixity and narrow share; cmu_hotel plain and
+    with the textured bar."""
+    head = ["OBJECT_FOVEA_MIN_SEEN", "OBJECT_FOVEA_MIN_INLIERS", "family: object correct/frame",
+            "object false", "gaze fixity (px)", "narrow", "cmu_hotel: correct/frame", "false",
+            "+ textured bar: correct/frame", "false"]  # fmt: skip
+    named = dict(real)
+    rows = []
+    for k, (a, b) in enumerate(THRESHOLDS):
+        key = "object" if k == 0 else f"object@{a},{b}"
+        runs = [r for lv in fam.values() for r in lv[key]]
+
+        def m(name: str, spec: str, runs=runs) -> str:
+            return _f(float(np.nanmean([r.get(name, math.nan) for r in runs])), spec)
+
+        def c(seq: str, name: str, spec: str, key=key) -> str:
+            return _f(named[seq][key].get(name), spec) if seq in named else "n/a"
+
+        mark = " (default)" if k == 0 else ""
+        rows.append([f"{a}{mark}", f"{b}{mark}", m("correct_obj", ".1f"), m("false_obj", "%"),
+                     m("fixity", ".1f"), m("narrow", ".2f"), c("cmu_hotel", "correct", ".1f"),
+                     c("cmu_hotel", "false", "%"), c("cmu_hotel + textured bar", "correct", ".1f"),
+                     c("cmu_hotel + textured bar", "false", "%")])  # fmt: skip
+    return compare.md_table(head, rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="1-5", help="seeds of the scene family (e.g. 1-5)")
@@ -189,6 +236,13 @@ def main(argv: list[str] | None = None) -> int:
         "## Real sequences (../shared/data, plain and perturbed)",
         "",
         real_table(real),
+        "",
+        "## Sensitivity of object_fovea's two thresholds",
+        "",
+        "Each varied alone, object_fovea=True, the same sequences (family: mean over every "
+        "level and seed).",
+        "",
+        sensitivity_table(fam, real),
         "",
         "correct/frame, false, median error: compare.py's metrics (docs/compare.md's legend), "
         "every reported track scored; object: the tracks born on the object (the family's "
