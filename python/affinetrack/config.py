@@ -18,8 +18,9 @@ METHODS = ("affine", "kalman")
 #: object_fovea: the whole frame again when fewer than this share of the object set's
 #: corners were seen in a frame (the object set is losing corners) ...
 OBJECT_FOVEA_MIN_SEEN = 0.8
-#: ... or when the basis set's share inside the structure gate is below this (the model
-#: is unhealthy; on the scene family it averages 0.97-1.00 per scene, see docs/scaling.md).
+#: ... or when the basis set's share inside the structure gate (FrameResult.basis_inliers)
+#: is below this: the model is unhealthy. Both were set a priori, not tuned; their
+#: sensitivity on the family and cmu_hotel: docs/object_fovea.md.
 OBJECT_FOVEA_MIN_INLIERS = 0.9
 
 
