@@ -37,6 +37,10 @@ pub struct Config {
     pub match_distance_weight: f64,
     pub max_tracks: usize,
     pub apply_structure: bool,
+    /// Side of the sub-pixel refinement window (odd, px; 0 = no refinement, `refine.rs`).
+    pub refine_window: usize,
+    /// Weight of the aligned position against the match's (0..1).
+    pub refine_weight: f64,
 }
 
 impl Default for Config {
@@ -71,6 +75,8 @@ impl Default for Config {
             match_distance_weight: 0.1,
             max_tracks: 300,
             apply_structure: true,
+            refine_window: 9,
+            refine_weight: 0.9,
         }
     }
 }
@@ -127,6 +133,12 @@ impl Config {
         }
         if !(self.match_distance_weight >= 0.0 && self.match_distance_weight <= 1.0) {
             return bad("match_distance_weight", "must be in [0, 1]");
+        }
+        if self.refine_window != 0 && (self.refine_window < 3 || self.refine_window % 2 == 0 || self.refine_window > 31) {
+            return bad("refine_window", "must be 0 (off) or odd and in [3, 31]");
+        }
+        if !(self.refine_weight >= 0.0 && self.refine_weight <= 1.0) {
+            return bad("refine_weight", "must be in [0, 1]");
         }
         if self.admit_frames < 2 || self.admit_frames > 100 {
             return bad("admit_frames", "must be in [2, 100]");

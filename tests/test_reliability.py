@@ -436,6 +436,8 @@ BAD_CONFIG = {
     "search_radius": [-1, 17, 2.0],
     "search_correlation": [0.0, 1.0, math.nan],
     "match_distance_weight": [-0.1, 1.5, math.nan],
+    "refine_window": [-1, 1, 2, 10, 33, 9.0],
+    "refine_weight": [-0.1, 1.5, math.nan],
     "harris_sigma_d": [0.0, 21.0, math.nan],
     "harris_sigma_i": [0.0, 21.0, -1.0],
     "harris_kappa": [0.0, 0.25, 0.3, math.nan],
@@ -801,6 +803,8 @@ def configs(draw):
         search_radius=draw(st.integers(0, 4)),
         search_correlation=draw(st.floats(0.5, 0.99)),
         match_distance_weight=draw(st.floats(0.0, 1.0)),
+        refine_window=draw(st.sampled_from([0, 3, 5, 9, 15])),
+        refine_weight=draw(st.floats(0.0, 1.0)),
     )
     return TrackerConfig(**kw)
 

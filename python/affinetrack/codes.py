@@ -31,7 +31,8 @@ MEMBER_CODES = {name: code for code, name in enumerate(MEMBER_NAMES)}
 
 #: Per-track columns: name -> (kind, cell shape). Kinds: "float64", "int64", "bool",
 #: "uint8" (a state code) and "count" (int64 in [0, 2^32)). In a cell shape, "patch" is
-#: patch_size² and "history" is history_frames. Order = the Rust table's order.
+#: patch_size², "history" is history_frames and "refine" (refine_window + 2)² (0 when the
+#: refinement is off). Order = the Rust table's order.
 TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "id": ("int64", ()),  # unique, ascending
     "x": ("float64", (4,)),  # Kalman state (x, y, vx, vy)
@@ -39,6 +40,7 @@ TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "has_filter": ("bool", ()),
     "pos": ("float64", (2,)),  # last observed position
     "tmpl": ("float64", ("patch",)),  # normalised template patch
+    "lk": ("float64", ("refine",)),  # sub-pixel refinement template (zeros = none)
     "hits": ("count", ()),  # consecutive frames observed
     "seen": ("count", ()),  # frames observed in all
     "missed": ("count", ()),  # consecutive frames unobserved
@@ -61,9 +63,12 @@ TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
 _DTYPES = {"float64": np.float64, "int64": np.int64, "bool": np.bool_, "uint8": np.uint8}
 
 
-def column_shape(name: str, patch_size: int, history_frames: int) -> tuple[int, ...]:
+def column_shape(
+    name: str, patch_size: int, history_frames: int, refine_window: int = 0
+) -> tuple[int, ...]:
     """The shape of one track's cell of column `name`."""
-    sizes = {"patch": patch_size * patch_size, "history": history_frames}
+    refine = (refine_window + 2) ** 2 if refine_window else 0
+    sizes = {"patch": patch_size * patch_size, "history": history_frames, "refine": refine}
     return tuple(sizes.get(d, d) for d in TRACK_COLUMNS[name][1])
 
 
@@ -73,10 +78,10 @@ def column_dtype(name: str) -> Any:
     return np.int64 if kind == "count" else _DTYPES[kind]
 
 
-def column_zero(name: str, patch_size: int, history_frames: int) -> Any:
+def column_zero(name: str, patch_size: int, history_frames: int, refine_window: int = 0) -> Any:
     """What a new track starts with in column `name` (the Rust `Cell::zero`)."""
     kind = TRACK_COLUMNS[name][0]
-    shape = column_shape(name, patch_size, history_frames)
+    shape = column_shape(name, patch_size, history_frames, refine_window)
     if kind == "float64":
         return np.zeros(shape)
     return False if kind == "bool" else 0

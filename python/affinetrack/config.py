@@ -109,6 +109,15 @@ class TrackerConfig:
             its correlation minus this times its normalised distance from the prediction
             (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;
             0..1), so that among near-equal correlations the nearer corner wins; in [0, 1].
+        refine_window: every match a track takes (a detection or a searched corner) is
+            aligned to sub-pixel against the track's own template, the window of this side
+            (odd, px) around its last observed position, by translation Lucas-Kanade with
+            gain and offset removed; 0 turns the refinement off (positions are then the
+            detections'). docs/algorithm.md, "Sub-pixel positions".
+        refine_weight: the reported position is refine_weight x the aligned one plus
+            (1 - refine_weight) x the detection, so that the alignment's error decays
+            instead of accumulating from frame to frame (in [0, 1]; 1 = the aligned
+            position alone, 0 = the detection).
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -144,6 +153,8 @@ class TrackerConfig:
     search_radius: int = 2
     search_correlation: float = 0.95
     match_distance_weight: float = 0.1
+    refine_window: int = 9
+    refine_weight: float = 0.9
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
@@ -194,6 +205,12 @@ class TrackerConfig:
             "search_correlation", self.search_correlation, 0.0, 1.0, open_lo=True, open_hi=True
         )
         _check_float("match_distance_weight", self.match_distance_weight, 0.0, 1.0)
+        _check_int("refine_window", self.refine_window, 0, 31)
+        if self.refine_window != 0 and (self.refine_window < 3 or self.refine_window % 2 == 0):
+            raise ConfigError(
+                f"refine_window must be 0 (off) or odd and >= 3; got {self.refine_window}"
+            )
+        _check_float("refine_weight", self.refine_weight, 0.0, 1.0)
         _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
         _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
         _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True, open_hi=True)
@@ -221,7 +238,7 @@ class TrackerConfig:
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
-            "match_distance_weight",
+            "match_distance_weight", "refine_window", "refine_weight",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
         d["max_tracks"] = self.max_corners  # the corner budget caps the live tracks too

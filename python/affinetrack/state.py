@@ -8,7 +8,7 @@ into either. Layout (n tracks), version 1:
     next_id, mode, rank, frame_index int; h_valid, gaze_valid bool;
     gaze (2,), com (2,), h (2, 4) float64; frame_shape (rows, cols) or None;
     one (n, *cell) array per per-track column of `affinetrack.codes.TRACK_COLUMNS`
-    (id, x, p, has_filter, pos, tmpl, hits, seen, missed, hist, s_known, s, s_cov, info,
+    (id, x, p, has_filter, pos, tmpl, lk, hits, seen, missed, hist, s_known, s, s_cov, info,
     ivec, s_count, state, out), in the dtype the table gives (counts as int64).
 
 `check_state` validates a state from outside (ValueError naming the key) the way the Rust
@@ -33,6 +33,9 @@ from affinetrack.codes import (
 from affinetrack.reference import ReferenceCore, Track
 
 STATE_VERSION = 1
+#: refine_weight's default, given to a state saved before the refinement (it is unused there:
+#: such a state has refine_window 0).
+REFINE_WEIGHT_DEFAULT = 0.9
 
 
 def _bad(msg: str) -> ValueError:
@@ -88,6 +91,8 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     cfg = state.get("config")
     if not isinstance(cfg, dict):
         raise _bad("config must be a dict")
+    if "refine_window" not in cfg:  # saved before the sub-pixel refinement: it ran without
+        cfg = {**cfg, "refine_window": 0, "refine_weight": REFINE_WEIGHT_DEFAULT}
     if config is not None and dict(cfg) != dict(config):
         diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))
         raise _bad(f"saved with a different config (differs in {diff})")
@@ -103,8 +108,12 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if ids.ndim != 1:
         raise _bad(f"id must have shape [n]; got {list(ids.shape)}")
     n = ids.shape[0]
+    refine = cfg.get("refine_window", 0)
     for key, (kind, _) in TRACK_COLUMNS.items():
-        cell = column_shape(key, side, frames)
+        cell = column_shape(key, side, frames, refine)
+        if key == "lk" and key not in state:  # saved before the refinement templates
+            out[key] = np.zeros((n, *cell))
+            continue
         out[key] = _array(state, key, column_dtype(key), (n, *cell))
         if kind == "count" and ((out[key] < 0) | (out[key] >= 2**32)).any():
             raise _bad(f"{key} must be in [0, 2^32)")
@@ -161,7 +170,7 @@ def reference_get_state(core: ReferenceCore) -> dict[str, Any]:
     n = len(tracks)
 
     def col(name):
-        cell = column_shape(name, cfg["patch_size"], cfg["history_frames"])
+        cell = column_shape(name, cfg["patch_size"], cfg["history_frames"], cfg["refine_window"])
         arr = np.zeros((n, *cell), dtype=column_dtype(name))
         for k, t in enumerate(tracks):
             arr[k] = getattr(t, name)
@@ -195,7 +204,7 @@ def reference_set_state(core: ReferenceCore, state: Any) -> None:
     cfg = core.cfg
     tracks = []
     for k in range(s["id"].shape[0]):
-        t = Track(cfg["patch_size"], cfg["history_frames"])
+        t = Track(cfg["patch_size"], cfg["history_frames"], cfg["refine_window"])
         for name in TRACK_COLUMNS:
             setattr(t, name, column_value(name, s[name][k]))
         tracks.append(t)

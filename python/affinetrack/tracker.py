@@ -78,6 +78,9 @@ class FrameResult:
         n_searched: tracks the detector missed this frame that were found by correlating
         their template around the prediction (config search_radius); they are among
         n_matched (state "matched") unless the structure rejected them.
+        n_refined: matches (detections and searched corners) moved to sub-pixel against
+            their track's own template this frame (config refine_window); a match the
+            structure rejects is reported at its detection.
         The model's health (AFFINE frames; NaN otherwise), from the first least-squares
         fit of h to the basis set (the object set's core): basis_inliers, the share of the
         basis set inside the structure gate (the corners the re-fit keeps);
@@ -113,6 +116,7 @@ class FrameResult:
     ego_motion: tuple[float, float] = (0.0, 0.0)
     ego_confidence: float = math.nan
     n_searched: int = 0
+    n_refined: int = 0
     xy_sigma: np.ndarray | None = field(default=None, repr=False)
     basis_inliers: float = math.nan
     basis_residual: float = math.nan
@@ -299,6 +303,7 @@ class Tracker:
         result.ego_motion = u
         result.ego_confidence = conf
         result.n_searched = int(out.get("n_searched", 0))
+        result.n_refined = int(out.get("n_refined", 0))
         result.xy_sigma = out.get("xy_sigma")
         return result
 

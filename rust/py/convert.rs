@@ -300,6 +300,8 @@ config_fields!(
     match_distance_weight,
     max_tracks,
     apply_structure,
+    refine_window,
+    refine_weight,
 );
 
 // ─── typed columns (the state dict) ──────────────────────────────────────────

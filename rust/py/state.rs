@@ -9,6 +9,7 @@
 //! frame_shape (rows, cols) or None
 //! one array per store column (the `columns!` table of rust/track/store.rs), n rows first:
 //! id (n,) int64 · x (n, 4) · p (n, 4, 4) · pos (n, 2) · tmpl (n, side²) · hist (n, F, 2)
+//! lk (n, (refine_window + 2)²; absent in a state saved before it: zeros)
 //! s (n, 3) · s_cov (n, 3, 3) · info (n, 3, 3) · ivec (n, 3) · out (n, 2) float64
 //! has_filter, s_known (n,) bool · hits, seen, missed, s_count (n,) int64 · state (n,) uint8
 //! ```
@@ -21,6 +22,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
+use crate::config::Config;
 use crate::error::TrackError;
 use crate::py::convert::{
     array_dyn, config_from_dict, config_to_dict, values_from_py, values_to_numpy,
@@ -74,6 +76,10 @@ fn scalar<'py, T: FromPyObjectOwned<'py>>(d: &Bound<'py, PyDict>, key: &str) -> 
 }
 
 fn column(d: &Bound<'_, PyDict>, key: &str, kind: Kind, shape: &[usize]) -> PyResult<Values> {
+    if key == "lk" && !d.contains(key)? {
+        // saved before the refinement templates existed: none taken yet (zeros)
+        return Ok(Values::F64(vec![0.0; shape.iter().product()]));
+    }
     values_from_py(&item(d, key)?, key, kind, shape).map_err(bad)
 }
 
@@ -101,6 +107,12 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
     let cfg_dict = cfg_obj
         .cast::<PyDict>()
         .map_err(|_| bad("config must be a dict".into()))?;
+    // a state saved before the sub-pixel refinement existed ran without it: it continues so
+    let cfg_dict = &cfg_dict.copy()?;
+    if !cfg_dict.contains("refine_window")? {
+        cfg_dict.set_item("refine_window", 0usize)?;
+        cfg_dict.set_item("refine_weight", Config::default().refine_weight)?;
+    }
     let cfg = config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays
     cfg.validate()

@@ -187,6 +187,7 @@ fn pack<'py>(py: Python<'py>, t: &Tracker, s: &FrameSummary) -> PyResult<Bound<'
     d.set_item("n_rejected", s.n_rejected)?;
     d.set_item("n_forced", s.n_forced)?;
     d.set_item("n_searched", s.n_searched)?;
+    d.set_item("n_refined", s.n_refined)?;
     d.set_item("n_new", s.n_new)?;
     d.set_item("n_predicted", s.n_predicted)?;
     d.set_item("n_tracks", s.n_tracks)?;

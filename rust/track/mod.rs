@@ -21,6 +21,7 @@ pub mod gaze;
 pub mod init;
 pub mod match_;
 pub mod predict;
+pub mod refine;
 pub mod scratch;
 pub mod search;
 pub mod state;
@@ -55,6 +56,8 @@ pub struct FrameSummary {
     pub n_forced: usize,
     /// Tracks found by the direct search (`search.rs`) before the structure's test.
     pub n_searched: usize,
+    /// Matches moved to sub-pixel against their track's template (`refine.rs`).
+    pub n_refined: usize,
     pub n_new: usize,
     pub n_predicted: usize,
     pub n_tracks: usize,
@@ -158,6 +161,12 @@ impl Tracker {
         ext.extend_from_slice(corners);
         let n_detected = corners.len();
         let n_searched = search::run(st, sc, img, &mut ext);
+        // every match to sub-pixel against the track's template (the raw detections kept
+        // for a match the structure rejects: it is reported, forced or spawned as detected)
+        let mut raw = std::mem::take(&mut sc.raw);
+        raw.clear();
+        raw.extend_from_slice(&ext[..n_detected]);
+        let n_refined = refine::run(st, sc, img, &mut ext);
         let corners = &ext[..];
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
         affine::select(st, &mut sc.affine, &sc.assign.track); // candidates, basis set
@@ -173,9 +182,16 @@ impl Tracker {
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();
+        for &j in sc.affine.rejected.iter() {
+            if j >= 0 && (j as usize) < n_detected {
+                ext[j as usize] = raw[j as usize];
+            }
+        }
+        let corners = &ext[..];
         let n_forced = forced::run(st, sc, fit, corners); // 8. forced matches
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
         let n_new = update::spawn(st, sc, corners); // new tracks
+        refine::capture(st, img); // the refinement templates of the tracks seen
         structure::run(st, fit); // 7. structure of every corner seen
         let gaze = gaze::fixate(st, fit, follow); // 9. gaze
         let mode = if st.cfg.apply_structure {
@@ -189,8 +205,10 @@ impl Tracker {
         update::drop_stale(st, &mut sc.keep);
         background::classify(st); // membership of every track
         sc.ext = ext;
+        sc.raw = raw;
         let mut summary = self.summary(mode, gaze, n_detected);
         summary.n_searched = n_searched;
+        summary.n_refined = n_refined;
         summary.n_rejected = affine.n_rejected;
         summary.n_forced = n_forced;
         summary.n_new = n_new;
@@ -230,6 +248,7 @@ impl Tracker {
             n_rejected: 0,
             n_forced: 0,
             n_searched: 0,
+            n_refined: 0,
             n_new: 0,
             n_predicted,
             n_tracks: s.len(),

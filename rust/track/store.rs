@@ -21,6 +21,8 @@ pub enum Width {
     Patch,
     /// history_frames cells (the last positions, oldest first).
     History,
+    /// (refine_window + 2)² cells (the refinement template; none without refinement).
+    Refine,
 }
 
 /// The config-derived widths (patch_size², history_frames).
@@ -28,6 +30,7 @@ pub enum Width {
 pub struct Dims {
     pub patch: usize,
     pub history: usize,
+    pub refine: usize,
 }
 
 impl Dims {
@@ -37,6 +40,7 @@ impl Dims {
             Width::One => 1,
             Width::Patch => self.patch,
             Width::History => self.history,
+            Width::Refine => self.refine,
         }
     }
 }
@@ -363,6 +367,8 @@ columns! {
     pos: [f64; 2] = One;
     /// patch_size² normalised template per track, contiguous.
     tmpl: f64 = Patch;
+    /// (refine_window + 2)² refinement template per track (`refine.rs`; zeros = none).
+    lk: f64 = Refine;
     /// Consecutive frames observed.
     hits: u32 = One;
     /// Frames observed in all.
@@ -431,6 +437,7 @@ mod tests {
     const DIMS: Dims = Dims {
         patch: 9,
         history: 3,
+        refine: 4,
     };
 
     fn store(n: usize) -> Store {

@@ -114,6 +114,64 @@ def extract_patch(img: np.ndarray, x: float, y: float, half: int) -> np.ndarray 
     return p / math.sqrt(ss)
 
 
+# --------------------------------------------------------------------------- sub-pixel
+#: rust/track/refine.rs: iterations, stop (|step|^2), gate (px), template condition.
+REFINE_ITERATIONS, REFINE_STOP2, REFINE_GATE_PX, MIN_CONDITION = 5, 1e-4, 3.0, 1e-4
+
+
+def sample_window(img: np.ndarray, x: float, y: float, k: int) -> np.ndarray | None:
+    """Bilinear samples of the (2k+1)^2 window around (x, y); None if a sample needs a
+    pixel outside the frame."""
+    rows, cols = img.shape
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return None
+    fx, fy = math.floor(x), math.floor(y)
+    ax, ay = x - fx, y - fy
+    if fx - k < 0 or fy - k < 0 or fx + k + 1 > cols - 1 or fy + k + 1 > rows - 1:
+        return None
+    a = np.ascontiguousarray(img[fy - k : fy + k + 2, fx - k : fx + k + 2], dtype=np.float64)
+    w00, w01, w10, w11 = (1 - ay) * (1 - ax), (1 - ay) * ax, ay * (1 - ax), ay * ax
+    return w00 * a[:-1, :-1] + w01 * a[:-1, 1:] + w10 * a[1:, :-1] + w11 * a[1:, 1:]
+
+
+def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarray | None:
+    """Translation Lucas-Kanade (inverse compositional, gain and offset removed) of the
+    (w+2)^2 ring template from z; the aligned position or None (rust/track/refine.rs)."""
+    r = ring.reshape(w + 2, w + 2)
+    t = r[1:-1, 1:-1].copy()
+    gx = 0.5 * (r[1:-1, 2:] - r[1:-1, :-2])
+    gy = 0.5 * (r[2:, 1:-1] - r[:-2, 1:-1])
+    gx = gx - gx.mean()
+    gy = gy - gy.mean()
+    hxx, hxy, hyy = float((gx * gx).sum()), float((gx * gy).sum()), float((gy * gy).sum())
+    det = hxx * hyy - hxy * hxy
+    tr = hxx + hyy
+    if not (det > 0.0 and det >= MIN_CONDITION * tr * tr):
+        return None
+    t = t - t.mean()
+    tn = math.sqrt(float((t * t).sum()))
+    n = w * w
+    p = np.array(z, dtype=np.float64)
+    for _ in range(REFINE_ITERATIONS):
+        im = sample_window(img, float(p[0]), float(p[1]), w // 2)
+        if im is None:
+            return None
+        im = im - im.mean()
+        iss = float((im * im).sum())
+        if not iss > 1e-12 * n:
+            return None
+        e = im * (tn / math.sqrt(iss)) - t
+        bx, by = float((gx * e).sum()), float((gy * e).sum())
+        dx = (hyy * bx - hxy * by) / det
+        dy = (hxx * by - hxy * bx) / det
+        p = np.array([p[0] - dx, p[1] - dy])
+        if not math.hypot(p[0] - z[0], p[1] - z[1]) <= REFINE_GATE_PX:
+            return None
+        if dx * dx + dy * dy < REFINE_STOP2:
+            break
+    return p
+
+
 # --------------------------------------------------------------------------- structure
 def factorize(w: np.ndarray, degenerate_ratio: float) -> dict[str, Any]:
     """Tomasi–Kanade: centred W (2F x P) = U S V^T, rank r in {2, 3}.
@@ -256,9 +314,9 @@ class Track:
 
     __slots__ = tuple(TRACK_COLUMNS)
 
-    def __init__(self, patch_size: int, history_frames: int):
+    def __init__(self, patch_size: int, history_frames: int, refine_window: int = 0):
         for name in TRACK_COLUMNS:
-            setattr(self, name, column_zero(name, patch_size, history_frames))
+            setattr(self, name, column_zero(name, patch_size, history_frames, refine_window))
 
 
 class ReferenceCore:
@@ -498,7 +556,7 @@ class ReferenceCore:
         q = process_noise(cfg["process_noise"])
         self.frame_index += 1
         h_img, w_img = frame.shape
-        z_all = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+        z_all = np.array(corners, dtype=np.float64).reshape(-1, 2)  # a copy: refined below
         m = z_all.shape[0]
         if self.gaze is None:
             # before any match: the mean of the first corners (or the image centre)
@@ -568,6 +626,18 @@ class ReferenceCore:
                 z_all = np.vstack([z_all] + [z[None] for _, z in found])
                 dpatch = np.vstack([dpatch, np.zeros((len(found), side2))])
                 dvalid = np.concatenate([dvalid, np.zeros(len(found), dtype=bool)])
+        # every match to sub-pixel against its track's template (rust/track/refine.rs); the
+        # raw detections are kept for matches the structure rejects
+        z_raw = z_all[:m].copy()
+        w_ref = cfg["refine_window"]
+        n_refined = 0
+        if w_ref:
+            lam = cfg["refine_weight"]
+            for i, j in match.items():
+                p_al = align(frame, self.tracks[i].lk, w_ref, z_all[j])
+                if p_al is not None:
+                    z_all[j] = z_all[j] + lam * (p_al - z_all[j])
+                    n_refined += 1
         kalman_matched = sorted(match)
         if kalman_matched:
             self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
@@ -621,6 +691,9 @@ class ReferenceCore:
                     for i in sorted(bad):
                         rejected[i] = match.pop(i)
                     n_rejected = len(rejected)
+                    for j in rejected.values():  # a rejected match is reported as detected
+                        if j < m:
+                            z_all[j] = z_raw[j]
                     forced = self._force(fit2, match, z_all, dpatch, dvalid)
                     n_forced = len(forced)
 
@@ -654,7 +727,7 @@ class ReferenceCore:
                 break
             observed += 1
             # every other column starts at its zero (codes.column_zero)
-            t = Track(cfg["patch_size"], cfg["history_frames"])
+            t = Track(cfg["patch_size"], cfg["history_frames"], cfg["refine_window"])
             t.id = self.next_id
             self.next_id += 1
             t.pos = z_all[j].copy()
@@ -666,6 +739,13 @@ class ReferenceCore:
             t.out = z_all[j].copy()
             self.tracks.append(t)
             n_new += 1
+
+        # the refinement templates of the tracks seen (zeros where the window leaves the frame)
+        if w_ref:
+            for t in self.tracks:
+                if t.state in (MATCHED, FORCED, NEW):
+                    win = sample_window(frame, float(t.out[0]), float(t.out[1]), w_ref // 2 + 1)
+                    t.lk = np.zeros((w_ref + 2) ** 2) if win is None else win.ravel()
 
         # 7. structure of every corner seen this frame
         if structure_ok:
@@ -734,6 +814,7 @@ class ReferenceCore:
             n_rejected=int(n_rejected),
             n_forced=int(n_forced),
             n_searched=int(n_searched),
+            n_refined=int(n_refined),
             n_new=int(n_new),
             n_predicted=int(np.sum(states == PREDICTED)),
             n_tracks=int(n),

@@ -1,0 +1,241 @@
+//! Sub-pixel positions (issue "Real video", item 2): every match a track takes this frame
+//! (a Kalman-matched detection or a searched corner) is aligned to the track's own
+//! refinement template by translation Lucas–Kanade (inverse compositional), and the
+//! reported position is the blend `refine_weight · aligned + (1 − refine_weight) · match`.
+//!
+//! The template is the `refine_window`² window around the track's last observed position
+//! in the frame it was observed in, sampled bilinearly (with a one-pixel ring for the
+//! gradients; `lk` column, zeros = none). The alignment follows the same physical point
+//! from frame to frame, as a KLT does; the blend pulls it back towards the detection every
+//! frame, so the point cannot drift away from the corner (an error of the alignment
+//! decays by the factor `refine_weight` per frame instead of accumulating). An alignment
+//! that does not converge inside the frame, on a flat or edge-like template
+//! (`MIN_CONDITION`), or that lands farther than `REFINE_GATE_PX` from the match leaves the
+//! match as it is.
+//!
+//! Arithmetic (the twin `affinetrack.reference` does the same, docs/algorithm.md): with
+//! h = refine_window / 2 and R the (2h+3)² ring template, T = R's inner (2h+1)² window,
+//! gx = (R[r, c+1] − R[r, c−1]) / 2, gy likewise, both made zero-mean, H = Σ [gx gx, gx gy;
+//! gx gy, gy gy]; per iteration (at most `REFINE_ITERATIONS`), I = the window around p,
+//! e = (I − mean I) · ‖T − mean T‖ / ‖I − mean I‖ − (T − mean T) (gain and offset removed),
+//! Δ = H⁻¹ Σ [gx e, gy e], p ← p − Δ; stop when |Δ|² < `REFINE_STOP2`.
+
+use crate::core::patch::GreyView;
+use crate::track::scratch::Scratch;
+use crate::track::state::{TrackState, TrackerState};
+
+/// Most Lucas–Kanade iterations per match.
+pub const REFINE_ITERATIONS: usize = 5;
+/// The iterations stop once a step is shorter than 0.01 px (|Δ|² below this).
+pub const REFINE_STOP2: f64 = 1e-4;
+/// An aligned position farther than this (px) from the match is not used.
+pub const REFINE_GATE_PX: f64 = 3.0;
+/// The template's gradient matrix H must have det H ≥ this · (trace H)² (the ratio of its
+/// eigenvalues above ~1e-4: a corner, not an edge or a flat patch).
+pub const MIN_CONDITION: f64 = 1e-4;
+
+/// Bilinear samples of the (2k+1)² window around (x, y), row-major, into `out`; `false` if
+/// any sample needs a pixel outside the frame (or x, y are not finite).
+pub fn sample_window(img: &GreyView, x: f64, y: f64, k: usize, out: &mut [f64]) -> bool {
+    match img {
+        GreyView::U8(a) => sample_impl(a, x, y, k, out),
+        GreyView::F32(a) => sample_impl(a, x, y, k, out),
+    }
+}
+
+fn sample_impl<T: Copy + Into<f64>>(
+    a: &ndarray::ArrayView2<T>,
+    x: f64,
+    y: f64,
+    k: usize,
+    out: &mut [f64],
+) -> bool {
+    let (rows, cols) = a.dim();
+    if !(x.is_finite() && y.is_finite()) {
+        return false;
+    }
+    let (fx, fy) = (x.floor(), y.floor());
+    let (ax, ay) = (x - fx, y - fy);
+    let k = k as f64;
+    // every sample reads columns fx − k ..= fx + k + 1 and rows fy − k ..= fy + k + 1
+    if fx - k < 0.0 || fy - k < 0.0 || fx + k + 1.0 > cols as f64 - 1.0 || fy + k + 1.0 > rows as f64 - 1.0
+    {
+        return false;
+    }
+    let (x0, y0) = ((fx - k) as usize, (fy - k) as usize);
+    let side = 2 * k as usize + 1;
+    if out.len() != side * side {
+        return false;
+    }
+    let (w00, w01, w10, w11) = ((1.0 - ay) * (1.0 - ax), (1.0 - ay) * ax, ay * (1.0 - ax), ay * ax);
+    for r in 0..side {
+        for c in 0..side {
+            let p = |dy: usize, dx: usize| -> f64 { a[(y0 + r + dy, x0 + c + dx)].into() };
+            out[r * side + c] = w00 * p(0, 0) + w01 * p(0, 1) + w10 * p(1, 0) + w11 * p(1, 1);
+        }
+    }
+    true
+}
+
+/// Align `ring` (the (w+2)² template) in `img` starting at `z`; the aligned position, or
+/// `None` (see the module docs). `buf` holds four w² work arrays.
+pub fn align(img: &GreyView, ring: &[f64], w: usize, z: [f64; 2], buf: &mut Vec<f64>) -> Option<[f64; 2]> {
+    let (m, n) = (w + 2, w * w);
+    buf.resize(4 * n, 0.0);
+    let (t, rest) = buf.split_at_mut(n);
+    let (gx, rest) = rest.split_at_mut(n);
+    let (gy, im) = rest.split_at_mut(n);
+    let (mut sx, mut sy) = (0.0, 0.0);
+    for r in 0..w {
+        for c in 0..w {
+            let k = r * w + c;
+            let (rr, cc) = (r + 1, c + 1);
+            t[k] = ring[rr * m + cc];
+            gx[k] = 0.5 * (ring[rr * m + cc + 1] - ring[rr * m + cc - 1]);
+            gy[k] = 0.5 * (ring[(rr + 1) * m + cc] - ring[(rr - 1) * m + cc]);
+            sx += gx[k];
+            sy += gy[k];
+        }
+    }
+    let nf = n as f64;
+    let (mx, my) = (sx / nf, sy / nf);
+    let (mut hxx, mut hxy, mut hyy, mut st) = (0.0, 0.0, 0.0, 0.0);
+    for k in 0..n {
+        gx[k] -= mx;
+        gy[k] -= my;
+        hxx += gx[k] * gx[k];
+        hxy += gx[k] * gy[k];
+        hyy += gy[k] * gy[k];
+        st += t[k];
+    }
+    let det = hxx * hyy - hxy * hxy;
+    let tr = hxx + hyy;
+    if !(det > 0.0 && det >= MIN_CONDITION * tr * tr) {
+        return None;
+    }
+    let tm = st / nf;
+    let mut tss = 0.0;
+    for v in t.iter_mut() {
+        *v -= tm;
+        tss += *v * *v;
+    }
+    let tn = tss.sqrt();
+    let mut p = z;
+    for _ in 0..REFINE_ITERATIONS {
+        if !sample_window(img, p[0], p[1], w / 2, im) {
+            return None;
+        }
+        let si: f64 = im.iter().sum();
+        let imean = si / nf;
+        let mut iss = 0.0;
+        for v in im.iter_mut() {
+            *v -= imean;
+            iss += *v * *v;
+        }
+        if !(iss > 1e-12 * nf) {
+            return None;
+        }
+        let gain = tn / iss.sqrt();
+        let (mut bx, mut by) = (0.0, 0.0);
+        for k in 0..n {
+            let e = im[k] * gain - t[k];
+            bx += gx[k] * e;
+            by += gy[k] * e;
+        }
+        let dx = (hyy * bx - hxy * by) / det;
+        let dy = (hxx * by - hxy * bx) / det;
+        p = [p[0] - dx, p[1] - dy];
+        let moved = (p[0] - z[0]).hypot(p[1] - z[1]);
+        if !(moved <= REFINE_GATE_PX) {
+            return None;
+        }
+        if dx * dx + dy * dy < REFINE_STOP2 {
+            break;
+        }
+    }
+    Some(p)
+}
+
+/// Refine every match of this frame in `ext` (in place; one-to-one, so a corner is refined
+/// for the one track that took it). Returns how many were refined.
+pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut [[f64; 2]]) -> usize {
+    let w = st.cfg.refine_window;
+    if w == 0 {
+        return 0;
+    }
+    let lam = st.cfg.refine_weight;
+    let m2 = (w + 2) * (w + 2);
+    let s = &st.store;
+    let mut n = 0;
+    for i in 0..s.len() {
+        let j = sc.assign.track[i];
+        if j < 0 {
+            continue;
+        }
+        let j = j as usize;
+        let z = ext[j];
+        let ring = &s.lk[i * m2..(i + 1) * m2];
+        if let Some(p) = align(img, ring, w, z, &mut sc.refine_buf) {
+            ext[j] = [z[0] + lam * (p[0] - z[0]), z[1] + lam * (p[1] - z[1])];
+            n += 1;
+        }
+    }
+    n
+}
+
+/// Take the refinement template of every track observed this frame (matched, forced or
+/// new) at its position; zeros where the window leaves the frame.
+pub fn capture(st: &mut TrackerState, img: &GreyView) {
+    let w = st.cfg.refine_window;
+    if w == 0 {
+        return;
+    }
+    let m2 = (w + 2) * (w + 2);
+    let s = &mut st.store;
+    for i in 0..s.len() {
+        if !matches!(
+            s.state[i],
+            TrackState::Matched | TrackState::Forced | TrackState::New
+        ) {
+            continue;
+        }
+        let p = s.out[i];
+        let ring = &mut s.lk[i * m2..(i + 1) * m2];
+        if !sample_window(img, p[0], p[1], w / 2 + 1, ring) {
+            ring.fill(0.0);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array2;
+
+    /// A smooth blob-corner image: the alignment of a window shifted by a known sub-pixel
+    /// amount recovers the shift.
+    fn image(shift: [f64; 2]) -> Array2<f32> {
+        Array2::from_shape_fn((40, 40), |(r, c)| {
+            let (x, y) = (c as f64 - 20.0 - shift[0], r as f64 - 20.0 - shift[1]);
+            let v = 100.0 + 80.0 / (1.0 + (-(x) * 0.8).exp()) * (1.0 / (1.0 + (-(y) * 0.8).exp()));
+            v as f32
+        })
+    }
+
+    #[test]
+    fn align_recovers_a_sub_pixel_shift() {
+        let (a, b) = (image([0.0, 0.0]), image([0.37, -0.21]));
+        let (va, vb) = (GreyView::F32(a.view()), GreyView::F32(b.view()));
+        let w = 9;
+        let mut ring = vec![0.0; (w + 2) * (w + 2)];
+        assert!(sample_window(&va, 20.0, 20.0, w / 2 + 1, &mut ring));
+        let mut buf = Vec::new();
+        let p = align(&vb, &ring, w, [20.0, 20.0], &mut buf).expect("converges");
+        assert!((p[0] - 20.37).abs() < 0.02 && (p[1] - 19.79).abs() < 0.02, "{p:?}");
+        // a zero template (none taken) is never used
+        let zero = vec![0.0; ring.len()];
+        assert!(align(&vb, &zero, w, [20.0, 20.0], &mut buf).is_none());
+        // a window off the frame is no sample
+        assert!(!sample_window(&va, 2.0, 20.0, w / 2 + 1, &mut ring));
+    }
+}

@@ -1,0 +1,134 @@
+"""Sub-pixel positions (issue "Real video", item 2; rust/track/refine.rs): every match is
+aligned to its track's own template by translation Lucas-Kanade and blended with the
+detection (`refine_window`, `refine_weight`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from affinetrack import Tracker
+from affinetrack import _core as core
+from affinetrack.config import TrackerConfig
+from affinetrack.eval import perturb
+from affinetrack.eval.metrics import (
+    ReferenceTracks,
+    RunRecord,
+    SceneTruth,
+    load_suspect_ids,
+    score,
+    score_local_motion,
+)
+from affinetrack.eval.synthetic import Scene
+from affinetrack.frames import frames as read_frames
+from affinetrack.reference import ReferenceCore
+from affinetrack.reference.twin import REFINE_GATE_PX
+from affinetrack.state import reference_set_state
+
+from .conftest import DATA, need_data
+
+HOTEL = DATA / "cmu_hotel"
+
+
+def _record(frames, **kw) -> RunRecord:
+    tr = Tracker(**kw)
+    return RunRecord.from_results("affine", [tr.step(f) for f in frames], 1.0)
+
+
+@pytest.fixture(scope="module")
+def hotel():
+    ref = HOTEL / "reference_tracks"
+    truth = ReferenceTracks(
+        ref / "reference_tracks.csv", ignore=load_suspect_ids(ref / "reference_tracks_quality.csv")
+    )
+    return list(read_frames(HOTEL / "images")), truth
+
+
+@need_data("cmu_hotel")
+def test_refinement_brings_cmu_hotel_to_sub_pixel(hotel):
+    """On cmu_hotel's first 25 frames (local-motion metric, 5 frames, every track): the
+    median error with the refinement against without it. Measured (refine_window 9, weight
+    0.9): plain 0.252 -> 0.200 px, JPEG q30 0.552 -> 0.318 px; correct/frame 281.4 -> 282.4
+    and 233.7 -> 263.9. Required: plain <= 0.215 px (0.015 margin) and >= 0.03 px better;
+    JPEG >= 0.15 px better; correct/frame not lower by more than 2."""
+    frames, truth = hotel
+    frames = frames[:25]
+    out = {}
+    for name, frs in (("plain", frames), ("jpeg", perturb.jpeg(frames, quality=30))):
+        for w in (0, 9):
+            lm = score_local_motion(_record(frs, refine_window=w), truth, horizon=5)
+            out[name, w] = (lm["median_error"], lm["correct_per_frame"])
+    assert out["plain", 9][0] <= 0.215, out
+    assert out["plain", 0][0] - out["plain", 9][0] >= 0.03, out
+    assert out["jpeg", 0][0] - out["jpeg", 9][0] >= 0.15, out
+    for name in ("plain", "jpeg"):
+        assert out[name, 9][1] >= out[name, 0][1] - 2.0, out
+
+
+def test_refinement_on_the_built_in_scene():
+    """Scene(n_frames=120) with its object roi, against the exact truth. Measured: median
+    error 0.385 -> 0.312 px (object tracks 0.504 -> 0.401), correct/frame 210.5 -> 213.6,
+    false rate 4.28 -> 4.54 %. Required: object median >= 0.06 px lower, all-track median
+    lower, false rate at most 0.5 points higher."""
+    sc = Scene(n_frames=120)
+    frames = [sc.frame(k) for k in range(sc.n_frames)]
+    truth = SceneTruth(sc)
+    res = {w: score(_record(frames, roi=sc.object_roi(0), refine_window=w), truth) for w in (0, 9)}
+    obj = {w: res[w]["groups"]["object"]["median_error"] for w in res}
+    assert obj[0] - obj[9] >= 0.06, obj
+    assert res[9]["median_error"] < res[0]["median_error"]
+    assert res[9]["false_rate"] <= res[0]["false_rate"] + 0.005
+
+
+def test_refined_rows_stay_within_the_gate_and_off_turns_it_off():
+    """Every observed row lies on a detected corner or within refine_weight x
+    REFINE_GATE_PX of one (or was searched); with refine_window 0 nothing is refined and
+    the rows sit on corners exactly (but for searched ones)."""
+    sc = Scene(n_frames=20)
+    frames = [sc.frame(k) for k in range(sc.n_frames)]
+    for w in (0, 9):
+        tr = Tracker(roi=sc.object_roi(0), refine_window=w)
+        total = 0
+        for f in frames:
+            r = tr.step(f)
+            total += r.n_refined
+            seen = r.xy[r.state <= 2]
+            d = np.hypot(*(seen[:, None, :] - r.corners[None, :, :]).transpose(2, 0, 1))
+            dmin = d.min(axis=1)
+            limit = 1e-12 if w == 0 else 0.9 * REFINE_GATE_PX + 1e-9
+            assert (dmin > limit).sum() <= r.n_searched
+        assert (total > 500) if w else (total == 0), total
+
+
+def test_a_state_saved_before_the_refinement_loads_and_continues_without_it():
+    """A state without the `lk` column and without refine_* in its config (as saved before
+    the refinement existed) loads into both backends as refine_window 0 and continues
+    exactly as the uninterrupted refine_window=0 run."""
+    sc = Scene(n_frames=16)
+    frames = [sc.frame(k) for k in range(sc.n_frames)]
+    from affinetrack.harris import detect_corners
+
+    corners = [detect_corners(f, max_corners=200) for f in frames]
+    cfg = TrackerConfig(refine_window=0).core_dict()
+    full = core.CoreTracker(cfg)
+    outs = [full.step(f, c) for f, c in zip(frames, corners)]
+    half = core.CoreTracker(cfg)
+    for f, c in zip(frames[:8], corners[:8]):
+        half.step(f, c)
+    old = half.get_state()
+    del old["lk"]
+    old["config"] = {k: v for k, v in old["config"].items() if not k.startswith("refine_")}
+    for backend in ("rust", "reference"):
+        if backend == "rust":
+            resumed = core.CoreTracker(cfg)
+            resumed.set_state(old)
+        else:
+            resumed = ReferenceCore(cfg)
+            reference_set_state(resumed, old)
+        for k in range(8, 16):
+            o = resumed.step(frames[k], corners[k])
+            np.testing.assert_allclose(o["xy"], outs[k]["xy"], atol=1e-9)
+            np.testing.assert_array_equal(o["ids"], outs[k]["ids"])
+    # into a tracker that refines, the same state is refused, naming the difference
+    with pytest.raises(ValueError, match="refine_window"):
+        reference_set_state(ReferenceCore(TrackerConfig().core_dict()), old)
