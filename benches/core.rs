@@ -483,15 +483,20 @@ impl Variant {
     }
 
     /// The variant's config: no cap on live tracks (the scene sets the corner count), and
-    /// `AFFINETRACK_SEARCH_RADIUS` overrides the direct search's radius (0: off), so that
-    /// callgrind can compare the step with and without it.
+    /// `AFFINETRACK_SEARCH_RADIUS` / `AFFINETRACK_REFINE_WINDOW` override the direct
+    /// search's radius and the sub-pixel refinement's window (0: off), so that the step can
+    /// be compared with and without them.
     fn config(self) -> Config {
-        let base = Config {
-            max_tracks: usize::MAX >> 1,
-            search_radius: std::env::var("AFFINETRACK_SEARCH_RADIUS")
+        let env = |name: &str, default: usize| {
+            std::env::var(name)
                 .ok()
                 .and_then(|v| v.parse().ok())
-                .unwrap_or(Config::default().search_radius),
+                .unwrap_or(default)
+        };
+        let base = Config {
+            max_tracks: usize::MAX >> 1,
+            search_radius: env("AFFINETRACK_SEARCH_RADIUS", Config::default().search_radius),
+            refine_window: env("AFFINETRACK_REFINE_WINDOW", Config::default().refine_window),
             ..Config::default()
         };
         match self {

@@ -6,9 +6,10 @@ Each tuned default (`harris_min_distance`, `history_frames`, `degenerate_ratio`,
 `harris_rel_threshold`, `basis_corners` = the corners nearest the fixation point taken at
 initialisation, `search_radius` and `search_correlation` of the direct search; 0 turns it
 off; `match_distance_weight`, the distance term of the matching score; `refine_window` and
-`refine_weight` of the sub-pixel refinement, window 0 = off) is varied one at a time, all others at their defaults, and the affine method is scored on every scene of the
-family (`affinetrack.synthetic.scene_family`) and on cmu_hotel (reference tracks:
-displacement since association, and the local-motion metric).
+`refine_weight` of the sub-pixel refinement, window 0 = off) is varied one at a time, all
+others at their defaults, and the affine method is scored on every scene of the family
+(`affinetrack.synthetic.scene_family`) and on cmu_hotel (reference tracks: displacement
+since association, and the local-motion metric).
 For `harris_min_distance` the fair KLT runs at the same spacing beside it. Writes
 OUT/sensitivity.md (default compare-out/); with --docs also the table between the
 `<!-- BEGIN sensitivity -->` markers of docs/benchmarks.md.

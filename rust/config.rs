@@ -75,7 +75,7 @@ impl Default for Config {
             match_distance_weight: 0.1,
             max_tracks: 300,
             apply_structure: true,
-            refine_window: 9,
+            refine_window: 11,
             refine_weight: 0.9,
         }
     }
@@ -134,7 +134,9 @@ impl Config {
         if !(self.match_distance_weight >= 0.0 && self.match_distance_weight <= 1.0) {
             return bad("match_distance_weight", "must be in [0, 1]");
         }
-        if self.refine_window != 0 && (self.refine_window < 3 || self.refine_window % 2 == 0 || self.refine_window > 31) {
+        if self.refine_window != 0
+            && (self.refine_window < 3 || self.refine_window % 2 == 0 || self.refine_window > 31)
+        {
             return bad("refine_window", "must be 0 (off) or odd and in [3, 31]");
         }
         if !(self.refine_weight >= 0.0 && self.refine_weight <= 1.0) {

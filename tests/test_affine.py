@@ -709,10 +709,10 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
     or forced rows. AFFINE from frame ≤ 10.
 
     Measured rms_error (history_frames = 6, AFFINE from frame 6), object set only, with
-    the sub-pixel refinement (refine_window 9, weight 0.9; without it: 0.63–1.47 px,
+    the sub-pixel refinement (refine_window 11, weight 0.9; without it: 0.63–1.47 px,
     median 0.85 / 0.74–2.19 px, median 1.33):
-    - object corners only: 0.37–1.43 px, median 0.60 px (required max < 2.5, median < 1.2);
-    - whole frame: 0.75–1.75 px, median 1.31 px (required < 4.5, median < 2.5). Before the
+    - object corners only: 0.38–1.45 px, median 0.69 px (required max < 2.5, median < 1.2);
+    - whole frame: 0.78–2.11 px, median 1.49 px (required < 4.5, median < 2.5). Before the
       object set (issue "Object-selective structure") the static background's corners got
       structure from two frames, entered the basis set and the whole-frame RMS reached
       3.56 px; now a corner enters the basis only once admitted.
@@ -826,8 +826,8 @@ def test_planted_false_matches_rejected_by_structure(scene_run):
     Object corners of frame 18 (AFFINE mode); every track Kalman-matched there with known
     structure, in 8 directions (shifts (±8, 0), (0, ±8), (±6, ±6)); the true detection is
     replaced by the planted one ("took it": the row within the refinement's reach of the
-    planted corner). Measured with the sub-pixel refinement (refine_window 9): 403 planted
-    matches accepted by "kalman", of which "affine" rejects 95.0 % (required ≥ 90 % of
+    planted corner). Measured with the sub-pixel refinement (refine_window 11): 402 planted
+    matches accepted by "kalman", of which "affine" rejects 95.8 % (required ≥ 90 % of
     ≥ 100 cases; without the refinement 364 cases, 97.8 %).
     """
     frames, corner_sets = scene_run

@@ -28,6 +28,7 @@ from affinetrack.state import reference_set_state
 from .conftest import DATA, need_data
 
 HOTEL = DATA / "cmu_hotel"
+W = TrackerConfig().refine_window  # the default window (11)
 
 
 def _record(frames, **kw) -> RunRecord:
@@ -47,37 +48,38 @@ def hotel():
 @need_data("cmu_hotel")
 def test_refinement_brings_cmu_hotel_to_sub_pixel(hotel):
     """On cmu_hotel's first 25 frames (local-motion metric, 5 frames, every track): the
-    median error with the refinement against without it. Measured (refine_window 9, weight
-    0.9): plain 0.252 -> 0.200 px, JPEG q30 0.552 -> 0.318 px; correct/frame 281.4 -> 282.4
-    and 233.7 -> 263.9. Required: plain <= 0.215 px (0.015 margin) and >= 0.03 px better;
-    JPEG >= 0.15 px better; correct/frame not lower by more than 2."""
+    median error with the refinement (the defaults: refine_window 11, weight 0.9) against
+    without it. Measured: plain 0.252 -> 0.199 px, JPEG q30 0.552 -> 0.294 px; correct/frame
+    281.4 -> 282.7 and 233.7 -> 263.6. Required: plain <= 0.215 px (0.016 margin) and
+    >= 0.03 px better; JPEG >= 0.15 px better; correct/frame not lower by more than 2."""
     frames, truth = hotel
     frames = frames[:25]
     out = {}
     for name, frs in (("plain", frames), ("jpeg", perturb.jpeg(frames, quality=30))):
-        for w in (0, 9):
+        for w in (0, W):
             lm = score_local_motion(_record(frs, refine_window=w), truth, horizon=5)
             out[name, w] = (lm["median_error"], lm["correct_per_frame"])
-    assert out["plain", 9][0] <= 0.215, out
-    assert out["plain", 0][0] - out["plain", 9][0] >= 0.03, out
-    assert out["jpeg", 0][0] - out["jpeg", 9][0] >= 0.15, out
+    assert out["plain", W][0] <= 0.215, out
+    assert out["plain", 0][0] - out["plain", W][0] >= 0.03, out
+    assert out["jpeg", 0][0] - out["jpeg", W][0] >= 0.15, out
     for name in ("plain", "jpeg"):
-        assert out[name, 9][1] >= out[name, 0][1] - 2.0, out
+        assert out[name, W][1] >= out[name, 0][1] - 2.0, out
 
 
 def test_refinement_on_the_built_in_scene():
-    """Scene(n_frames=120) with its object roi, against the exact truth. Measured: median
-    error 0.385 -> 0.312 px (object tracks 0.504 -> 0.401), correct/frame 210.5 -> 213.6,
-    false rate 4.28 -> 4.54 %. Required: object median >= 0.06 px lower, all-track median
-    lower, false rate at most 0.5 points higher."""
+    """Scene(n_frames=120) with its object roi, against the exact truth, without and with
+    the refinement (defaults). Measured: median error 0.385 -> 0.329 px (object tracks
+    0.504 -> 0.416), correct/frame 210.5 -> 213.1, false rate 4.28 -> 4.59 %. Required:
+    object median >= 0.06 px lower, all-track median lower, false rate at most 0.5 points
+    higher."""
     sc = Scene(n_frames=120)
     frames = [sc.frame(k) for k in range(sc.n_frames)]
     truth = SceneTruth(sc)
-    res = {w: score(_record(frames, roi=sc.object_roi(0), refine_window=w), truth) for w in (0, 9)}
+    res = {w: score(_record(frames, roi=sc.object_roi(0), refine_window=w), truth) for w in (0, W)}
     obj = {w: res[w]["groups"]["object"]["median_error"] for w in res}
-    assert obj[0] - obj[9] >= 0.06, obj
-    assert res[9]["median_error"] < res[0]["median_error"]
-    assert res[9]["false_rate"] <= res[0]["false_rate"] + 0.005
+    assert obj[0] - obj[W] >= 0.06, obj
+    assert res[W]["median_error"] < res[0]["median_error"]
+    assert res[W]["false_rate"] <= res[0]["false_rate"] + 0.005
 
 
 def test_refined_rows_stay_within_the_gate_and_off_turns_it_off():
@@ -86,7 +88,7 @@ def test_refined_rows_stay_within_the_gate_and_off_turns_it_off():
     the rows sit on corners exactly (but for searched ones)."""
     sc = Scene(n_frames=20)
     frames = [sc.frame(k) for k in range(sc.n_frames)]
-    for w in (0, 9):
+    for w in (0, W):
         tr = Tracker(roi=sc.object_roi(0), refine_window=w)
         total = 0
         for f in frames:

@@ -153,7 +153,7 @@ class TrackerConfig:
     search_radius: int = 2
     search_correlation: float = 0.95
     match_distance_weight: float = 0.1
-    refine_window: int = 9
+    refine_window: int = 11
     refine_weight: float = 0.9
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5

@@ -58,7 +58,10 @@ fn sample_impl<T: Copy + Into<f64>>(
     let (ax, ay) = (x - fx, y - fy);
     let k = k as f64;
     // every sample reads columns fx − k ..= fx + k + 1 and rows fy − k ..= fy + k + 1
-    if fx - k < 0.0 || fy - k < 0.0 || fx + k + 1.0 > cols as f64 - 1.0 || fy + k + 1.0 > rows as f64 - 1.0
+    if fx - k < 0.0
+        || fy - k < 0.0
+        || fx + k + 1.0 > cols as f64 - 1.0
+        || fy + k + 1.0 > rows as f64 - 1.0
     {
         return false;
     }
@@ -67,7 +70,12 @@ fn sample_impl<T: Copy + Into<f64>>(
     if out.len() != side * side {
         return false;
     }
-    let (w00, w01, w10, w11) = ((1.0 - ay) * (1.0 - ax), (1.0 - ay) * ax, ay * (1.0 - ax), ay * ax);
+    let (w00, w01, w10, w11) = (
+        (1.0 - ay) * (1.0 - ax),
+        (1.0 - ay) * ax,
+        ay * (1.0 - ax),
+        ay * ax,
+    );
     for r in 0..side {
         for c in 0..side {
             let p = |dy: usize, dx: usize| -> f64 { a[(y0 + r + dy, x0 + c + dx)].into() };
@@ -79,7 +87,13 @@ fn sample_impl<T: Copy + Into<f64>>(
 
 /// Align `ring` (the (w+2)² template) in `img` starting at `z`; the aligned position, or
 /// `None` (see the module docs). `buf` holds four w² work arrays.
-pub fn align(img: &GreyView, ring: &[f64], w: usize, z: [f64; 2], buf: &mut Vec<f64>) -> Option<[f64; 2]> {
+pub fn align(
+    img: &GreyView,
+    ring: &[f64],
+    w: usize,
+    z: [f64; 2],
+    buf: &mut Vec<f64>,
+) -> Option<[f64; 2]> {
     let (m, n) = (w + 2, w * w);
     buf.resize(4 * n, 0.0);
     let (t, rest) = buf.split_at_mut(n);
@@ -132,7 +146,7 @@ pub fn align(img: &GreyView, ring: &[f64], w: usize, z: [f64; 2], buf: &mut Vec<
             *v -= imean;
             iss += *v * *v;
         }
-        if !(iss > 1e-12 * nf) {
+        if iss.is_nan() || iss <= 1e-12 * nf {
             return None;
         }
         let gain = tn / iss.sqrt();
@@ -146,7 +160,7 @@ pub fn align(img: &GreyView, ring: &[f64], w: usize, z: [f64; 2], buf: &mut Vec<
         let dy = (hxx * by - hxy * bx) / det;
         p = [p[0] - dx, p[1] - dy];
         let moved = (p[0] - z[0]).hypot(p[1] - z[1]);
-        if !(moved <= REFINE_GATE_PX) {
+        if moved.is_nan() || moved > REFINE_GATE_PX {
             return None;
         }
         if dx * dx + dy * dy < REFINE_STOP2 {
@@ -231,7 +245,10 @@ mod tests {
         assert!(sample_window(&va, 20.0, 20.0, w / 2 + 1, &mut ring));
         let mut buf = Vec::new();
         let p = align(&vb, &ring, w, [20.0, 20.0], &mut buf).expect("converges");
-        assert!((p[0] - 20.37).abs() < 0.02 && (p[1] - 19.79).abs() < 0.02, "{p:?}");
+        assert!(
+            (p[0] - 20.37).abs() < 0.02 && (p[1] - 19.79).abs() < 0.02,
+            "{p:?}"
+        );
         // a zero template (none taken) is never used
         let zero = vec![0.0; ring.len()];
         assert!(align(&vb, &zero, w, [20.0, 20.0], &mut buf).is_none());
