@@ -32,7 +32,6 @@ from affinetrack import synthetic
 from affinetrack.config import TrackerConfig
 from affinetrack.harris import detect_corners
 from affinetrack.reference import FORCED, MATCHED, NEW, PREDICTED, REJECTED
-from affinetrack.reference.twin import REFINE_GATE_PX
 
 from .conftest import DATA, need_data
 
@@ -698,21 +697,16 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
     `rms_error` equals the
     RMS of |z − h (s, 1)| over the kept Kalman matches of the object set (admitted before
     the step; 1e-9); every
-    rejected match lies > √(9.21 R) = 4.55 px from h (s, 1) (C ⪰ R I) — less the
-    refinement's reach (refine_weight × REFINE_GATE_PX = 2.7 px), since the structure tests
-    the refined match and the row reports the detection; every forced match
+    rejected match lies > √(9.21 R) = 4.55 px from h (s, 1) (C ⪰ R I); every forced match
     within max_force_radius; gaze = translation column of h. Counts agree with the states
     (#rejected ≤ n_rejected ≤ #rejected + #forced: a rejected track may be forced elsewhere),
     observed positions are detected corners, one track each (but for the n_searched
-    matches found by the template search and the n_refined moved to sub-pixel, within
-    2.7 px of their corner); KALMAN frames have no rejected
+    matches found by the template search); KALMAN frames have no rejected
     or forced rows. AFFINE from frame ≤ 10.
 
-    Measured rms_error (history_frames = 6, AFFINE from frame 6), object set only, with
-    the sub-pixel refinement (refine_window 11, weight 0.9; without it: 0.63–1.47 px,
-    median 0.85 / 0.74–2.19 px, median 1.33):
-    - object corners only: 0.38–1.45 px, median 0.69 px (required max < 2.5, median < 1.2);
-    - whole frame: 0.78–2.11 px, median 1.49 px (required < 4.5, median < 2.5). Before the
+    Measured rms_error (history_frames = 6, AFFINE from frame 6), object set only:
+    - object corners only: 0.63–1.47 px, median 0.85 px (required max < 2.5, median < 1.2);
+    - whole frame: 0.74–2.19 px, median 1.33 px (required < 4.5, median < 2.5). Before the
       object set (issue "Object-selective structure") the static background's corners got
       structure from two frames, entered the basis set and the whole-frame RMS reached
       3.56 px; now a corner enters the basis only once admitted.
@@ -733,12 +727,9 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
         seen = out["xy"][state <= FORCED]
         dist = np.hypot(*(seen[:, None, :] - corners[None, :, :]).transpose(2, 0, 1))
         # observed rows sit on detected corners, one track each, except the searched
-        # matches (tracks the detector missed, found by their template: search.rs) and the
-        # refined ones (refine.rs: within refine_weight x REFINE_GATE_PX of their corner)
+        # matches (tracks the detector missed, found by their template: search.rs)
         on = dist.min(axis=1) == 0.0
-        near = dist.min(axis=1) <= CFG.refine_weight * REFINE_GATE_PX + 1e-9
-        assert (~on).sum() <= out["n_searched"] + out["n_refined"], f"{where}: off any corner"
-        assert (~near).sum() <= out["n_searched"], f"{where}: observed far from any corner"
+        assert (~on).sum() <= out["n_searched"], f"{where}: observed off any corner"
         assert len(np.unique(dist.argmin(axis=1)[on])) == on.sum(), f"{where}: corner shared"
         if out["mode"] == 0:
             assert out["n_rejected"] == out["n_forced"] == 0, where
@@ -782,10 +773,7 @@ def test_core_affine_frames_agree_with_structure_prediction(scene_run, which):
         ), where
         rejected = state == REJECTED
         assert np.all(known[rejected]), f"{where}: rejected without structure"
-        # the structure tested the refined match; the row reports the detection, within
-        # refine_weight x REFINE_GATE_PX of it (refine.rs)
-        slack = CFG.refine_weight * REFINE_GATE_PX
-        assert np.all(miss[rejected] > min_reject - slack), f"{where}: {miss[rejected]}"
+        assert np.all(miss[rejected] > min_reject), f"{where}: {miss[rejected]}"
         forced = state == FORCED
         assert np.all(known[forced]), f"{where}: forced without structure"
         assert np.all(miss[forced] <= CFG.max_force_radius), f"{where}: {miss[forced]}"
@@ -825,10 +813,9 @@ def test_planted_false_matches_rejected_by_structure(scene_run):
 
     Object corners of frame 18 (AFFINE mode); every track Kalman-matched there with known
     structure, in 8 directions (shifts (±8, 0), (0, ±8), (±6, ±6)); the true detection is
-    replaced by the planted one ("took it": the row within the refinement's reach of the
-    planted corner). Measured with the sub-pixel refinement (refine_window 11): 402 planted
-    matches accepted by "kalman", of which "affine" rejects 95.8 % (required ≥ 90 % of
-    ≥ 100 cases; without the refinement 364 cases, 97.8 %).
+    replaced by the planted one. Measured: 364 planted matches accepted by "kalman", of
+    which "affine" rejects 99.3 % for tracks with ≥ 8 frames of structure (297) and 91 %
+    for younger ones (67), 97.8 % overall (required ≥ 90 % of ≥ 100 cases).
     """
     frames, corner_sets = scene_run
     k = 18
@@ -856,9 +843,7 @@ def test_planted_false_matches_rejected_by_structure(scene_run):
                 tracker.set_state(state)
                 o = tracker.step(frame, moved)
                 m = int(np.flatnonzero(o["ids"] == tid)[0])
-                # on the planted corner: at it, or refined within its gate (refine.rs)
-                off = float(np.hypot(*(o["xy"][m] - moved[j])))
-                results.append((o["state"][m], off <= CFG.refine_weight * REFINE_GATE_PX))
+                results.append((o["state"][m], np.array_equal(o["xy"][m], moved[j])))
             if results[0] == (MATCHED, True):
                 outcomes.append(results[1] == (REJECTED, True))
     assert len(outcomes) >= 100, len(outcomes)

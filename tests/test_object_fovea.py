@@ -72,16 +72,13 @@ def test_object_fovea_finds_more_of_the_object(scene_runs):
     off, on = figs[False], figs[True]
     obj_off = off["groups"]["object"]["correct_per_frame"]
     obj_on = on["groups"]["object"]["correct_per_frame"]
-    # measured (with the sub-pixel refinement, refine_window 11): object correct/frame
-    # 106.5 -> 154.6 (1.45x); margin 0.15 (without the refinement: 105.1 -> 156.9)
+    # measured: object correct/frame 105.1 -> 156.9 (1.49x); margin 0.19
     assert obj_on >= 1.3 * obj_off
-    # measured: object false rate 0.95 % -> 1.73 %; all tracks 1.96 % -> 3.69 % (the box's
-    # background corners next to the object); gaze fixity 0.25 -> 1.09 px (the gaze within
-    # 0.1-1.7 px of its fixed point in every 4th frame). Without the refinement: 1.30 %,
-    # 3.52 %, 0.45 -> 0.42 px.
-    assert on["groups"]["object"]["false_rate"] <= 0.022
+    # measured: object false rate 0.95 % -> 1.30 %; all tracks 1.88 % -> 3.52 % (the box's
+    # background corners next to the object); gaze fixity 0.45 -> 0.42 px
+    assert on["groups"]["object"]["false_rate"] <= 0.018
     assert on["false_rate"] <= 0.045
-    assert on["gaze_fixity"] <= 1.09 + 0.3
+    assert on["gaze_fixity"] <= 0.45 + 0.2
 
 
 def test_object_fovea_widens_when_the_object_set_loses_corners():

@@ -45,6 +45,7 @@ def _compare_runs(frame_list, roi=None, ego=None, **kwargs):
         np.testing.assert_allclose(a.ego_motion, b.ego_motion, rtol=0, atol=1e-9, err_msg=where)
         np.testing.assert_allclose(a.xy_sigma, b.xy_sigma, rtol=1e-9, atol=1e-12, err_msg=where)
         assert a.n_searched == b.n_searched, where
+        assert a.n_refined == b.n_refined, where
         np.testing.assert_equal(a.ego_confidence, b.ego_confidence, err_msg=where)
         for c in ("rms_error", "structure_variance", "gaze_speed", "basis_inliers"):
             np.testing.assert_allclose(
@@ -64,6 +65,17 @@ def test_parity_synthetic_scene(method):
     modes = _compare_runs(list(scene.frames()), roi=scene.object_roi(0), method=method)
     if method == "affine":
         assert "affine" in modes, "the run never reached AFFINE mode: parity of it untested"
+
+
+def test_parity_with_the_sub_pixel_refinement():
+    # refine_window 11 (rust/track/refine.rs and its twin): the built-in scene, occluder and
+    # reversal included, and cmu_hotel's first 20 frames
+    scene = synthetic.Scene(n_frames=40)
+    modes = _compare_runs(list(scene.frames()), roi=scene.object_roi(0), refine_window=11)
+    assert "affine" in modes
+    if (DATA / "cmu_hotel").is_dir():
+        hotel = list(frames(DATA / "cmu_hotel" / "images", max_frames=20))
+        assert "affine" in _compare_runs(hotel, max_corners=200, refine_window=11)
 
 
 @pytest.mark.parametrize(

@@ -28,7 +28,7 @@ from affinetrack.state import reference_set_state
 from .conftest import DATA, need_data
 
 HOTEL = DATA / "cmu_hotel"
-W = TrackerConfig().refine_window  # the default window (11)
+W = 11  # the window docs/refine.md measures (the default is 0, off)
 
 
 def _record(frames, **kw) -> RunRecord:
@@ -48,8 +48,8 @@ def hotel():
 @need_data("cmu_hotel")
 def test_refinement_brings_cmu_hotel_to_sub_pixel(hotel):
     """On cmu_hotel's first 25 frames (local-motion metric, 5 frames, every track): the
-    median error with the refinement (the defaults: refine_window 11, weight 0.9) against
-    without it. Measured: plain 0.252 -> 0.199 px, JPEG q30 0.552 -> 0.294 px; correct/frame
+    median error with the refinement (refine_window 11, weight 0.9) against without it
+    (the default). Measured: plain 0.252 -> 0.199 px, JPEG q30 0.552 -> 0.293 px; correct/frame
     281.4 -> 282.7 and 233.7 -> 263.6. Required: plain <= 0.215 px (0.016 margin) and
     >= 0.03 px better; JPEG >= 0.15 px better; correct/frame not lower by more than 2."""
     frames, truth = hotel
@@ -68,8 +68,8 @@ def test_refinement_brings_cmu_hotel_to_sub_pixel(hotel):
 
 def test_refinement_on_the_built_in_scene():
     """Scene(n_frames=120) with its object roi, against the exact truth, without and with
-    the refinement (defaults). Measured: median error 0.385 -> 0.329 px (object tracks
-    0.504 -> 0.416), correct/frame 210.5 -> 213.1, false rate 4.28 -> 4.59 %. Required:
+    the refinement (refine_window 11). Measured: median error 0.385 -> 0.325 px (object
+    tracks 0.504 -> 0.414), correct/frame 210.5 -> 214.0, false rate 4.28 -> 4.55 %. Required:
     object median >= 0.06 px lower, all-track median lower, false rate at most 0.5 points
     higher."""
     sc = Scene(n_frames=120)
@@ -133,4 +133,4 @@ def test_a_state_saved_before_the_refinement_loads_and_continues_without_it():
             np.testing.assert_array_equal(o["ids"], outs[k]["ids"])
     # into a tracker that refines, the same state is refused, naming the difference
     with pytest.raises(ValueError, match="refine_window"):
-        reference_set_state(ReferenceCore(TrackerConfig().core_dict()), old)
+        reference_set_state(ReferenceCore(TrackerConfig(refine_window=W).core_dict()), old)

@@ -112,8 +112,10 @@ class TrackerConfig:
         refine_window: every match a track takes (a detection or a searched corner) is
             aligned to sub-pixel against the track's own template, the window of this side
             (odd, px) around its last observed position, by translation Lucas-Kanade with
-            gain and offset removed; 0 turns the refinement off (positions are then the
-            detections'). docs/algorithm.md, "Sub-pixel positions".
+            gain and offset removed; 0 (the default) turns the refinement off (positions
+            are then the detections'). 11 is the window measured best on real video, but on
+            the dense levels of the scene family it lets the gaze slide (docs/refine.md), so
+            it is not yet the default. docs/algorithm.md, "Sub-pixel positions".
         refine_weight: the reported position is refine_weight x the aligned one plus
             (1 - refine_weight) x the detection, so that the alignment's error decays
             instead of accumulating from frame to frame (in [0, 1]; 1 = the aligned
@@ -153,7 +155,7 @@ class TrackerConfig:
     search_radius: int = 2
     search_correlation: float = 0.95
     match_distance_weight: float = 0.1
-    refine_window: int = 11
+    refine_window: int = 0
     refine_weight: float = 0.9
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5

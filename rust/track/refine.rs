@@ -10,15 +10,17 @@
 //! frame, so the point cannot drift away from the corner (an error of the alignment
 //! decays by the factor `refine_weight` per frame instead of accumulating). An alignment
 //! that does not converge inside the frame, on a flat or edge-like template
-//! (`MIN_CONDITION`), or that lands farther than `REFINE_GATE_PX` from the match leaves the
-//! match as it is.
+//! (`MIN_CONDITION`), that lands farther than `REFINE_GATE_PX` from the match, or whose
+//! window correlates less than `REFINE_MIN_NCC` with the template at the last iteration (an
+//! occluder's edge in it) leaves the match as it is.
 //!
 //! Arithmetic (the twin `affinetrack.reference` does the same, docs/algorithm.md): with
 //! h = refine_window / 2 and R the (2h+3)² ring template, T = R's inner (2h+1)² window,
 //! gx = (R[r, c+1] − R[r, c−1]) / 2, gy likewise, both made zero-mean, H = Σ [gx gx, gx gy;
 //! gx gy, gy gy]; per iteration (at most `REFINE_ITERATIONS`), I = the window around p,
 //! e = (I − mean I) · ‖T − mean T‖ / ‖I − mean I‖ − (T − mean T) (gain and offset removed),
-//! Δ = H⁻¹ Σ [gx e, gy e], p ← p − Δ; stop when |Δ|² < `REFINE_STOP2`.
+//! Δ = H⁻¹ Σ [gx e, gy e], p ← p − Δ; stop when |Δ|² < `REFINE_STOP2`; accepted when the
+//! last iteration's 1 − Σe² / (2 ‖T − mean T‖²) ≥ `REFINE_MIN_NCC`.
 
 use crate::core::patch::GreyView;
 use crate::track::scratch::Scratch;
@@ -33,6 +35,10 @@ pub const REFINE_GATE_PX: f64 = 3.0;
 /// The template's gradient matrix H must have det H ≥ this · (trace H)² (the ratio of its
 /// eigenvalues above ~1e-4: a corner, not an edge or a flat patch).
 pub const MIN_CONDITION: f64 = 1e-4;
+/// The aligned window must correlate with the template at least this much at the last
+/// iteration (1 − Σe² / (2 ‖T − mean T‖²), the NCC there): a window an occluder's edge
+/// has entered is left at its detection.
+pub const REFINE_MIN_NCC: f64 = 0.9;
 
 /// Bilinear samples of the (2k+1)² window around (x, y), row-major, into `out`; `false` if
 /// any sample needs a pixel outside the frame (or x, y are not finite).
@@ -76,10 +82,26 @@ fn sample_impl<T: Copy + Into<f64>>(
         ay * (1.0 - ax),
         ay * ax,
     );
-    for r in 0..side {
-        for c in 0..side {
-            let p = |dy: usize, dx: usize| -> f64 { a[(y0 + r + dy, x0 + c + dx)].into() };
-            out[r * side + c] = w00 * p(0, 0) + w01 * p(0, 1) + w10 * p(1, 0) + w11 * p(1, 1);
+    for (r, dst) in out.chunks_exact_mut(side).enumerate() {
+        let (top, bot) = (a.row(y0 + r), a.row(y0 + r + 1));
+        match (top.as_slice(), bot.as_slice()) {
+            // contiguous rows (the usual C-order frame): slices of side + 1 pixels
+            (Some(t), Some(b)) => {
+                let (t, b) = (&t[x0..x0 + side + 1], &b[x0..x0 + side + 1]);
+                for (c, d) in dst.iter_mut().enumerate() {
+                    let (p00, p01): (f64, f64) = (t[c].into(), t[c + 1].into());
+                    let (p10, p11): (f64, f64) = (b[c].into(), b[c + 1].into());
+                    *d = w00 * p00 + w01 * p01 + w10 * p10 + w11 * p11;
+                }
+            }
+            _ => {
+                for (c, d) in dst.iter_mut().enumerate() {
+                    let p = |row: &ndarray::ArrayView1<T>, dx: usize| -> f64 {
+                        row[x0 + c + dx].into()
+                    };
+                    *d = w00 * p(&top, 0) + w01 * p(&top, 1) + w10 * p(&bot, 0) + w11 * p(&bot, 1);
+                }
+            }
         }
     }
     true
@@ -135,6 +157,7 @@ pub fn align(
     }
     let tn = tss.sqrt();
     let mut p = z;
+    let mut ncc = f64::NEG_INFINITY;
     for _ in 0..REFINE_ITERATIONS {
         if !sample_window(img, p[0], p[1], w / 2, im) {
             return None;
@@ -150,12 +173,14 @@ pub fn align(
             return None;
         }
         let gain = tn / iss.sqrt();
-        let (mut bx, mut by) = (0.0, 0.0);
+        let (mut bx, mut by, mut ee) = (0.0, 0.0, 0.0);
         for k in 0..n {
             let e = im[k] * gain - t[k];
             bx += gx[k] * e;
             by += gy[k] * e;
+            ee += e * e;
         }
+        ncc = 1.0 - ee / (2.0 * tss);
         let dx = (hyy * bx - hxy * by) / det;
         let dy = (hxx * by - hxy * bx) / det;
         p = [p[0] - dx, p[1] - dy];
@@ -167,7 +192,7 @@ pub fn align(
             break;
         }
     }
-    Some(p)
+    (ncc >= REFINE_MIN_NCC).then_some(p)
 }
 
 /// Refine every match of this frame in `ext` (in place; one-to-one, so a corner is refined

@@ -117,6 +117,7 @@ def extract_patch(img: np.ndarray, x: float, y: float, half: int) -> np.ndarray 
 # --------------------------------------------------------------------------- sub-pixel
 #: rust/track/refine.rs: iterations, stop (|step|^2), gate (px), template condition.
 REFINE_ITERATIONS, REFINE_STOP2, REFINE_GATE_PX, MIN_CONDITION = 5, 1e-4, 3.0, 1e-4
+REFINE_MIN_NCC = 0.9  # the last iteration's correlation (an occluder's edge: no refinement)
 
 
 def sample_window(img: np.ndarray, x: float, y: float, k: int) -> np.ndarray | None:
@@ -149,9 +150,11 @@ def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarra
     if not (det > 0.0 and det >= MIN_CONDITION * tr * tr):
         return None
     t = t - t.mean()
-    tn = math.sqrt(float((t * t).sum()))
+    tss = float((t * t).sum())
+    tn = math.sqrt(tss)
     n = w * w
     p = np.array(z, dtype=np.float64)
+    ncc = -math.inf
     for _ in range(REFINE_ITERATIONS):
         im = sample_window(img, float(p[0]), float(p[1]), w // 2)
         if im is None:
@@ -162,6 +165,7 @@ def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarra
             return None
         e = im * (tn / math.sqrt(iss)) - t
         bx, by = float((gx * e).sum()), float((gy * e).sum())
+        ncc = 1.0 - float((e * e).sum()) / (2.0 * tss)
         dx = (hyy * bx - hxy * by) / det
         dy = (hxx * by - hxy * bx) / det
         p = np.array([p[0] - dx, p[1] - dy])
@@ -169,7 +173,7 @@ def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarra
             return None
         if dx * dx + dy * dy < REFINE_STOP2:
             break
-    return p
+    return p if ncc >= REFINE_MIN_NCC else None
 
 
 # --------------------------------------------------------------------------- structure
