@@ -201,10 +201,16 @@ class _TimedCore:
         return getattr(self._core, name)
 
 
+#: TrackerConfig overrides of affinetrack's runs (`--config KEY=VALUE`; none by default).
+CONFIG: dict[str, Any] = {}
+
+
 def run_affinetrack(seq: Sequence, method: str, backend: str) -> RunRecord:
     """Tracker(method, roi, backend).step over the preloaded frames, timed, with the time
     split into Harris detection, the per-frame core and the Python glue around them."""
-    tracker = Tracker(method=method, roi=seq.roi, backend=backend, max_corners=MAX_CORNERS)
+    tracker = Tracker(
+        method=method, roi=seq.roi, backend=backend, max_corners=MAX_CORNERS, **CONFIG
+    )
     core = None
     if hasattr(tracker, "_core"):  # bench-only instrumentation of a private attribute
         core = _TimedCore(tracker._core)
@@ -608,6 +614,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-family", action="store_true", help="leave out the scene family")
     ap.add_argument("--data", default=str(DATA), help="the shared data folder")
     ap.add_argument("--skip", default="", help="comma-separated sequence names to leave out")
+    ap.add_argument(
+        "--config",
+        action="append",
+        metavar="KEY=VALUE",
+        help="a TrackerConfig override for affinetrack's runs (repeatable; the KLT keeps its "
+        "budget and spacing); not with --docs",
+    )
     args = ap.parse_args(argv)
     limit = args.frames
     seeds = parse_seeds(args.seeds)
@@ -616,8 +629,18 @@ def main(argv: list[str] | None = None) -> int:
         seeds = seeds[:1]
     if limit is not None and limit < 2:
         ap.error("--frames must be >= 2")
-    if args.docs and (args.quick or limit is not None):
-        ap.error("--docs writes the published tables: run it without --quick/--frames")
+    if args.docs and (args.quick or limit is not None or args.config):
+        ap.error("--docs writes the published tables: run it without --quick/--frames/--config")
+    from affinetrack.cli import UsageError, parse_config
+
+    try:
+        CONFIG.clear()
+        CONFIG.update(parse_config(args.config))
+        TrackerConfig.from_kwargs(**CONFIG)
+    except (UsageError, TypeError, ValueError) as exc:
+        ap.error(f"--config: {exc}")
+    if {"method", "max_corners"} & set(CONFIG):
+        ap.error("--config: method and max_corners are set by the comparison itself")
 
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
