@@ -8,7 +8,8 @@
 Reads the rows of affinetrack affine (refinement off, the default; and refine_window 11)
 and the fair KLT from the two generated files and writes, between the `<!-- BEGIN refine:...
 -->` markers of docs/refine.md, the real sequences scored by the local-motion metric
-(cmu_hotel and its perturbations) and the scene family (mean and worst seed). Numbers are
+(cmu_hotel and its perturbations), the track smoothness of those without reference tracks,
+and the scene family (mean and worst seed). Numbers are
 copied from those files, none computed here but the differences.
 """
 
@@ -64,6 +65,15 @@ def main() -> int:
         else:
             lines.append(f"| {seq} | {KLT} | {' | '.join(cells[6:9])} | {cells[4]} |")
     real = "\n".join(lines)
+    lines = [f"<!-- {stamp(base)} and {stamp(ref)} -->"]
+    lines += ["| sequence | affine, refinement off (default) | affine, refine_window 11 | KLT |"]
+    lines += ["|---|---|---|---|"]
+    for (seq, trk), cells in real0.items():
+        if trk != AFFINE or seq.startswith(("cmu_hotel", "middlebury", "oxford")):
+            continue
+        klt = real0[seq, KLT][11]
+        lines.append(f"| {seq} | {cells[11]} | {real1[seq, AFFINE][11]} | {klt} |")
+    smooth = "\n".join(lines)
     fam0, fam1 = rows(base, "The scene family"), rows(ref, "The scene family")
     head = (
         "| level | affine | correct/frame, object | false rate, object | gaze fixity px |\n"
@@ -81,7 +91,7 @@ def main() -> int:
     family = "\n".join(lines)
     doc = REPO / "docs" / "refine.md"
     text = doc.read_text()
-    for name, body in (("real", real), ("family", family)):
+    for name, body in (("real", real), ("smooth", smooth), ("family", family)):
         pat = re.compile(
             rf"(<!-- BEGIN refine:{name} -->\n)(?:.*?\n)?(<!-- END refine:{name} -->)", re.S
         )
@@ -89,7 +99,7 @@ def main() -> int:
             raise SystemExit(f"docs/refine.md has no refine:{name} markers")
         text = pat.sub(lambda m, body=body: m.group(1) + body + "\n" + m.group(2), text)
     doc.write_text(text)
-    print(real, family, sep="\n\n")
+    print(real, smooth, family, sep="\n\n")
     return 0
 
 
