@@ -8,7 +8,8 @@
 //! follow docs/algorithm.md rule for rule. After warm-up nothing is allocated per corner
 //! per frame: every buffer is reused.
 //!
-//! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`search`] · [`background`] · [`affine`] (fit,
+//! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`search`] · [`refine`]
+//! (sub-pixel, opt-in) · [`background`] · [`affine`] (fit,
 //! outliers, refit) · [`forced`] · [`update`] (filters, new tracks, dropping) ·
 //! [`structure`] · [`gaze`] · [`init`]; shared: [`gate`], [`store`], [`state`].
 
