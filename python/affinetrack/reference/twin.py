@@ -633,7 +633,7 @@ class ReferenceCore:
         # every match to sub-pixel against its track's template (rust/track/refine.rs); the
         # raw detections are kept for matches the structure rejects
         z_raw = z_all[:m].copy()
-        w_ref = cfg["refine_window"]
+        w_ref = cfg.get("refine_window", 0)  # absent in a config from before the refinement
         n_refined = 0
         if w_ref:
             lam = cfg["refine_weight"]
@@ -731,7 +731,7 @@ class ReferenceCore:
                 break
             observed += 1
             # every other column starts at its zero (codes.column_zero)
-            t = Track(cfg["patch_size"], cfg["history_frames"], cfg["refine_window"])
+            t = Track(cfg["patch_size"], cfg["history_frames"], w_ref)
             t.id = self.next_id
             self.next_id += 1
             t.pos = z_all[j].copy()
