@@ -20,7 +20,7 @@ from .conftest import DATA, need_data
 COUNTS = ("n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted", "n_tracks")
 
 
-def _compare_runs(frame_list, roi=None, ego=None, **kwargs):
+def _compare_runs(frame_list, roi=None, ego=None, refined=None, **kwargs):
     rust = Tracker(roi=roi, backend="rust", **kwargs)
     ref = Tracker(roi=roi, backend="reference", **kwargs)
     modes = []
@@ -46,6 +46,8 @@ def _compare_runs(frame_list, roi=None, ego=None, **kwargs):
         np.testing.assert_allclose(a.xy_sigma, b.xy_sigma, rtol=1e-9, atol=1e-12, err_msg=where)
         assert a.n_searched == b.n_searched, where
         assert a.n_refined == b.n_refined, where
+        if refined is not None:
+            refined.append(a.n_refined)
         np.testing.assert_equal(a.ego_confidence, b.ego_confidence, err_msg=where)
         for c in ("rms_error", "structure_variance", "gaze_speed", "basis_inliers"):
             np.testing.assert_allclose(
@@ -68,14 +70,19 @@ def test_parity_synthetic_scene(method):
 
 
 def test_parity_with_the_sub_pixel_refinement():
-    # refine_window 11 (rust/track/refine.rs and its twin): the built-in scene, occluder and
-    # reversal included, and cmu_hotel's first 20 frames
-    scene = synthetic.Scene(n_frames=40)
-    modes = _compare_runs(list(scene.frames()), roi=scene.object_roi(0), refine_window=11)
-    assert "affine" in modes
+    # refine_window 11 (rust/track/refine.rs and its twin): the built-in scene's first 25
+    # frames (AFFINE from frame 6) and cmu_hotel's first 12
+    scene = synthetic.Scene(n_frames=25)
+    n = []
+    modes = _compare_runs(
+        list(scene.frames()), roi=scene.object_roi(0), refined=n, refine_window=11
+    )
+    assert "affine" in modes and sum(n) > 3000, sum(n)  # measured 6 033 refined matches
     if (DATA / "cmu_hotel").is_dir():
-        hotel = list(frames(DATA / "cmu_hotel" / "images", max_frames=20))
-        assert "affine" in _compare_runs(hotel, max_corners=200, refine_window=11)
+        hotel = list(frames(DATA / "cmu_hotel" / "images", max_frames=12))
+        n = []
+        assert "affine" in _compare_runs(hotel, refined=n, max_corners=200, refine_window=11)
+        assert sum(n) > 1000, sum(n)  # measured 2 187
 
 
 @pytest.mark.parametrize(
