@@ -162,11 +162,7 @@ impl Tracker {
         ext.extend_from_slice(corners);
         let n_detected = corners.len();
         let n_searched = search::run(st, sc, img, &mut ext);
-        // every match to sub-pixel against the track's template (the raw detections kept
-        // for a match the structure rejects: it is reported, forced or spawned as detected)
-        let mut raw = std::mem::take(&mut sc.raw);
-        raw.clear();
-        raw.extend_from_slice(&ext[..n_detected]);
+        // every match to sub-pixel against the track's template
         let n_refined = refine::run(st, sc, img, &mut ext);
         let corners = &ext[..];
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
@@ -183,11 +179,8 @@ impl Tracker {
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();
-        for &j in sc.affine.rejected.iter() {
-            if j >= 0 && (j as usize) < n_detected {
-                ext[j as usize] = raw[j as usize];
-            }
-        }
+        // a rejected match is reported, forced or spawned as detected
+        refine::unrefine_rejected(sc, &mut ext);
         let corners = &ext[..];
         let n_forced = forced::run(st, sc, fit, corners); // 8. forced matches
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
@@ -206,7 +199,6 @@ impl Tracker {
         update::drop_stale(st, &mut sc.keep);
         background::classify(st); // membership of every track
         sc.ext = ext;
-        sc.raw = raw;
         let mut summary = self.summary(mode, gaze, n_detected);
         summary.n_searched = n_searched;
         summary.n_refined = n_refined;

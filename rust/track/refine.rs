@@ -196,14 +196,17 @@ pub fn align(
 }
 
 /// Refine every match of this frame in `ext` (in place; one-to-one, so a corner is refined
-/// for the one track that took it). Returns how many were refined.
+/// for the one track that took it), keeping the detections in `sc.raw` for
+/// [`unrefine_rejected`]. Returns how many were refined.
 pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut [[f64; 2]]) -> usize {
+    sc.raw.clear();
     let w = st.cfg.refine_window;
     if w == 0 {
         return 0;
     }
+    sc.raw.extend_from_slice(&ext[..sc.n_real]);
     let lam = st.cfg.refine_weight;
-    let m2 = (w + 2) * (w + 2);
+    let m2 = st.dims().refine;
     let s = &st.store;
     let mut n = 0;
     for i in 0..s.len() {
@@ -222,6 +225,17 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut [[f64;
     n
 }
 
+/// Put every detection the structure rejected (`sc.affine.rejected`) back where it was
+/// detected (a searched corner the structure rejected keeps its position: it is reported
+/// and nothing else uses it). Nothing to do without refinement.
+pub fn unrefine_rejected(sc: &Scratch, ext: &mut [[f64; 2]]) {
+    for &j in &sc.affine.rejected {
+        if let Some(&z) = usize::try_from(j).ok().and_then(|j| sc.raw.get(j)) {
+            ext[j as usize] = z;
+        }
+    }
+}
+
 /// Take the refinement template of every track observed this frame (matched, forced or
 /// new) at its position; zeros where the window leaves the frame.
 pub fn capture(st: &mut TrackerState, img: &GreyView) {
@@ -229,7 +243,7 @@ pub fn capture(st: &mut TrackerState, img: &GreyView) {
     if w == 0 {
         return;
     }
-    let m2 = (w + 2) * (w + 2);
+    let m2 = st.dims().refine;
     let s = &mut st.store;
     for i in 0..s.len() {
         if !matches!(

@@ -88,7 +88,8 @@ pub struct Scratch {
     pub search_ncc: Vec<f64>,
     pub search_patch: Vec<f64>,
     pub ext: Vec<[f64; 2]>,
-    /// `refine.rs`: the alignment's work arrays; `raw` the matches before refinement.
+    /// `refine.rs`: the alignment's work arrays; `raw` the frame's detections before
+    /// refinement (empty without it).
     pub refine_buf: Vec<f64>,
     pub raw: Vec<[f64; 2]>,
 }

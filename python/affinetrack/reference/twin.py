@@ -632,8 +632,8 @@ class ReferenceCore:
                 dvalid = np.concatenate([dvalid, np.zeros(len(found), dtype=bool)])
         # every match to sub-pixel against its track's template (rust/track/refine.rs); the
         # raw detections are kept for matches the structure rejects
-        z_raw = z_all[:m].copy()
         w_ref = cfg.get("refine_window", 0)  # absent in a config from before the refinement
+        z_raw = z_all[:m].copy() if w_ref else z_all[:0]
         n_refined = 0
         if w_ref:
             lam = cfg["refine_weight"]
@@ -696,7 +696,7 @@ class ReferenceCore:
                         rejected[i] = match.pop(i)
                     n_rejected = len(rejected)
                     for j in rejected.values():  # a rejected match is reported as detected
-                        if j < m:
+                        if j < len(z_raw):
                             z_all[j] = z_raw[j]
                     forced = self._force(fit2, match, z_all, dpatch, dvalid)
                     n_forced = len(forced)
