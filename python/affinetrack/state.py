@@ -30,12 +30,10 @@ from affinetrack.codes import (
     column_shape,
     column_value,
 )
+from affinetrack.config import TrackerConfig
 from affinetrack.reference import ReferenceCore, Track
 
 STATE_VERSION = 1
-#: refine_weight's default, given to a state saved before the refinement (it is unused there:
-#: such a state has refine_window 0).
-REFINE_WEIGHT_DEFAULT = 0.9
 
 
 def _bad(msg: str) -> ValueError:
@@ -92,7 +90,8 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if not isinstance(cfg, dict):
         raise _bad("config must be a dict")
     if "refine_window" not in cfg:  # saved before the sub-pixel refinement: it ran without
-        cfg = {**cfg, "refine_window": 0, "refine_weight": REFINE_WEIGHT_DEFAULT}
+        # (refine_weight is unused there; TrackerConfig's default, as the Rust loader)
+        cfg = {**cfg, "refine_window": 0, "refine_weight": TrackerConfig.refine_weight}
     if config is not None and dict(cfg) != dict(config):
         diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))
         raise _bad(f"saved with a different config (differs in {diff})")
@@ -108,7 +107,7 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if ids.ndim != 1:
         raise _bad(f"id must have shape [n]; got {list(ids.shape)}")
     n = ids.shape[0]
-    refine = cfg.get("refine_window", 0)
+    refine = cfg["refine_window"]
     for key, (kind, _) in TRACK_COLUMNS.items():
         cell = column_shape(key, side, frames, refine)
         if key == "lk" and key not in state:  # saved before the refinement templates
