@@ -20,6 +20,9 @@ pub struct Config {
     pub basis_corners: usize,
     pub min_basis_corners: usize,
     pub degenerate_ratio: f64,
+    /// A rank-2 model whose basis median normalised residual exceeds this decides its rank
+    /// again (`init::recheck_rank`; ≥ 0, 0 = never).
+    pub rank_recheck_residual: f64,
     pub max_affine_residual: f64,
     pub structure_gate_chi2: f64,
     pub max_force_radius: f64,
@@ -61,6 +64,7 @@ impl Default for Config {
             basis_corners: 50,
             min_basis_corners: 6,
             degenerate_ratio: 2.0,
+            rank_recheck_residual: 0.5,
             max_affine_residual: 1.5,
             structure_gate_chi2: 9.21,
             max_force_radius: 20.0,
@@ -116,6 +120,7 @@ impl Config {
             return bad("degenerate_ratio", "must be a finite number >= 1");
         }
         for (name, v) in [
+            ("rank_recheck_residual", self.rank_recheck_residual),
             ("background_px", self.background_px),
             ("gaze_hull_px", self.gaze_hull_px),
         ] {

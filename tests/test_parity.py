@@ -20,7 +20,7 @@ from .conftest import DATA, need_data
 COUNTS = ("n_detected", "n_matched", "n_rejected", "n_forced", "n_new", "n_predicted", "n_tracks")
 
 
-def _compare_runs(frame_list, roi=None, ego=None, refined=None, **kwargs):
+def _compare_runs(frame_list, roi=None, ego=None, refined=None, ranks=None, **kwargs):
     rust = Tracker(roi=roi, backend="rust", **kwargs)
     ref = Tracker(roi=roi, backend="reference", **kwargs)
     modes = []
@@ -48,6 +48,8 @@ def _compare_runs(frame_list, roi=None, ego=None, refined=None, **kwargs):
         assert a.n_refined == b.n_refined, where
         if refined is not None:
             refined.append(a.n_refined)
+        if ranks is not None:
+            ranks.append(a.rank)
         np.testing.assert_equal(a.ego_confidence, b.ego_confidence, err_msg=where)
         for c in ("rms_error", "structure_variance", "gaze_speed", "basis_inliers"):
             np.testing.assert_allclose(
@@ -83,6 +85,20 @@ def test_parity_with_the_sub_pixel_refinement():
         n = []
         assert "affine" in _compare_runs(hotel, refined=n, max_corners=200, refine_window=11)
         assert sum(n) > 1000, sum(n)  # measured 2 187
+
+
+@need_data("cmu_hotel")
+def test_parity_when_the_rank_is_decided_again():
+    # cmu_hotel at JPEG quality 30 starts a planar (rank-2) model that misfits as the house
+    # turns; the rank is decided again (rust/track/init.rs recheck_rank): measured rank 2
+    # in frames 5-12, rank 3 from frame 13
+    from affinetrack.eval import perturb
+
+    hotel = perturb.jpeg(list(frames(DATA / "cmu_hotel" / "images", max_frames=16)), quality=30)
+    ranks = []
+    modes = _compare_runs(hotel, ranks=ranks, method="affine")
+    assert modes[-1] == "affine"
+    assert 2 in ranks[6:] and ranks[-1] == 3, ranks
 
 
 @pytest.mark.parametrize(

@@ -100,3 +100,43 @@ def test_position_uncertainty_is_reported_and_grows_when_unobserved():
         pred_sig += r.xy_sigma[r.state == PREDICTED].tolist()
     # a matched track's filter is tighter than the measurement noise; a predicted one's wider
     assert np.median(seen_sig) < tr.config.measurement_sigma < np.median(pred_sig)
+
+
+@need_data("cmu_hotel")
+def test_a_planar_model_that_misfits_has_its_rank_decided_again():
+    # cmu_hotel at JPEG quality 30: the first factorisation calls the turning house planar
+    # (rank 2); as it turns, that model misfits and, before rust/track/init.rs
+    # recheck_rank, its gate rejected 46.2 matches per frame (measured 2026-12-15; kalman-only
+    # 0). Measured with the recheck: rank 3 from frame 13, 1.7 rejected per frame;
+    # margin: at most 5 per frame.
+    frames = jpeg(_grey("cmu_hotel"), quality=30)
+    tr = Tracker("affine", max_corners=300)
+    ranks, rejected = [], []
+    for f in frames:
+        r = tr.step(f)
+        ranks.append(r.rank)
+        rejected.append(r.n_rejected)
+    assert 2 in ranks and ranks[-1] == 3, ranks
+    assert np.mean(rejected) <= 5.0, np.mean(rejected)
+
+
+@need_data("cmu_hotel", "hamburg_taxi")
+@pytest.mark.parametrize("name", ["cmu_hotel", "hamburg_taxi"])
+def test_the_gaze_is_continuous_when_the_rank_is_decided_again(name):
+    # At JPEG quality 30 both start a rank-2 model that is rechecked to rank 3 (cmu_hotel
+    # at frame 13, hamburg_taxi at frame 8). The re-initialisation keeps the object (its
+    # own admitted corners) and puts the origin under the gaze: measured 2026-12-15 gaze
+    # steps of 0.0 and 0.7 px in the frame after (the object moves about 0.5 px/frame);
+    # re-selecting against the background instead moved hamburg_taxi's gaze 43 px onto a
+    # car. Margin: 2 px.
+    frames = jpeg(_grey(name), quality=30)
+    tr = Tracker("affine", max_corners=300)
+    ranks, gaze = [], []
+    for f in frames:
+        r = tr.step(f)
+        ranks.append(r.rank)
+        gaze.append(r.gaze.copy())
+    switch = [k for k in range(1, len(ranks)) if ranks[k - 1] == 2 and ranks[k] == 3]
+    assert switch, ranks
+    for k in switch:
+        assert np.hypot(*(gaze[k + 1] - gaze[k])) <= 2.0, (k, gaze[k], gaze[k + 1])

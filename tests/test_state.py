@@ -300,3 +300,32 @@ def test_reference_state_round_trip_is_exact(frames):
     np.testing.assert_array_equal(a["state"], b["state"])
     with pytest.raises(ValueError, match="different config"):
         reference_set_state(ReferenceCore({**TrackerConfig().core_dict(), "gate_chi2": 1.0}), s)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, frames):
+    """A config without `rank_recheck_residual` (saved before the rank was decided again)
+    loads as the default, so a default tracker takes it and continues exactly; checked
+    against another value it is refused, naming the key."""
+    cfg = TrackerConfig().core_dict()
+    full = core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
+    half = core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
+    outs = [full.step(f, np.zeros((0, 2))) for f in frames[:4]]
+    for f in frames[:2]:
+        half.step(f, np.zeros((0, 2)))
+    old = half.get_state() if backend == "rust" else reference_get_state(half)
+    del old["config"]["rank_recheck_residual"]
+    if backend == "rust":
+        resumed = core.CoreTracker(cfg)
+        resumed.set_state(old)
+        assert resumed.get_state()["config"]["rank_recheck_residual"] == 0.5
+    else:
+        resumed = ReferenceCore(cfg)
+        reference_set_state(resumed, old)
+    assert check_state(old)["config"]["rank_recheck_residual"] == 0.5
+    for k in (2, 3):
+        o = resumed.step(frames[k], np.zeros((0, 2)))
+        np.testing.assert_array_equal(o["ids"], outs[k]["ids"])
+    other = TrackerConfig(rank_recheck_residual=0.0).core_dict()
+    with pytest.raises(ValueError, match="rank_recheck_residual"):
+        check_state(old, other)

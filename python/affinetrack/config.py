@@ -82,6 +82,12 @@ class TrackerConfig:
         basis_corners: K, the fixed number of longest-tracked corners used by SVD and basis.
         min_basis_corners: fewest corners with structure for a basis fit.
         degenerate_ratio: rank 2 (planar) unless sigma3 > ratio * sigma4 (the noise floor).
+        rank_recheck_residual: a rank-2 model whose basis set's median normalised
+            residual (FrameResult.basis_residual) exceeds this has its rank decided again:
+            re-initialised from the current history, ids kept, at rank 3 whenever that
+            history is not exactly planar (a planar model that misfits is the evidence);
+            0 turns it off. The expected median at the assumed measurement_sigma is 1.39;
+            docs/algorithm.md, "Rank decided again".
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
         max_force_radius: cap on a forced-match search radius (px).
@@ -142,6 +148,7 @@ class TrackerConfig:
     basis_corners: int = 50
     min_basis_corners: int = 6
     degenerate_ratio: float = 2.0
+    rank_recheck_residual: float = 0.5
     max_affine_residual: float = 1.5
     structure_gate_chi2: float = 9.21
     max_force_radius: float = 20.0
@@ -192,6 +199,7 @@ class TrackerConfig:
                 f"({self.min_affine_corners})"
             )
         _check_float("degenerate_ratio", self.degenerate_ratio, 1.0, 1e6)
+        _check_float("rank_recheck_residual", self.rank_recheck_residual, 0.0, 1e6)
         _check_float("max_affine_residual", self.max_affine_residual, 0.0, 1e4, open_lo=True)
         _check_float("structure_gate_chi2", self.structure_gate_chi2, 0.0, 1e6, open_lo=True)
         _check_float("max_force_radius", self.max_force_radius, 0.0, 1e4, open_lo=True)
@@ -236,7 +244,7 @@ class TrackerConfig:
             "patch_size", "min_correlation", "measurement_sigma", "process_noise",
             "gate_chi2", "init_search_radius", "max_search_radius", "max_missed",
             "max_missed_structured", "history_frames", "min_affine_corners",
-            "basis_corners", "min_basis_corners", "degenerate_ratio",
+            "basis_corners", "min_basis_corners", "degenerate_ratio", "rank_recheck_residual",
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",

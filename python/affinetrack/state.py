@@ -92,6 +92,9 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if "refine_window" not in cfg:  # saved before the sub-pixel refinement: it ran without
         # (refine_weight is unused there; TrackerConfig's default, as the Rust loader)
         cfg = {**cfg, "refine_window": 0, "refine_weight": TrackerConfig.refine_weight}
+    if "rank_recheck_residual" not in cfg:  # saved before the rank was decided again: it
+        # continues with the default (a tracker at the defaults can load it; as the Rust loader)
+        cfg = {**cfg, "rank_recheck_residual": TrackerConfig.rank_recheck_residual}
     if config is not None and dict(cfg) != dict(config):
         diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))
         raise _bad(f"saved with a different config (differs in {diff})")

@@ -285,6 +285,7 @@ config_fields!(
     basis_corners,
     min_basis_corners,
     degenerate_ratio,
+    rank_recheck_residual,
     max_affine_residual,
     structure_gate_chi2,
     max_force_radius,

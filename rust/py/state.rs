@@ -113,6 +113,12 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
         cfg_dict.set_item("refine_window", 0usize)?;
         cfg_dict.set_item("refine_weight", Config::default().refine_weight)?;
     }
+    // saved before the rank was decided again: it continues with the default, so that a
+    // tracker at the defaults can load it (as the Python loader)
+    if !cfg_dict.contains("rank_recheck_residual")? {
+        let v = Config::default().rank_recheck_residual;
+        cfg_dict.set_item("rank_recheck_residual", v)?;
+    }
     let cfg = config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays
     cfg.validate()

@@ -16,27 +16,58 @@ pub const GAZE_NEIGHBOURS: usize = 5;
 
 /// Try to initialise; on success the state is in AFFINE mode with a basis.
 pub fn run(st: &mut TrackerState, sc: &mut InitScratch) {
-    if !select(st, sc) {
+    attempt(st, sc, st.cfg.degenerate_ratio, false);
+}
+
+/// Decide the rank again: an AFFINE rank-2 model that misfits its own basis set
+/// (`basis_residual`, the median dᵀ C⁻¹ d without the fit's own variance, above
+/// `rank_recheck_residual`; 0 = never) is evidence that the object is not planar. The
+/// default 0.5 is about a third of that median's expected value at the assumed
+/// `measurement_sigma` (the χ²₂ median 2 ln 2 ≈ 1.39): healthy models read 0.01–0.04 on
+/// cmu_hotel, while the planar model the JPEG q30 cmu_hotel starts with climbs from 0.15
+/// to 1.4 as the house turns and its gate rejects a third of the object's matches.
+///
+/// Re-initialise from the current history of the same object: the object set's
+/// (admitted) corners seen in each of the last F frames, nearest the gaze, not
+/// re-selected against the background; `run`'s robust start and gaze-preserving origin;
+/// ids kept, structure re-seeded; rank 3 whenever the history's σ₃ is numerically
+/// non-zero (degenerate ratio 1). Nothing changes when that factorisation fails or is
+/// still rank 2. Only when the structure is applied (method affine): the Kalman-only
+/// method's unapplied model is left as it was.
+pub fn recheck_rank(st: &mut TrackerState, sc: &mut InitScratch, basis_residual: f64) {
+    let limit = st.cfg.rank_recheck_residual;
+    let misfit = st.rank == 2 && limit > 0.0 && basis_residual > limit;
+    if st.cfg.apply_structure && st.mode == Mode::Affine && misfit {
+        attempt(st, sc, 1.0, true);
+    }
+}
+
+/// `run` with the rank decided at `ratio`; with `recheck`, from the object set only and
+/// seeding only a rank-3 factorisation.
+fn attempt(st: &mut TrackerState, sc: &mut InitScratch, ratio: f64, recheck: bool) {
+    if !select(st, sc, recheck) {
         return;
     }
-    let Some(fac) = factorise(st, sc) else {
+    let Some(fac) = factorise(st, sc, ratio) else {
         return;
     };
-    if fac.residual_rms > st.cfg.max_affine_residual {
+    if fac.residual_rms > st.cfg.max_affine_residual || (recheck && fac.rank != 3) {
         return;
     }
     seed(st, sc, &fac);
 }
 
 /// The tracks matched in each of the last F frames, the `basis_corners` nearest the
-/// fixation point (ties: lower id): the object under the fovea. False with fewer than
-/// `min_affine_corners`.
-fn select(st: &TrackerState, sc: &mut InitScratch) -> bool {
+/// fixation point (ties: lower id): the object under the fovea. With `object_set`, only
+/// the admitted ones and no background test (the object is already chosen). False with
+/// fewer than `min_affine_corners`.
+fn select(st: &TrackerState, sc: &mut InitScratch, object_set: bool) -> bool {
     let f = st.cfg.history_frames;
     let s = &st.store;
     sc.eligible.clear();
     for i in 0..s.len() {
-        if s.state[i] == TrackState::Matched && s.hits[i] as usize >= f {
+        let seen = s.state[i] == TrackState::Matched && s.hits[i] as usize >= f;
+        if seen && (!object_set || s.admitted[i]) {
             sc.eligible.push(i);
         }
     }
@@ -45,15 +76,17 @@ fn select(st: &TrackerState, sc: &mut InitScratch) -> bool {
     }
     // corners that moved with the background over the F frames are not the object (unless
     // too few others are left: then nothing tells them apart)
-    sc.moving.clear();
-    sc.moving.extend(
-        sc.eligible
-            .iter()
-            .copied()
-            .filter(|&i| background::moves_with_background(st, i, f) == Some(false)),
-    );
-    if sc.moving.len() >= st.cfg.min_affine_corners {
-        std::mem::swap(&mut sc.eligible, &mut sc.moving);
+    if !object_set {
+        sc.moving.clear();
+        sc.moving.extend(
+            sc.eligible
+                .iter()
+                .copied()
+                .filter(|&i| background::moves_with_background(st, i, f) == Some(false)),
+        );
+        if sc.moving.len() >= st.cfg.min_affine_corners {
+            std::mem::swap(&mut sc.eligible, &mut sc.moving);
+        }
     }
     let g = st.gaze.unwrap_or(st.com);
     let d2 = |i: usize| (s.out[i][0] - g[0]).powi(2) + (s.out[i][1] - g[1]).powi(2);
@@ -66,7 +99,7 @@ fn select(st: &TrackerState, sc: &mut InitScratch) -> bool {
 /// Factorise the eligible tracks' histories; drop the columns the model misses by more
 /// than `max_affine_residual` (RMS px over the 2F coordinates, e.g. background corners)
 /// and re-factorise the rest. None if either factorisation fails or too few are left.
-fn factorise(st: &TrackerState, sc: &mut InitScratch) -> Option<Factorization> {
+fn factorise(st: &TrackerState, sc: &mut InitScratch, ratio: f64) -> Option<Factorization> {
     let cfg = &st.cfg;
     let f = cfg.history_frames;
     let p = sc.eligible.len();
@@ -79,7 +112,7 @@ fn factorise(st: &TrackerState, sc: &mut InitScratch) -> Option<Factorization> {
             sc.w[(2 * k + 1) * p + col] = z[1];
         }
     }
-    let fac = factor::factorize(&sc.w, 2 * f, p, cfg.degenerate_ratio).ok()?;
+    let fac = factor::factorize(&sc.w, 2 * f, p, ratio).ok()?;
     sc.inlier.clear();
     for col in 0..p {
         let mut ss = 0.0;
@@ -113,7 +146,7 @@ fn factorise(st: &TrackerState, sc: &mut InitScratch) -> Option<Factorization> {
         k += 1;
         inlier[k - 1]
     });
-    factor::factorize(&sc.w_in, 2 * f, n_in, cfg.degenerate_ratio).ok()
+    factor::factorize(&sc.w_in, 2 * f, n_in, ratio).ok()
 }
 
 /// Seed the structure of the factorised tracks (their normal equations as if accumulated

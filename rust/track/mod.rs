@@ -195,6 +195,8 @@ impl Tracker {
         };
         if st.mode == Mode::Kalman {
             init::run(st, &mut sc.init); // 3–4. initialise
+        } else {
+            init::recheck_rank(st, &mut sc.init, affine.basis_residual); // a planar model that misfits
         }
         update::drop_stale(st, &mut sc.keep);
         background::classify(st); // membership of every track

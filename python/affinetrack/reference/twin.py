@@ -776,6 +776,14 @@ class ReferenceCore:
         mode_out = self.mode if cfg["apply_structure"] else KALMAN
         if self.mode == KALMAN:
             self._try_initialise()
+        elif (
+            cfg["apply_structure"]
+            and self.rank == 2
+            and 0 < cfg["rank_recheck_residual"] < basis_residual
+        ):
+            # a planar model that misfits its basis set: the rank decided again
+            # (rust/track/init.rs recheck_rank)
+            self._try_initialise(ratio=1.0, recheck=True)
 
         # drop stale tracks
         keep = []
@@ -958,16 +966,23 @@ class ReferenceCore:
             pass
         return s0
 
-    def _try_initialise(self) -> None:
+    def _try_initialise(self, ratio: float | None = None, recheck: bool = False) -> None:
+        """Tomasi-Kanade initialisation; with `recheck` (the rank decided again,
+        rust/track/init.rs recheck_rank) from the object set's corners only, without the
+        background test, and only a rank-3 result is taken."""
         cfg = self.cfg
+        if ratio is None:
+            ratio = cfg["degenerate_ratio"]
         f = cfg["history_frames"]
         elig = [t for t in self.tracks if t.state == MATCHED and t.hits >= f]
+        if recheck:
+            elig = [t for t in elig if t.admitted]
         if len(elig) < cfg["min_affine_corners"]:
             return
         # corners that moved with the background over the F frames are not the object
         # (unless too few others are left: then nothing tells them apart)
         moving = [t for t in elig if self._moves_with_background(t, f) is False]
-        if len(moving) >= cfg["min_affine_corners"]:
+        if not recheck and len(moving) >= cfg["min_affine_corners"]:
             elig = moving
         g = self.gaze  # the K nearest the fixation point: the object under the fovea
         elig.sort(key=lambda t: ((t.out[0] - g[0]) ** 2 + (t.out[1] - g[1]) ** 2, t.id))
@@ -977,7 +992,7 @@ class ReferenceCore:
             w[0::2, col] = t.hist[:, 0]
             w[1::2, col] = t.hist[:, 1]
         try:
-            fac = factorize(w, cfg["degenerate_ratio"])
+            fac = factorize(w, ratio)
             # robust start: drop corners whose trajectory the rank-r model misses by more
             # than max_affine_residual (RMS px), e.g. background corners in the fovea
             fit = fac["motion"] @ fac["structure"].T + fac["centroid"][:, None]
@@ -988,10 +1003,10 @@ class ReferenceCore:
             if len(inl) < len(elig):
                 elig = [elig[c] for c in inl]
                 w = w[:, inl]
-                fac = factorize(w, cfg["degenerate_ratio"])
+                fac = factorize(w, ratio)
         except (ValueError, np.linalg.LinAlgError):
             return
-        if fac["residual_rms"] > cfg["max_affine_residual"]:
+        if fac["residual_rms"] > cfg["max_affine_residual"] or (recheck and fac["rank"] != 3):
             return
         self._clear_structure()
         rank = fac["rank"]
