@@ -25,7 +25,8 @@ pub fn run(st: &mut TrackerState, sc: &mut InitScratch) {
 /// default 0.5 is about a third of that median's expected value at the assumed
 /// `measurement_sigma` (the χ²₂ median 2 ln 2 ≈ 1.39): healthy models read 0.01–0.04 on
 /// cmu_hotel, while the planar model the JPEG q30 cmu_hotel starts with climbs from 0.15
-/// to 1.4 as the house turns and its gate rejects a third of the object's matches.
+/// to 1.4 as the house turns, and its gate rejects 46 of the ~300 matches per frame (up
+/// to 88 late in the run).
 ///
 /// Re-initialise from the current history of the same object: the object set's
 /// (admitted) corners seen in each of the last F frames, nearest the gaze, not
