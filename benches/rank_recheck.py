@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
-import re
 import sys
 import time
 from dataclasses import replace
@@ -102,12 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(exist_ok=True)
     (out / "rank_recheck.md").write_text("# rank_recheck_residual\n\n" + body)
     if args.docs:
-        p = compare.REPO / "docs" / "benchmarks.md"
-        text = p.read_text()
-        pat = re.compile(r"(<!-- BEGIN rank_recheck -->\n).*?(<!-- END rank_recheck -->)", re.S)
-        if not pat.search(text):
-            raise SystemExit("docs/benchmarks.md has no <!-- BEGIN rank_recheck --> marker pair")
-        p.write_text(pat.sub(lambda mt: mt.group(1) + body + mt.group(2), text))
+        sensitivity.write_docs_section("rank_recheck", body)
     print(f"{time.perf_counter() - t_all:.0f} s", file=sys.stderr)
     return 0
 

@@ -204,13 +204,18 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     (out / "sensitivity.md").write_text("# Sensitivity of the tuned defaults\n\n" + body)
     if args.docs:
-        p = compare.REPO / "docs" / "benchmarks.md"
-        text = p.read_text()
-        pat = re.compile(r"(<!-- BEGIN sensitivity -->\n).*?(<!-- END sensitivity -->)", re.S)
-        if not pat.search(text):
-            raise SystemExit("docs/benchmarks.md has no <!-- BEGIN sensitivity --> marker pair")
-        p.write_text(pat.sub(lambda mt: mt.group(1) + body + mt.group(2), text))
+        write_docs_section("sensitivity", body)
     return 0
+
+
+def write_docs_section(name: str, body: str) -> None:
+    """Replace the text between docs/benchmarks.md's `<!-- BEGIN name -->` markers."""
+    p = compare.REPO / "docs" / "benchmarks.md"
+    text = p.read_text()
+    pat = re.compile(rf"(<!-- BEGIN {name} -->\n).*?(<!-- END {name} -->)", re.S)
+    if not pat.search(text):
+        raise SystemExit(f"docs/benchmarks.md has no <!-- BEGIN {name} --> marker pair")
+    p.write_text(pat.sub(lambda mt: mt.group(1) + body + mt.group(2), text))
 
 
 if __name__ == "__main__":
