@@ -101,6 +101,20 @@ def test_parity_when_the_rank_is_decided_again():
     assert 2 in ranks[6:] and ranks[-1] == 3, ranks
 
 
+def test_parity_with_the_motion_coherence_test():
+    # coherence_px 2 (rust/track/coherence.rs and its twin): the built-in scene's first 25
+    # frames (KALMAN, then AFFINE from frame 6) and cmu_hotel at JPEG q30 (12 frames)
+    scene = synthetic.Scene(n_frames=25)
+    assert "affine" in _compare_runs(
+        list(scene.frames()), roi=scene.object_roi(0), coherence_px=2.0
+    )
+    if (DATA / "cmu_hotel").is_dir():
+        from affinetrack.eval import perturb
+
+        hotel = perturb.jpeg(list(frames(DATA / "cmu_hotel" / "images", max_frames=12)), quality=30)
+        assert "affine" in _compare_runs(hotel, coherence_px=2.0)
+
+
 @pytest.mark.parametrize(
     "mode, camera, given",
     [("auto", "shake", False), ("auto", "shake", True), ("background", "still", False)],

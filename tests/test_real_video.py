@@ -140,3 +140,26 @@ def test_the_gaze_is_continuous_when_the_rank_is_decided_again(name):
     assert switch, ranks
     for k in switch:
         assert np.hypot(*(gaze[k + 1] - gaze[k])) <= 2.0, (k, gaze[k], gaze[k + 1])
+
+
+@need_data("cmu_hotel")
+def test_motion_coherence_drops_the_jumps_the_gate_lets_through():
+    # cmu_hotel at JPEG quality 30, scored against the reference tracks (the comparison's
+    # "false rate (truth)"). Without the coherence test five tracks jump ~8 px onto a
+    # neighbouring point after a missed frame or as new tracks and stay there: measured
+    # 2026-12-15 1.70 % false; with coherence_px=2 0.80 %. Margin: 0.25 percentage points
+    # above the latter, and it must stay below the run without.
+    from affinetrack.eval.metrics import ReferenceTracks, RunRecord, load_suspect_ids, score
+
+    ref = DATA / "cmu_hotel" / "reference_tracks"
+    truth = ReferenceTracks(
+        ref / "reference_tracks.csv", ignore=load_suspect_ids(ref / "reference_tracks_quality.csv")
+    )
+    frames = jpeg(_grey("cmu_hotel"), quality=30)
+    false = {}
+    for tau in (0.0, 2.0):
+        tr = Tracker("affine", max_corners=300, coherence_px=tau)
+        rec = RunRecord.from_results("affine", [tr.step(f) for f in frames], 1.0)
+        false[tau] = score(rec, truth)["false_rate"]
+    assert false[2.0] <= 0.0080 + 0.0025, false
+    assert false[2.0] < false[0.0], false

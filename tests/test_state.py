@@ -304,8 +304,8 @@ def test_reference_state_round_trip_is_exact(frames):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, frames):
-    """A config without `rank_recheck_residual` (saved before the rank was decided again)
-    loads as the default, so a default tracker takes it and continues exactly; checked
+    """A config without `rank_recheck_residual` and `coherence_px` (saved before the rank
+    was decided again and the coherence test existed) loads at their defaults, so a default tracker takes it and continues exactly; checked
     against another value it is refused, naming the key."""
     cfg = TrackerConfig().core_dict()
     full = core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
@@ -315,6 +315,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
         half.step(f, np.zeros((0, 2)))
     old = half.get_state() if backend == "rust" else reference_get_state(half)
     del old["config"]["rank_recheck_residual"]
+    del old["config"]["coherence_px"]
     if backend == "rust":
         resumed = core.CoreTracker(cfg)
         resumed.set_state(old)
@@ -323,6 +324,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
         resumed = ReferenceCore(cfg)
         reference_set_state(resumed, old)
     assert check_state(old)["config"]["rank_recheck_residual"] == 0.5
+    assert check_state(old)["config"]["coherence_px"] == 0.0  # as it ran: off
     for k in (2, 3):
         o = resumed.step(frames[k], np.zeros((0, 2)))
         np.testing.assert_array_equal(o["ids"], outs[k]["ids"])

@@ -88,6 +88,12 @@ class TrackerConfig:
             history is not exactly planar (a planar model that misfits is the evidence);
             0 turns it off. The expected median at the assumed measurement_sigma is 1.39;
             docs/algorithm.md, "Rank decided again".
+        coherence_px: motion coherence of the matches the structure cannot test (tracks
+            without structure: new ones, every track in KALMAN mode): such a match is
+            dropped (the track is `predicted` this frame) when its velocity differs by more
+            than this (px, times the frames since the track was last seen) from that of all
+            but fewer than 2 of its 8 nearest matched neighbours within 40 px; 0 (the
+            default) turns it off. docs/algorithm.md, "2d. Motion coherence".
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
         max_force_radius: cap on a forced-match search radius (px).
@@ -149,6 +155,7 @@ class TrackerConfig:
     min_basis_corners: int = 6
     degenerate_ratio: float = 2.0
     rank_recheck_residual: float = 0.5
+    coherence_px: float = 0.0
     max_affine_residual: float = 1.5
     structure_gate_chi2: float = 9.21
     max_force_radius: float = 20.0
@@ -200,6 +207,7 @@ class TrackerConfig:
             )
         _check_float("degenerate_ratio", self.degenerate_ratio, 1.0, 1e6)
         _check_float("rank_recheck_residual", self.rank_recheck_residual, 0.0, 1e6)
+        _check_float("coherence_px", self.coherence_px, 0.0, 1e4)
         _check_float("max_affine_residual", self.max_affine_residual, 0.0, 1e4, open_lo=True)
         _check_float("structure_gate_chi2", self.structure_gate_chi2, 0.0, 1e6, open_lo=True)
         _check_float("max_force_radius", self.max_force_radius, 0.0, 1e4, open_lo=True)
@@ -245,6 +253,7 @@ class TrackerConfig:
             "gate_chi2", "init_search_radius", "max_search_radius", "max_missed",
             "max_missed_structured", "history_frames", "min_affine_corners",
             "basis_corners", "min_basis_corners", "degenerate_ratio", "rank_recheck_residual",
+            "coherence_px",
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",

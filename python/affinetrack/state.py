@@ -92,9 +92,11 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if "refine_window" not in cfg:  # saved before the sub-pixel refinement: it ran without
         # (refine_weight is unused there; TrackerConfig's default, as the Rust loader)
         cfg = {**cfg, "refine_window": 0, "refine_weight": TrackerConfig.refine_weight}
-    if "rank_recheck_residual" not in cfg:  # saved before the rank was decided again: it
-        # continues with the default (a tracker at the defaults can load it; as the Rust loader)
-        cfg = {**cfg, "rank_recheck_residual": TrackerConfig.rank_recheck_residual}
+    for key in ("rank_recheck_residual", "coherence_px"):
+        if key not in cfg:  # saved before the rank recheck / the coherence test: it
+            # continues with the default (coherence off, as it ran; a tracker at the
+            # defaults can load it; as the Rust loader)
+            cfg = {**cfg, key: getattr(TrackerConfig, key)}
     if config is not None and dict(cfg) != dict(config):
         diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))
         raise _bad(f"saved with a different config (differs in {diff})")

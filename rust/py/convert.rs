@@ -286,6 +286,7 @@ config_fields!(
     min_basis_corners,
     degenerate_ratio,
     rank_recheck_residual,
+    coherence_px,
     max_affine_residual,
     structure_gate_chi2,
     max_force_radius,

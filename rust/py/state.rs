@@ -113,11 +113,17 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
         cfg_dict.set_item("refine_window", 0usize)?;
         cfg_dict.set_item("refine_weight", Config::default().refine_weight)?;
     }
-    // saved before the rank was decided again: it continues with the default, so that a
-    // tracker at the defaults can load it (as the Python loader)
-    if !cfg_dict.contains("rank_recheck_residual")? {
-        let v = Config::default().rank_recheck_residual;
-        cfg_dict.set_item("rank_recheck_residual", v)?;
+    // saved before the rank recheck or the coherence test: it continues with the default
+    // (the coherence test off, as it ran), so that a tracker at the defaults can load it
+    // (as the Python loader)
+    let d0 = Config::default();
+    for (key, v) in [
+        ("rank_recheck_residual", d0.rank_recheck_residual),
+        ("coherence_px", d0.coherence_px),
+    ] {
+        if !cfg_dict.contains(key)? {
+            cfg_dict.set_item(key, v)?;
+        }
     }
     let cfg = config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays

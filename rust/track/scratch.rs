@@ -62,6 +62,20 @@ pub struct InitScratch {
     pub moving: Vec<usize>,
 }
 
+/// `coherence.rs`: the matched tracks (track index, last position, frames since, velocity),
+/// a grid over their positions, one track's neighbours (d², entry) and the dropped tracks.
+#[derive(Debug, Default)]
+pub struct CoherenceScratch {
+    pub idx: Vec<usize>,
+    pub xs: Vec<f64>,
+    pub ys: Vec<f64>,
+    pub gap: Vec<f64>,
+    pub vel: Vec<[f64; 2]>,
+    pub grid: Grid,
+    pub near: Vec<(f64, usize)>,
+    pub drop: Vec<usize>,
+}
+
 /// Every stage's buffers.
 #[derive(Debug, Default)]
 pub struct Scratch {
@@ -92,4 +106,5 @@ pub struct Scratch {
     /// refinement (empty without it).
     pub refine_buf: Vec<f64>,
     pub raw: Vec<[f64; 2]>,
+    pub coherence: CoherenceScratch,
 }

@@ -34,6 +34,9 @@ from affinetrack.codes import (
 #: Initialisation: the affine origin goes under the mean structure of this many corners
 #: nearest the gaze (docs/algorithm.md, "Gaze continuity").
 GAZE_NEIGHBOURS = 5
+#: Motion coherence (rust/track/coherence.rs): neighbours compared, their radius (px), and
+#: how many must move like a match for it to be kept.
+COHERENCE_NEIGHBOURS, COHERENCE_RADIUS, COHERENCE_AGREE = 8, 40.0, 2
 #: largest |weight| of a gaze anchor (rust/track/structure.rs MAX_ANCHOR_WEIGHT)
 MAX_ANCHOR_WEIGHT = 10.0
 #: frames of structure a gaze anchor needs (rust/track/structure.rs MIN_ANCHOR_FRAMES)
@@ -630,6 +633,11 @@ class ReferenceCore:
                 z_all = np.vstack([z_all] + [z[None] for _, z in found])
                 dpatch = np.vstack([dpatch, np.zeros((len(found), side2))])
                 dvalid = np.concatenate([dvalid, np.zeros(len(found), dtype=bool)])
+        # a match of a track without structure that moves unlike its neighbours (opt-in;
+        # rust/track/coherence.rs)
+        if cfg["coherence_px"] > 0:
+            self._coherence(match, z_all)
+            n_searched = sum(1 for j in match.values() if j >= m)  # the searched ones left
         # every match to sub-pixel against its track's template (rust/track/refine.rs); the
         # raw detections are kept for matches the structure rejects
         w_ref = cfg.get("refine_window", 0)  # absent in a config from before the refinement
@@ -859,6 +867,36 @@ class ReferenceCore:
     def _outliers(self, fit, idx, match, z_all) -> set[int]:
         chi2 = self.cfg["structure_gate_chi2"]
         return {i for i, q in zip(idx, self._distances(fit, idx, match, z_all)) if q > chi2}
+
+    def _coherence(self, match: dict[int, int], z_all: np.ndarray) -> None:
+        """Drop the matches of tracks without structure whose velocity differs by more
+        than coherence_px (times the frames since last seen) from all but fewer than
+        COHERENCE_AGREE of their COHERENCE_NEIGHBOURS nearest matched tracks within
+        COHERENCE_RADIUS px (rust/track/coherence.rs)."""
+        if len(match) <= COHERENCE_AGREE:
+            return
+        tau = self.cfg["coherence_px"]
+        idx = np.array(sorted(match))
+        pos = np.array([self.tracks[i].pos for i in idx])
+        gap = np.array([self.tracks[i].missed + 1.0 for i in idx])
+        vel = np.array([z_all[match[i]] - self.tracks[i].pos for i in idx]) / gap[:, None]
+        drop = []
+        for a, i in enumerate(idx):
+            if self.tracks[i].s_known:
+                continue  # the structure tests it
+            d = pos - pos[a]
+            d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
+            d2[a] = np.inf
+            near = [o for o in np.lexsort((idx, d2)) if d2[o] <= COHERENCE_RADIUS**2]
+            near = near[:COHERENCE_NEIGHBOURS]
+            if len(near) < COHERENCE_AGREE:
+                continue
+            dv = vel[near] - vel[a]
+            agree = int(np.sum(np.hypot(dv[:, 0], dv[:, 1]) * gap[a] <= tau))
+            if agree < COHERENCE_AGREE:
+                drop.append(int(i))
+        for i in drop:
+            del match[i]
 
     def _search(self, frame, preds, match, z_all) -> list:
         """Tracks seen in the previous frame that took no corner: the template correlation

@@ -1,0 +1,100 @@
+//! Motion coherence (opt-in, `coherence_px` > 0): a match of a track without structure
+//! must move like its neighbours. The structure tests every track that has structure; a
+//! track without it (a new one, every track in KALMAN mode) is tested only by its gate,
+//! which after a missed frame or for a first match (`init_search_radius`) is wide enough
+//! to take a neighbouring corner several px away. So: each Kalman-matched or searched
+//! track's velocity v = (z − p) / g, p its last observed position, g = frames since (missed
+//! + 1), is compared with the velocities of its `COHERENCE_NEIGHBOURS` nearest matched
+//! tracks within `COHERENCE_RADIUS` px of p (by last position; ties: lower id); a track
+//! without structure whose |v − v_n| · g exceeds `coherence_px` for all but fewer than
+//! `COHERENCE_AGREE` of them loses its match (it is `predicted` this frame and its corner
+//! is free). With fewer than `COHERENCE_AGREE` neighbours nothing is decided. A corner that
+//! moves with at least two neighbours (a small object's corners move together) is kept.
+
+use crate::track::scratch::Scratch;
+use crate::track::state::TrackerState;
+
+/// Neighbours a match is compared with.
+pub const COHERENCE_NEIGHBOURS: usize = 8;
+/// Only matched tracks within this distance (px, last positions) are neighbours.
+pub const COHERENCE_RADIUS: f64 = 40.0;
+/// A match is kept when at least this many of its neighbours move like it.
+pub const COHERENCE_AGREE: usize = 2;
+
+/// Unmatch the incoherent matches (see the module docs); returns how many (a searched
+/// match among them no longer counts as searched).
+pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> usize {
+    let tau = st.cfg.coherence_px;
+    if tau <= 0.0 {
+        return 0;
+    }
+    let s = &st.store;
+    let c = &mut sc.coherence;
+    c.idx.clear();
+    c.xs.clear();
+    c.ys.clear();
+    c.vel.clear();
+    c.gap.clear();
+    for i in 0..s.len() {
+        let j = sc.assign.track[i];
+        if j < 0 {
+            continue;
+        }
+        let p = s.pos[i];
+        let z = corners[j as usize];
+        let g = f64::from(s.missed[i]) + 1.0;
+        c.idx.push(i);
+        c.xs.push(p[0]);
+        c.ys.push(p[1]);
+        c.gap.push(g);
+        c.vel.push([(z[0] - p[0]) / g, (z[1] - p[1]) / g]);
+    }
+    if c.idx.len() <= COHERENCE_AGREE {
+        return 0;
+    }
+    c.grid.rebuild(&c.xs, &c.ys, COHERENCE_RADIUS);
+    c.drop.clear();
+    let r2 = COHERENCE_RADIUS * COHERENCE_RADIUS;
+    for a in 0..c.idx.len() {
+        if s.s_known[c.idx[a]] {
+            continue; // the structure tests it
+        }
+        let (x, y) = (c.xs[a], c.ys[a]);
+        c.near.clear();
+        let (xs, ys, near) = (&c.xs, &c.ys, &mut c.near);
+        let (x0, y0) = (x - COHERENCE_RADIUS, y - COHERENCE_RADIUS);
+        let (x1, y1) = (x + COHERENCE_RADIUS, y + COHERENCE_RADIUS);
+        c.grid.for_each_in_box(x0, y0, x1, y1, |b| {
+            let d2 = (xs[b] - x) * (xs[b] - x) + (ys[b] - y) * (ys[b] - y);
+            if b != a && d2 <= r2 {
+                near.push((d2, b));
+            }
+        });
+        // the nearest first, ties: lower track index (= lower id)
+        c.near
+            .sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+        c.near.truncate(COHERENCE_NEIGHBOURS);
+        if c.near.len() < COHERENCE_AGREE {
+            continue;
+        }
+        let (va, ga) = (c.vel[a], c.gap[a]);
+        let agree = c
+            .near
+            .iter()
+            .filter(|&&(_, b)| {
+                let vb = c.vel[b];
+                (va[0] - vb[0]).hypot(va[1] - vb[1]) * ga <= tau
+            })
+            .count();
+        if agree < COHERENCE_AGREE {
+            c.drop.push(c.idx[a]);
+        }
+    }
+    let a = &mut sc.assign;
+    for &i in &c.drop {
+        let j = a.track[i];
+        a.owner[j as usize] = -1;
+        a.track[i] = -1;
+    }
+    c.drop.len()
+}
