@@ -167,7 +167,12 @@ impl Tracker {
         // a match of a track without structure that moves unlike its neighbours (opt-in);
         // the searched matches it leaves are the ones counted
         if coherence::run(st, sc, &ext) > 0 {
-            n_searched = sc.assign.track.iter().filter(|&&j| j >= n_detected as i64).count();
+            n_searched = sc
+                .assign
+                .track
+                .iter()
+                .filter(|&&j| j >= n_detected as i64)
+                .count();
         }
         // every match to sub-pixel against the track's template
         let n_refined = refine::run(st, sc, img, &mut ext);
