@@ -2,13 +2,15 @@
 //! must move like its neighbours. The structure tests every track that has structure; a
 //! track without it (a new one, every track in KALMAN mode) is tested only by its gate,
 //! which after a missed frame or for a first match (`init_search_radius`) is wide enough
-//! to take a neighbouring corner several px away. So: each Kalman-matched or searched
-//! track's velocity v = (z − p) / g, p its last observed position, g = frames since (missed
-//! + 1), is compared with the velocities of its `COHERENCE_NEIGHBOURS` nearest matched
-//! tracks within `COHERENCE_RADIUS` px of p (by last position; ties: lower id); a track
-//! without structure whose |v − v_n| · g exceeds `coherence_px` for all but fewer than
-//! `COHERENCE_AGREE` of them loses its match (it is `predicted` this frame and its corner
-//! is free). With fewer than `COHERENCE_AGREE` neighbours nothing is decided. A corner that
+//! to take a neighbouring corner several px away.
+//!
+//! Each Kalman-matched or searched track's velocity is v = (z − p) / g, with p its last
+//! observed position and g the frames since (`missed` plus one). It is compared with the
+//! velocities of its `COHERENCE_NEIGHBOURS` nearest matched tracks within
+//! `COHERENCE_RADIUS` px of p (by last position; ties: lower id). A track without
+//! structure whose |v − v_n| · g exceeds `coherence_px` for all but fewer than
+//! `COHERENCE_AGREE` of them loses its match: it is `predicted` this frame and its corner
+//! is free. With fewer than `COHERENCE_AGREE` neighbours nothing is decided. A corner that
 //! moves with at least two neighbours (a small object's corners move together) is kept.
 
 use crate::track::scratch::Scratch;
