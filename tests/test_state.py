@@ -305,8 +305,9 @@ def test_reference_state_round_trip_is_exact(frames):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, frames):
     """A config without `rank_recheck_residual` and `coherence_px` (saved before the rank
-    was decided again and the coherence test existed) loads at their defaults, so a default tracker takes it and continues exactly; checked
-    against another value it is refused, naming the key."""
+    was decided again and the coherence test existed) loads at their defaults, so a default
+    tracker takes it and continues exactly; checked against another value it is refused,
+    naming the key."""
     cfg = TrackerConfig().core_dict()
     full = core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
     half = core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
