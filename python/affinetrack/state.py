@@ -94,8 +94,8 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
         cfg = {**cfg, "refine_window": 0, "refine_weight": TrackerConfig.refine_weight}
     for key in ("rank_recheck_residual", "coherence_px"):
         if key not in cfg:  # saved before the rank recheck / the coherence test: it
-            # continues with the default (coherence off, as it ran; a tracker at the
-            # defaults can load it; as the Rust loader)
+            # continues with the default (a tracker at the defaults can load it; as the
+            # Rust loader)
             cfg = {**cfg, key: getattr(TrackerConfig, key)}
     if config is not None and dict(cfg) != dict(config):
         diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))

@@ -113,9 +113,8 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
         cfg_dict.set_item("refine_window", 0usize)?;
         cfg_dict.set_item("refine_weight", Config::default().refine_weight)?;
     }
-    // saved before the rank recheck or the coherence test: it continues with the default
-    // (the coherence test off, as it ran), so that a tracker at the defaults can load it
-    // (as the Python loader)
+    // saved before the rank recheck or the coherence test: it continues with the defaults,
+    // so that a tracker at the defaults can load it (as the Python loader)
     let d0 = Config::default();
     for (key, v) in [
         ("rank_recheck_residual", d0.rank_recheck_residual),

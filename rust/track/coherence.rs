@@ -1,6 +1,7 @@
-//! Motion coherence (opt-in, `coherence_px` > 0): a match of a track without structure
-//! must move like its neighbours. The structure tests every track that has structure; a
-//! track without it (a new one, every track in KALMAN mode) is tested only by its gate,
+//! Motion coherence (`coherence_px`, default 2 px; 0 = off): a match of a track without structure
+//! must move like its neighbours. The structure tests every track that has structure
+//! (method affine; the Kalman-only method tests every track here); a track without it (a
+//! new one, every track in KALMAN mode) is tested only by its gate,
 //! which after a missed frame or for a first match (`init_search_radius`) is wide enough
 //! to take a neighbouring corner several px away.
 //!
@@ -58,8 +59,8 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> usize {
     c.drop.clear();
     let r2 = COHERENCE_RADIUS * COHERENCE_RADIUS;
     for a in 0..c.idx.len() {
-        if s.s_known[c.idx[a]] {
-            continue; // the structure tests it
+        if st.cfg.apply_structure && s.s_known[c.idx[a]] {
+            continue; // the structure tests it (method affine)
         }
         let (x, y) = (c.xs[a], c.ys[a]);
         c.near.clear();
