@@ -23,8 +23,8 @@ pub struct Config {
     /// A rank-2 model whose basis median normalised residual exceeds this decides its rank
     /// again (`init::recheck_rank`; ≥ 0, 0 = never).
     pub rank_recheck_residual: f64,
-    /// Motion coherence of matches without structure (`coherence.rs`; px, ≥ 0, 0 = off;
-    /// default 2).
+    /// Motion coherence of matches without structure (`coherence.rs`; px, ≥ 0, 0 = off,
+    /// the default).
     pub coherence_px: f64,
     pub max_affine_residual: f64,
     pub structure_gate_chi2: f64,
@@ -68,7 +68,7 @@ impl Default for Config {
             min_basis_corners: 6,
             degenerate_ratio: 2.0,
             rank_recheck_residual: 0.5,
-            coherence_px: 2.0,
+            coherence_px: 0.0,
             max_affine_residual: 1.5,
             structure_gate_chi2: 9.21,
             max_force_radius: 20.0,

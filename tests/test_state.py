@@ -325,7 +325,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
         resumed = ReferenceCore(cfg)
         reference_set_state(resumed, old)
     assert check_state(old)["config"]["rank_recheck_residual"] == 0.5
-    assert check_state(old)["config"]["coherence_px"] == 2.0
+    assert check_state(old)["config"]["coherence_px"] == 0.0  # the default: off
     for k in (2, 3):
         o = resumed.step(frames[k], np.zeros((0, 2)))
         np.testing.assert_array_equal(o["ids"], outs[k]["ids"])

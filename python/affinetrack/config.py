@@ -89,13 +89,13 @@ class TrackerConfig:
             0 turns it off. The expected median at the assumed measurement_sigma is 1.39;
             docs/algorithm.md, "Rank decided again".
         coherence_px: motion coherence of the matches the structure cannot test (tracks
-            without structure: new ones, every track in KALMAN mode; with method "kalman"
-            every track): such a match is
+            without structure: new ones, every track in KALMAN mode; method "kalman" tests
+            the same ones): such a match is
             dropped (the track is `predicted` this frame) when its velocity differs by more
             than this (px, times the frames since the track was last seen) from that of all
-            but fewer than 2 of its 8 nearest matched neighbours within 40 px; 0 turns it
-            off. docs/algorithm.md, "2d. Motion coherence"; the sweep of its value:
-            docs/benchmarks.md.
+            but fewer than 2 of its 8 nearest matched neighbours within 40 px; 0 (the
+            default) turns it off. docs/algorithm.md, "2d. Motion coherence"; what each
+            value does on the family and the real sequences: docs/benchmarks.md.
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
         max_force_radius: cap on a forced-match search radius (px).
@@ -157,7 +157,7 @@ class TrackerConfig:
     min_basis_corners: int = 6
     degenerate_ratio: float = 2.0
     rank_recheck_residual: float = 0.5
-    coherence_px: float = 2.0
+    coherence_px: float = 0.0
     max_affine_residual: float = 1.5
     structure_gate_chi2: float = 9.21
     max_force_radius: float = 20.0

@@ -1,7 +1,8 @@
-//! Motion coherence (`coherence_px`, default 2 px; 0 = off): a match of a track without structure
-//! must move like its neighbours. The structure tests every track that has structure
-//! (method affine; the Kalman-only method tests every track here); a track without it (a
-//! new one, every track in KALMAN mode) is tested only by its gate,
+//! Motion coherence (opt-in: `coherence_px` > 0; the default 0 is off): a match of a track without structure
+//! must move like its neighbours. The structure tests every track that has structure (the
+//! Kalman-only method skips the same tracks, so that it differs from the affine method
+//! only by not applying the structure); a track without it (a new one, every track in
+//! KALMAN mode) is tested only by its gate,
 //! which after a missed frame or for a first match (`init_search_radius`) is wide enough
 //! to take a neighbouring corner several px away.
 //!
@@ -59,8 +60,8 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> usize {
     c.drop.clear();
     let r2 = COHERENCE_RADIUS * COHERENCE_RADIUS;
     for a in 0..c.idx.len() {
-        if st.cfg.apply_structure && s.s_known[c.idx[a]] {
-            continue; // the structure tests it (method affine)
+        if s.s_known[c.idx[a]] {
+            continue; // the structure tests it (method affine; method kalman alike)
         }
         let (x, y) = (c.xs[a], c.ys[a]);
         c.near.clear();

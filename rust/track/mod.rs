@@ -9,7 +9,7 @@
 //! per frame: every buffer is reused.
 //!
 //! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`search`] ·
-//! [`coherence`] · [`refine`]
+//! [`coherence`] (opt-in) · [`refine`]
 //! (sub-pixel, opt-in) · [`background`] · [`affine`] (fit,
 //! outliers, refit) · [`forced`] · [`update`] (filters, new tracks, dropping) ·
 //! [`structure`] · [`gaze`] · [`init`]; shared: [`gate`], [`store`], [`state`].
@@ -164,7 +164,7 @@ impl Tracker {
         ext.extend_from_slice(corners);
         let n_detected = corners.len();
         let mut n_searched = search::run(st, sc, img, &mut ext);
-        // a match of a track without structure that moves unlike its neighbours;
+        // a match of a track without structure that moves unlike its neighbours (opt-in);
         // the searched matches it leaves are the ones counted
         if coherence::run(st, sc, &ext) > 0 {
             n_searched = sc

@@ -633,8 +633,8 @@ class ReferenceCore:
                 z_all = np.vstack([z_all] + [z[None] for _, z in found])
                 dpatch = np.vstack([dpatch, np.zeros((len(found), side2))])
                 dvalid = np.concatenate([dvalid, np.zeros(len(found), dtype=bool)])
-        # a match of a track without structure that moves unlike its neighbours
-        # (rust/track/coherence.rs)
+        # a match of a track without structure that moves unlike its neighbours (opt-in;
+        # rust/track/coherence.rs)
         if cfg["coherence_px"] > 0:
             self._coherence(match, z_all)
             n_searched = sum(1 for j in match.values() if j >= m)  # the searched ones left
@@ -882,8 +882,8 @@ class ReferenceCore:
         vel = np.array([z_all[match[i]] - self.tracks[i].pos for i in idx]) / gap[:, None]
         drop = []
         for a, i in enumerate(idx):
-            if self.cfg["apply_structure"] and self.tracks[i].s_known:
-                continue  # the structure tests it (method affine)
+            if self.tracks[i].s_known:
+                continue  # the structure tests it (method kalman alike)
             d = pos - pos[a]
             d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
             d2[a] = np.inf
