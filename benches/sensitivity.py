@@ -132,16 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             if i in klt:
                 hotel_klt[i] = figures(run_klt(hf, **klt_config("fair", cfg)), ref, ref)
 
-    def m(runs: list[dict], key: str, spec: str, worst: str | None = None) -> str:
-        v = np.array([r[key] for r in runs], dtype=np.float64)
-        v = v[np.isfinite(v)]
-        if v.size == 0:
-            return "n/a"
-        s = compare.fmt(float(v.mean()), spec)
-        if worst:
-            w = v.min() if worst == "min" else v.max()
-            s += f" ({compare.fmt(float(w), spec)})"
-        return s
+    m = mean_worst
 
     def h(d: dict | None, key: str, spec: str) -> str:
         return "n/a" if d is None else compare.fmt(d[key], spec)
@@ -206,6 +197,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.docs:
         write_docs_section("sensitivity", body)
     return 0
+
+
+def mean_worst(runs: list[dict], key: str, spec: str, worst: str | None = None) -> str:
+    """The mean of `key` over the runs (finite values), with the worst ("min" or "max") in
+    brackets when `worst` is given; "n/a" without values."""
+    v = np.array([r[key] for r in runs], dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "n/a"
+    s = compare.fmt(float(v.mean()), spec)
+    if worst:
+        w = v.min() if worst == "min" else v.max()
+        s += f" ({compare.fmt(float(w), spec)})"
+    return s
 
 
 def write_docs_section(name: str, body: str) -> None:

@@ -21,8 +21,6 @@ import time
 from dataclasses import fields, replace
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import compare  # noqa: E402  (the same sequences, runners and metrics)
 import sensitivity  # noqa: E402
@@ -60,13 +58,7 @@ def main(argv: list[str] | None = None) -> int:
             fam[i].append(sensitivity.figures(sensitivity.run_affine(frames, roi, cfg), truth))
         print(f"{name}: {time.perf_counter() - t_all:.0f} s", file=sys.stderr, flush=True)
 
-    def m(runs: list[dict], key: str, spec: str, worst: str) -> str:
-        v = np.array([r[key] for r in runs], dtype=np.float64)
-        v = v[np.isfinite(v)]
-        if v.size == 0:
-            return "n/a"
-        w = v.min() if worst == "min" else v.max()
-        return f"{compare.fmt(float(v.mean()), spec)} ({compare.fmt(float(w), spec)})"
+    m = sensitivity.mean_worst
 
     fam_head = [args.param, "correct/frame, all (worst)", "object (worst)"]
     fam_head += ["false, all (worst)", "false, object (worst)", "gaze fixity px (worst)"]
