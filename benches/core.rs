@@ -483,9 +483,10 @@ impl Variant {
     }
 
     /// The variant's config: no cap on live tracks (the scene sets the corner count), and
-    /// `AFFINETRACK_SEARCH_RADIUS` / `AFFINETRACK_REFINE_WINDOW` override the direct
-    /// search's radius and the sub-pixel refinement's window (0: off), so that the step can
-    /// be compared with and without them.
+    /// `AFFINETRACK_SEARCH_RADIUS` / `AFFINETRACK_REFINE_WINDOW` / `AFFINETRACK_COHERENCE_PX`
+    /// override the direct search's radius, the sub-pixel refinement's window and the
+    /// motion-coherence threshold (0: off), so that the step can be compared with and
+    /// without them.
     fn config(self) -> Config {
         let env = |name: &str, default: usize| {
             std::env::var(name)
@@ -497,6 +498,10 @@ impl Variant {
             max_tracks: usize::MAX >> 1,
             search_radius: env("AFFINETRACK_SEARCH_RADIUS", Config::default().search_radius),
             refine_window: env("AFFINETRACK_REFINE_WINDOW", Config::default().refine_window),
+            coherence_px: std::env::var("AFFINETRACK_COHERENCE_PX")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(Config::default().coherence_px),
             ..Config::default()
         };
         match self {
