@@ -49,11 +49,12 @@ def stamp(path: Path) -> str:
 def main() -> int:
     base, ref = REPO / "docs" / "compare.md", REPO / "docs" / "refine_compare.md"
     real0, real1 = rows(base, "Real sequences"), rows(ref, "Real sequences")
+    source = f"<!-- {stamp(base)} and {stamp(ref)} -->"
     head = (
         "| sequence | tracker | correct/frame (local motion) | false rate | median err px "
         "| false rate (reference tracks) |\n|---|---|---|---|---|---|"
     )
-    lines = [f"<!-- {stamp(base)} and {stamp(ref)} -->", head]
+    lines = [source, head]
     for (seq, trk), cells in real0.items():
         if not seq.startswith("cmu_hotel") or trk not in (AFFINE, KLT):
             continue
@@ -65,7 +66,7 @@ def main() -> int:
         else:
             lines.append(f"| {seq} | {KLT} | {' | '.join(cells[6:9])} | {cells[4]} |")
     real = "\n".join(lines)
-    lines = [f"<!-- {stamp(base)} and {stamp(ref)} -->"]
+    lines = [source]
     lines += ["| sequence | affine, refinement off (default) | affine, refine_window 11 | KLT |"]
     lines += ["|---|---|---|---|"]
     for (seq, trk), cells in real0.items():
@@ -79,7 +80,7 @@ def main() -> int:
         "| level | affine | correct/frame, object | false rate, object | gaze fixity px |\n"
         "|---|---|---|---|---|"
     )
-    lines = [f"<!-- {stamp(base)} and {stamp(ref)} -->", head]
+    lines = [source, head]
     for (level, trk), cells in fam0.items():
         if trk != AFFINE:
             continue

@@ -25,8 +25,8 @@ pub const COHERENCE_RADIUS: f64 = 40.0;
 /// A match is kept when at least this many of its neighbours move like it.
 pub const COHERENCE_AGREE: usize = 2;
 
-/// Unmatch the incoherent matches (see the module docs); returns how many (a searched
-/// match among them no longer counts as searched).
+/// Unmatch the incoherent matches (see the module docs); returns how many of them were
+/// searched corners (index ≥ `sc.n_real`), which no longer count as searched.
 pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> usize {
     let tau = st.cfg.coherence_px;
     if tau <= 0.0 {
@@ -95,10 +95,12 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> usize {
         }
     }
     let a = &mut sc.assign;
+    let mut searched = 0;
     for &i in &c.drop {
-        let j = a.track[i];
-        a.owner[j as usize] = -1;
+        let j = a.track[i] as usize;
+        searched += usize::from(j >= sc.n_real);
+        a.owner[j] = -1;
         a.track[i] = -1;
     }
-    c.drop.len()
+    searched
 }

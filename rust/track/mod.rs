@@ -9,9 +9,8 @@
 //! per frame: every buffer is reused.
 //!
 //! Stages: [`corners`] (patches, grid) · [`predict`] · [`match_`] · [`search`] ·
-//! [`coherence`] (opt-in) · [`refine`]
-//! (sub-pixel, opt-in) · [`background`] · [`affine`] (fit,
-//! outliers, refit) · [`forced`] · [`update`] (filters, new tracks, dropping) ·
+//! [`coherence`] (opt-in) · [`refine`] (sub-pixel, opt-in) · [`background`] · [`affine`]
+//! (fit, outliers, refit) · [`forced`] · [`update`] (filters, new tracks, dropping) ·
 //! [`structure`] · [`gaze`] · [`init`]; shared: [`gate`], [`store`], [`state`].
 
 pub mod affine;
@@ -164,16 +163,9 @@ impl Tracker {
         ext.extend_from_slice(corners);
         let n_detected = corners.len();
         let mut n_searched = search::run(st, sc, img, &mut ext);
-        // a match of a track without structure that moves unlike its neighbours (opt-in);
-        // the searched matches it leaves are the ones counted
-        if coherence::run(st, sc, &ext) > 0 {
-            n_searched = sc
-                .assign
-                .track
-                .iter()
-                .filter(|&&j| j >= n_detected as i64)
-                .count();
-        }
+        // a match of a track without structure that moves unlike its neighbours (opt-in); a
+        // dropped searched match no longer counts
+        n_searched -= coherence::run(st, sc, &ext);
         // every match to sub-pixel against the track's template
         let n_refined = refine::run(st, sc, img, &mut ext);
         let corners = &ext[..];

@@ -635,9 +635,8 @@ class ReferenceCore:
                 dvalid = np.concatenate([dvalid, np.zeros(len(found), dtype=bool)])
         # a match of a track without structure that moves unlike its neighbours (opt-in;
         # rust/track/coherence.rs)
-        if cfg["coherence_px"] > 0:
-            self._coherence(match, z_all)
-            n_searched = sum(1 for j in match.values() if j >= m)  # the searched ones left
+        if cfg["coherence_px"] > 0:  # a dropped searched match no longer counts
+            n_searched -= self._coherence(match, z_all, m)
         # every match to sub-pixel against its track's template (rust/track/refine.rs); the
         # raw detections are kept for matches the structure rejects
         w_ref = cfg.get("refine_window", 0)  # absent in a config from before the refinement
@@ -868,13 +867,14 @@ class ReferenceCore:
         chi2 = self.cfg["structure_gate_chi2"]
         return {i for i, q in zip(idx, self._distances(fit, idx, match, z_all)) if q > chi2}
 
-    def _coherence(self, match: dict[int, int], z_all: np.ndarray) -> None:
+    def _coherence(self, match: dict[int, int], z_all: np.ndarray, n_real: int) -> int:
         """Drop the matches of tracks without structure whose velocity differs by more
         than coherence_px (times the frames since last seen) from all but fewer than
         COHERENCE_AGREE of their COHERENCE_NEIGHBOURS nearest matched tracks within
-        COHERENCE_RADIUS px (rust/track/coherence.rs)."""
+        COHERENCE_RADIUS px (rust/track/coherence.rs); returns how many of them were
+        searched corners (index >= n_real)."""
         if len(match) <= COHERENCE_AGREE:
-            return
+            return 0
         tau = self.cfg["coherence_px"]
         idx = np.array(sorted(match))
         pos = np.array([self.tracks[i].pos for i in idx])
@@ -895,8 +895,10 @@ class ReferenceCore:
             agree = int(np.sum(np.hypot(dv[:, 0], dv[:, 1]) * gap[a] <= tau))
             if agree < COHERENCE_AGREE:
                 drop.append(int(i))
+        n_searched = sum(1 for i in drop if match[i] >= n_real)
         for i in drop:
             del match[i]
+        return n_searched
 
     def _search(self, frame, preds, match, z_all) -> list:
         """Tracks seen in the previous frame that took no corner: the template correlation
@@ -1019,9 +1021,10 @@ class ReferenceCore:
             return
         # corners that moved with the background over the F frames are not the object
         # (unless too few others are left: then nothing tells them apart)
-        moving = [t for t in elig if self._moves_with_background(t, f) is False]
-        if not recheck and len(moving) >= cfg["min_affine_corners"]:
-            elig = moving
+        if not recheck:
+            moving = [t for t in elig if self._moves_with_background(t, f) is False]
+            if len(moving) >= cfg["min_affine_corners"]:
+                elig = moving
         g = self.gaze  # the K nearest the fixation point: the object under the fovea
         elig.sort(key=lambda t: ((t.out[0] - g[0]) ** 2 + (t.out[1] - g[1]) ** 2, t.id))
         elig = elig[: cfg["basis_corners"]]
