@@ -103,6 +103,23 @@ def test_gaze_jump_at_the_switch_is_within_the_objects_motion():
         assert j["jump"] <= j["object_motion"], j
 
 
+@pytest.mark.parametrize(("clutter", "seed"), [(1.0, 5), (2.0, 2), (2.0, 4), (2.0, 5)])
+def test_gaze_jump_at_the_switch_in_clutter(clutter, seed):
+    """In clutter the 5 factorised corners nearest the gaze can be more than gaze_hull_px
+    away while the gaze is on the object, between its corners: the origin then stays under
+    the gaze because the gaze lies inside the object set's hull. Measured (switch at frame
+    6; jump / the object's motion, px): old/static seed 5 2.0 / 1.8, dense/static seed 2
+    0.8 / 1.2, seed 4 5.7 / 6.1, seed 5 1.9 / 1.8; before (origin moved to the 5 nearest
+    corners' mean) 8.9, 15.1, 24.9 and 11.3 px. Asserted: jump <= the object's motion + 0.5 px
+    (the largest excess measured on the family is 0.3 px)."""
+    scene = Scene(seed=seed, motion_seed=seed, clutter=clutter, n_frames=10)
+    res = _track(scene)
+    jumps = switch_jumps(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))
+    assert jumps, "no KALMAN -> AFFINE switch"
+    for j in jumps:
+        assert j["jump"] <= j["object_motion"] + 0.5, j
+
+
 @need_data("cmu_hotel")
 def test_gaze_jump_at_the_switch_on_cmu_hotel():
     """The same on real video: measured one switch (frame 6), jump 0.25 px against the
@@ -164,12 +181,13 @@ def test_panning_background_is_not_admitted_after_the_switch(backend):
 
 
 def test_gaze_stays_on_one_point_while_the_structure_settles():
-    """The gaze is re-anchored every frame on the 5 admitted corners nearest it (structure
+    """The gaze is re-anchored every frame on the 12 admitted corners nearest it (structure
     from >= 20 frames): the affine origin follows their structure as the estimates settle,
     so the gaze stays on the same object point. Without it, on the dense panning scene of
     seed 1 the origin's structure coordinates drifted with the estimates and the gaze slid
-    across the object. Measured (120 frames): gaze fixity 6.9 px; without the re-anchoring
-    (commit cfa4bf2) 18.8 px. Asserted: <= 10 px (the issue's bar)."""
+    across the object. Measured (120 frames): gaze fixity 3.86 px (6.9 px with 5 anchors and
+    the origin moved at initialisation to the 5 nearest corners' mean; without the
+    re-anchoring, commit cfa4bf2, 18.8 px). Asserted: <= 10 px (the issue's bar)."""
     scene = Scene(seed=1, motion_seed=1, clutter=2.0, background="pan")
     res = _track(scene)
     fixity = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))["gaze_fixity"]

@@ -112,8 +112,9 @@ class TrackerConfig:
         gaze_sigma: KALMAN mode of the affine method: the gaze moves with the corners
             around it, weighted by a Gaussian of this width (px).
         gaze_hull_px: at initialisation the affine origin goes under the gaze when a
-            corner of the new object set is within this distance (px), else under the
-            mean of the 5 nearest (the gaze stays on the object set).
+            corner of the new object set is within this distance (px) or the gaze lies
+            inside the convex hull of the new object set, else under the mean of the 5
+            nearest (the gaze stays on the object set).
         search_radius: a track seen in the previous frame that took no detected corner is
             searched for directly: its template correlated with the frame at every integer
             offset within this many px of its prediction (0 turns the search off).

@@ -212,11 +212,50 @@ fn seed(st: &mut TrackerState, sc: &mut InitScratch, fac: &Factorization) {
     st.mode = Mode::Affine;
 }
 
+/// Is `g` inside (or on) the convex hull of `pos` (Andrew's monotone chain, then the
+/// sign of every edge's cross product)? False for fewer than 3 points or a degenerate hull.
+fn inside_hull(pos: &[[f64; 2]], g: [f64; 2]) -> bool {
+    let mut p: Vec<[f64; 2]> = pos.to_vec();
+    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    p.dedup();
+    if p.len() < 3 {
+        return false;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    // counter-clockwise hull: the lower chain, then the upper
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
+    for pass in 0..2 {
+        let start = hull.len();
+        let pts: Vec<[f64; 2]> = if pass == 0 {
+            p.clone()
+        } else {
+            p.iter().rev().copied().collect()
+        };
+        for q in pts {
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(q);
+        }
+        hull.pop(); // the chain's last point starts the other chain
+    }
+    if hull.len() < 3 {
+        return false;
+    }
+    (0..hull.len()).all(|k| cross(hull[k], hull[(k + 1) % hull.len()], g) >= 0.0)
+}
+
 /// The structure s0 that becomes the new affine origin, h (s0, 1) = the gaze, so that the
 /// gaze does not jump at the switch. Depth from the mean structure s̄ of the
 /// `GAZE_NEIGHBOURS` corners nearest the gaze (last-frame positions `pos`, ties: lower
-/// column); the target is the gaze when the nearest is within `hull_px`, else those
-/// corners' mean position. s0 = s̄ + Bᵀ (B Bᵀ)⁻¹ (target − t − B s̄) for rank 3,
+/// column); the target is the gaze when the nearest is within `hull_px` or the gaze lies
+/// inside the convex hull of all the factorised corners (`inside_hull`: an object point
+/// between its corners, where moving the origin would be a jump the object did not make),
+/// else those corners' mean position. s0 = s̄ + Bᵀ (B Bᵀ)⁻¹ (target − t − B s̄) for rank 3,
 /// s̄ + B⁻¹ (…) for rank 2 (B = the first `rank` columns of h); s̄ if that is singular.
 fn origin_under_gaze(
     pos: &[[f64; 2]],
@@ -232,7 +271,7 @@ fn origin_under_gaze(
     near.truncate(GAZE_NEIGHBOURS);
     let m = near.len() as f64;
     let mut target = g;
-    if d2(near[0]) > hull_px * hull_px {
+    if d2(near[0]) > hull_px * hull_px && !inside_hull(pos, g) {
         let (mut sx, mut sy) = (0.0, 0.0);
         for &k in &near {
             sx += pos[k][0];

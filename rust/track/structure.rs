@@ -10,10 +10,13 @@ use nalgebra::{Const, DimMin, Matrix2x3, Matrix3, SMatrix, SVector, ToTypenum, V
 pub const MAX_ANCHOR_WEIGHT: f64 = 10.0;
 /// Frames of structure an anchor needs (its structure has settled).
 pub const MIN_ANCHOR_FRAMES: usize = 20;
+/// How many anchors hold the origin: more than the 5 neighbours the origin is placed by at
+/// initialisation, so that one anchor's unsettled structure moves it less (least-norm λ
+/// over more anchors).
+pub const GAZE_ANCHORS: usize = 12;
 
 use crate::core::lstsq::{self, BasisFit};
 use crate::track::background;
-use crate::track::init::GAZE_NEIGHBOURS;
 use crate::track::state::TrackerState;
 
 /// The 2 × 3 linear part B of a basis (γ column zeroed for a rank-2 structure).
@@ -77,16 +80,16 @@ pub fn demote(st: &mut TrackerState, i: usize) {
     st.store.bad_run[i] = 0;
 }
 
-/// The gaze's anchors: the `GAZE_NEIGHBOURS` admitted corners with known structure nearest
+/// The gaze's anchors: the `GAZE_ANCHORS` admitted corners with known structure nearest
 /// the previous gaze (this frame's positions; ties: lower id), and the affine weights λ
 /// (Σ λ = 1, least norm) that make their structure the affine origin:
 /// [Sᵀ; 1ᵀ] λ = (0, 1), λ = Aᵀ (A Aᵀ)⁻¹ b. None with fewer anchors, a singular system, or
 /// a weight beyond `MAX_ANCHOR_WEIGHT` (the anchors nearly degenerate).
-fn gaze_anchors(st: &TrackerState) -> Option<([usize; GAZE_NEIGHBOURS], [f64; GAZE_NEIGHBOURS])> {
+fn gaze_anchors(st: &TrackerState) -> Option<([usize; GAZE_ANCHORS], [f64; GAZE_ANCHORS])> {
     let g = st.gaze?;
     let s = &st.store;
     let key = |i: usize| (s.out[i][0] - g[0]).powi(2) + (s.out[i][1] - g[1]).powi(2);
-    let mut best = [usize::MAX; GAZE_NEIGHBOURS];
+    let mut best = [usize::MAX; GAZE_ANCHORS];
     let mut n = 0usize;
     for i in 0..s.len() {
         if !(s.admitted[i] && s.s_known[i] && s.s_count[i] as usize >= MIN_ANCHOR_FRAMES) {
@@ -94,11 +97,11 @@ fn gaze_anchors(st: &TrackerState) -> Option<([usize; GAZE_NEIGHBOURS], [f64; GA
         }
         let before = |a: usize, b: usize| key(a).total_cmp(&key(b)).then(s.id[a].cmp(&s.id[b]));
         // insert i into the sorted best-so-far list
-        let mut k = n.min(GAZE_NEIGHBOURS);
-        if k == GAZE_NEIGHBOURS && before(i, best[k - 1]).is_ge() {
+        let mut k = n.min(GAZE_ANCHORS);
+        if k == GAZE_ANCHORS && before(i, best[k - 1]).is_ge() {
             continue;
         }
-        if k == GAZE_NEIGHBOURS {
+        if k == GAZE_ANCHORS {
             k -= 1;
         }
         while k > 0 && before(i, best[k - 1]).is_lt() {
@@ -108,7 +111,7 @@ fn gaze_anchors(st: &TrackerState) -> Option<([usize; GAZE_NEIGHBOURS], [f64; GA
         best[k] = i;
         n += 1;
     }
-    if n < GAZE_NEIGHBOURS {
+    if n < GAZE_ANCHORS {
         return None;
     }
     let lam = if st.rank == 3 {
@@ -125,12 +128,12 @@ fn gaze_anchors(st: &TrackerState) -> Option<([usize; GAZE_NEIGHBOURS], [f64; GA
 /// the anchors over a row of ones, λ = Aᵀ (A Aᵀ)⁻¹ e (fixed sizes: no allocation).
 fn anchor_weights<const N: usize>(
     st: &TrackerState,
-    idx: &[usize; GAZE_NEIGHBOURS],
-) -> Option<[f64; GAZE_NEIGHBOURS]>
+    idx: &[usize; GAZE_ANCHORS],
+) -> Option<[f64; GAZE_ANCHORS]>
 where
     Const<N>: DimMin<Const<N>, Output = Const<N>> + ToTypenum,
 {
-    let mut a = SMatrix::<f64, N, GAZE_NEIGHBOURS>::zeros();
+    let mut a = SMatrix::<f64, N, GAZE_ANCHORS>::zeros();
     for (col, &i) in idx.iter().enumerate() {
         for row in 0..N - 1 {
             a[(row, col)] = st.store.s[i][row];
@@ -151,7 +154,7 @@ where
 /// while the structure estimates settle. Nothing if an anchor lost its structure.
 fn reanchor(
     st: &mut TrackerState,
-    anchors: ([usize; GAZE_NEIGHBOURS], [f64; GAZE_NEIGHBOURS]),
+    anchors: ([usize; GAZE_ANCHORS], [f64; GAZE_ANCHORS]),
     h: &mut [[f64; 4]; 2],
 ) {
     let (idx, lam) = anchors;

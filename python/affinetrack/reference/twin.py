@@ -34,6 +34,8 @@ from affinetrack.codes import (
 #: Initialisation: the affine origin goes under the mean structure of this many corners
 #: nearest the gaze (docs/algorithm.md, "Gaze continuity").
 GAZE_NEIGHBOURS = 5
+#: anchors that hold the origin (rust/track/structure.rs GAZE_ANCHORS)
+GAZE_ANCHORS = 12
 #: Motion coherence (rust/track/coherence.rs): neighbours compared, their radius (px), and
 #: how many must move like a match for it to be kept.
 COHERENCE_NEIGHBOURS, COHERENCE_RADIUS, COHERENCE_AGREE = 8, 40.0, 2
@@ -238,6 +240,30 @@ def fit_basis(structure: np.ndarray, xy: np.ndarray, rank: int) -> dict[str, Any
     return dict(h=h, cov=cov, sigma2=rss / (2 * (n - (rank + 1))), rms=math.sqrt(rss / n))
 
 
+def _inside_hull(pos: np.ndarray, g: np.ndarray) -> bool:
+    """Is g inside (or on) the convex hull of pos (Andrew's monotone chain; False for a
+    degenerate hull): rust/track/init.rs inside_hull."""
+    p = sorted({(float(x), float(y)) for x, y in pos})
+    if len(p) < 3:
+        return False
+
+    def cross(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    hull: list = []
+    for pts in (p, p[::-1]):
+        start = len(hull)
+        for q in pts:
+            while len(hull) >= start + 2 and cross(hull[-2], hull[-1], q) <= 0.0:
+                hull.pop()
+            hull.append(q)
+        hull.pop()
+    if len(hull) < 3:
+        return False
+    gg = (float(g[0]), float(g[1]))
+    return all(cross(hull[k], hull[(k + 1) % len(hull)], gg) >= 0.0 for k in range(len(hull)))
+
+
 def predict_xy(h: np.ndarray, s: np.ndarray) -> np.ndarray:
     """Image position of affine coordinates s through basis h: h (a, b, g, 1)^T."""
     return h[:, :3] @ s + h[:, 3]
@@ -404,7 +430,7 @@ class ReferenceCore:
             self._admit(t)
 
     def _gaze_anchors(self):
-        """The gaze's anchors (rust/track/structure.rs): the GAZE_NEIGHBOURS admitted
+        """The gaze's anchors (rust/track/structure.rs): the GAZE_ANCHORS admitted
         corners with known structure from >= MIN_ANCHOR_FRAMES frames nearest the previous
         gaze (this frame's positions; ties: lower id) and the least-norm affine weights
         (sum 1) that make their structure the origin, before this frame's update; None with
@@ -413,10 +439,10 @@ class ReferenceCore:
         adm = [
             t for t in self.tracks if t.admitted and t.s_known and t.s_count >= MIN_ANCHOR_FRAMES
         ]
-        if len(adm) < GAZE_NEIGHBOURS or g is None:
+        if len(adm) < GAZE_ANCHORS or g is None:
             return None
         adm.sort(key=lambda t: (float(np.sum((t.out - g) ** 2)), t.id))
-        anc = adm[:GAZE_NEIGHBOURS]
+        anc = adm[:GAZE_ANCHORS]
         r = self.rank
         a = np.vstack([np.array([t.s[:r] for t in anc]).T, np.ones(len(anc))])
         b = np.zeros(r + 1)
@@ -985,14 +1011,15 @@ class ReferenceCore:
         """The structure s0 that becomes the new affine origin: h (s0, 1) = the gaze, so the
         gaze does not jump at the switch. Depth from the mean structure s_bar of the
         GAZE_NEIGHBOURS corners nearest the gaze (last-frame positions `pos`); the target
-        is the gaze when the nearest corner is within gaze_hull_px, else those corners'
-        mean position (the gaze stays on the object set). s0 = s_bar + B^T (B B^T)^-1
+        is the gaze when the nearest corner is within gaze_hull_px or the gaze lies inside
+        the convex hull of the factorised corners, else those corners' mean position (the
+        gaze stays on the object set). s0 = s_bar + B^T (B B^T)^-1
         (target - t - B s_bar) for rank 3 (B^-1 (...) for rank 2), B = h[:, :rank]."""
         g = self.gaze
         d2 = np.sum((pos - g) ** 2, axis=1)
         near = np.argsort(d2, kind="stable")[:GAZE_NEIGHBOURS]
         target = g.copy()
-        if d2[near[0]] > self.cfg["gaze_hull_px"] ** 2:
+        if d2[near[0]] > self.cfg["gaze_hull_px"] ** 2 and not _inside_hull(pos, g):
             target = pos[near].mean(axis=0)
         s0 = structure[near].mean(axis=0)
         b = h[:, :rank]
