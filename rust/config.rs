@@ -26,6 +26,9 @@ pub struct Config {
     /// Motion coherence of matches without structure (`coherence.rs`; px, ≥ 0, 0 = off,
     /// the default).
     pub coherence_px: f64,
+    /// A structure outlier outside the object set keeps its match when its displacement is
+    /// within this (px) of the background's over as many frames; 0 = every outlier rejected.
+    pub background_keep_px: f64,
     pub max_affine_residual: f64,
     pub structure_gate_chi2: f64,
     pub max_force_radius: f64,
@@ -69,6 +72,7 @@ impl Default for Config {
             degenerate_ratio: 2.0,
             rank_recheck_residual: 0.5,
             coherence_px: 0.0,
+            background_keep_px: 1.0,
             max_affine_residual: 1.5,
             structure_gate_chi2: 9.21,
             max_force_radius: 20.0,
@@ -126,6 +130,7 @@ impl Config {
         for (name, v) in [
             ("rank_recheck_residual", self.rank_recheck_residual),
             ("coherence_px", self.coherence_px),
+            ("background_keep_px", self.background_keep_px),
             ("background_px", self.background_px),
             ("gaze_hull_px", self.gaze_hull_px),
         ] {

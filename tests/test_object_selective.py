@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from affinetrack.codes import MEMBER_NAMES, MEMBER_OBJECT
+from affinetrack.codes import MEMBER_NAMES, MEMBER_OBJECT, STATE_CODES
 from affinetrack.evaluate import (
     ReferenceTracks,
     RunRecord,
@@ -18,7 +18,7 @@ from affinetrack.evaluate import (
     switch_jumps,
 )
 from affinetrack.frames import frames
-from affinetrack.synthetic import SURFACE_OBJECT, Scene
+from affinetrack.synthetic import SURFACE_BACKGROUND, SURFACE_OBJECT, Scene
 from affinetrack.tracker import Tracker
 
 from .conftest import DATA, need_data
@@ -193,3 +193,50 @@ def test_gaze_stays_on_one_point_while_the_structure_settles():
     fixity = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))["gaze_fixity"]
     print(f"\ngaze fixity, dense/pan seed 1: {fixity:.2f} px")
     assert fixity <= 10.0, fixity
+
+
+def _surround_rejections(scene: Scene, **kw) -> tuple[float, dict]:
+    """Per frame, the rejected matches of tracks born on the background that were correct
+    (within 2 px of their truth point), and the run's score."""
+    tr = Tracker(roi=scene.object_roi(0), **kw)
+    truth = SceneTruth(scene)
+    res, handles, n = [], {}, 0
+    for k in range(scene.n_frames):
+        r = tr.step(scene.frame(k))
+        res.append(r)
+        for j in np.flatnonzero(r.state != STATE_CODES["predicted"]):
+            i = int(r.ids[j])
+            if i not in handles and r.state[j] != STATE_CODES["rejected"]:
+                handles[i] = truth.bind(k, r.xy[j : j + 1])[0]
+        for j in np.flatnonzero(r.state == STATE_CODES["rejected"]):
+            h = handles.get(int(r.ids[j]))
+            if h is None or int(h[0, 0]) != SURFACE_BACKGROUND:
+                continue
+            xy, vis = truth.locate(k, h)
+            n += bool(vis[0]) and float(np.hypot(*(r.xy[j] - xy[0]))) <= 2.0
+    rec = RunRecord.from_results("affine", res, 1.0)
+    return n / (scene.n_frames - 1), score(rec, truth)
+
+
+def test_the_surrounds_correct_matches_are_kept():
+    """A structure outlier outside the object set whose displacement is the background's
+    keeps its match (background_keep_px, default 1 px): the object's structure cannot test
+    a corner of the surround, and rejecting it threw a correct correspondence away every
+    frame. Measured on the built-in scene (120 frames, 2026-12-15): correct background
+    matches rejected per frame 27.6 with background_keep_px=0 (every outlier rejected) and
+    3.5 at the default; correct/frame (all tracks) 210.5 -> 233.3; false rate 4.28 % ->
+    4.20 %. Asserted: at most 6.5 rejected per frame (the default's measured value + 3) and
+    at least 15 fewer than with 0 (measured 24.1); correct/frame at least 15 higher
+    (measured 22.8); false rate at most 0.2 percentage points above."""
+    scene = Scene()
+    off, s_off = _surround_rejections(scene, background_keep_px=0.0)
+    on, s_on = _surround_rejections(scene)
+    print(
+        f"\ncorrect background matches rejected per frame: {off:.1f} (0) -> {on:.1f} (default);"
+        f" correct/frame {s_off['correct_per_frame']:.1f} -> {s_on['correct_per_frame']:.1f};"
+        f" false {100 * s_off['false_rate']:.2f} % -> {100 * s_on['false_rate']:.2f} %"
+    )
+    assert on <= 6.5, on
+    assert off - on >= 15.0, (off, on)
+    assert s_on["correct_per_frame"] >= s_off["correct_per_frame"] + 15.0
+    assert s_on["false_rate"] <= s_off["false_rate"] + 0.002

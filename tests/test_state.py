@@ -304,8 +304,9 @@ def test_reference_state_round_trip_is_exact(frames):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, frames):
-    """A config without `rank_recheck_residual` and `coherence_px` (saved before the rank
-    was decided again and the coherence test existed) loads at their defaults, so a default
+    """A config without `rank_recheck_residual`, `coherence_px` and `background_keep_px`
+    (saved before the rank was decided again, the coherence test existed and the surround's
+    matches were kept) loads at their defaults, so a default
     tracker takes it and continues exactly; checked against another value it is refused,
     naming the key."""
     cfg = TrackerConfig().core_dict()
@@ -317,6 +318,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     old = half.get_state() if backend == "rust" else reference_get_state(half)
     del old["config"]["rank_recheck_residual"]
     del old["config"]["coherence_px"]
+    del old["config"]["background_keep_px"]
     if backend == "rust":
         resumed = core.CoreTracker(cfg)
         resumed.set_state(old)
@@ -326,6 +328,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
         reference_set_state(resumed, old)
     assert check_state(old)["config"]["rank_recheck_residual"] == 0.5
     assert check_state(old)["config"]["coherence_px"] == 0.0  # the default: off
+    assert check_state(old)["config"]["background_keep_px"] == 1.0
     for k in (2, 3):
         o = resumed.step(frames[k], np.zeros((0, 2)))
         np.testing.assert_array_equal(o["ids"], outs[k]["ids"])

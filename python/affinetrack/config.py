@@ -96,6 +96,13 @@ class TrackerConfig:
             but fewer than 2 of its 8 nearest matched neighbours within 40 px; 0 (the
             default) turns it off. docs/algorithm.md, "2d. Motion coherence"; what each
             value does on the family and the real sequences: docs/benchmarks.md.
+        background_keep_px: a structure outlier outside the object set (not admitted)
+            keeps its match, instead of being rejected, when its displacement since it was
+            last seen is within this distance (px) of the background's motion over as many
+            frames: a correct match on the surround, which the object's structure cannot
+            test. Matches of the direct search are not kept this way. 0 rejects every
+            outlier (the paper). docs/algorithm.md, "3–6"; what each value does:
+            docs/benchmarks.md.
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
         max_force_radius: cap on a forced-match search radius (px).
@@ -159,6 +166,7 @@ class TrackerConfig:
     degenerate_ratio: float = 2.0
     rank_recheck_residual: float = 0.5
     coherence_px: float = 0.0
+    background_keep_px: float = 1.0
     max_affine_residual: float = 1.5
     structure_gate_chi2: float = 9.21
     max_force_radius: float = 20.0
@@ -211,6 +219,7 @@ class TrackerConfig:
         _check_float("degenerate_ratio", self.degenerate_ratio, 1.0, 1e6)
         _check_float("rank_recheck_residual", self.rank_recheck_residual, 0.0, 1e6)
         _check_float("coherence_px", self.coherence_px, 0.0, 1e4)
+        _check_float("background_keep_px", self.background_keep_px, 0.0, 1e4)
         _check_float("max_affine_residual", self.max_affine_residual, 0.0, 1e4, open_lo=True)
         _check_float("structure_gate_chi2", self.structure_gate_chi2, 0.0, 1e6, open_lo=True)
         _check_float("max_force_radius", self.max_force_radius, 0.0, 1e4, open_lo=True)
@@ -256,7 +265,7 @@ class TrackerConfig:
             "gate_chi2", "init_search_radius", "max_search_radius", "max_missed",
             "max_missed_structured", "history_frames", "min_affine_corners",
             "basis_corners", "min_basis_corners", "degenerate_ratio", "rank_recheck_residual",
-            "coherence_px",
+            "coherence_px", "background_keep_px",
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",

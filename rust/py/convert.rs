@@ -287,6 +287,7 @@ config_fields!(
     degenerate_ratio,
     rank_recheck_residual,
     coherence_px,
+    background_keep_px,
     max_affine_residual,
     structure_gate_chi2,
     max_force_radius,

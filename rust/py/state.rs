@@ -119,6 +119,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
     for (key, v) in [
         ("rank_recheck_residual", d0.rank_recheck_residual),
         ("coherence_px", d0.coherence_px),
+        ("background_keep_px", d0.background_keep_px),
     ] {
         if !cfg_dict.contains(key)? {
             cfg_dict.set_item(key, v)?;

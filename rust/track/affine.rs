@@ -31,7 +31,13 @@ pub struct AffineOutcome {
 }
 
 /// The affine stage; `sc.affine.rejected[i]` = the corner track i was unmatched from.
-pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> AffineOutcome {
+/// `n_real`: the frame's detected corners come first in `corners` (the searched ones after).
+pub fn run(
+    st: &mut TrackerState,
+    sc: &mut Scratch,
+    corners: &[[f64; 2]],
+    n_real: usize,
+) -> AffineOutcome {
     let n = st.store.len();
     let mut out = AffineOutcome {
         rms_error: f64::NAN,
@@ -80,6 +86,7 @@ pub fn run(st: &mut TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> Aff
         *b = if a.candidate_outlier[k] { *b + 1 } else { 0 };
     }
     out.rms_error = rms_error(st, &fit2, a, assign, corners);
+    keep_background(st, a, assign, corners, n_real, sc.background);
     if st.cfg.apply_structure {
         out.n_rejected = reject(sc);
     }
@@ -214,6 +221,40 @@ fn rms_error(
         (acc / cnt as f64).sqrt()
     } else {
         f64::NAN
+    }
+}
+
+/// A structure outlier outside the object set (not admitted) whose match is a detected
+/// corner and whose displacement since it was last seen is within `background_keep_px` of
+/// the background's over as many frames, |(z − p) − (missed + 1) b| ≤ background_keep_px,
+/// is a correct match on the surround, which the object's structure cannot test: its flag
+/// is cleared, so it keeps the match (after the consecutive-outlier count, which stays
+/// true). Matches of the direct search are left to the rejection: kept, the surround's
+/// searched tracks would take the corner budget's place of new tracks on the object.
+fn keep_background(
+    st: &TrackerState,
+    a: &mut AffineScratch,
+    assign: &[i64],
+    corners: &[[f64; 2]],
+    n_real: usize,
+    b: [f64; 2],
+) {
+    let tol = st.cfg.background_keep_px;
+    if tol <= 0.0 {
+        return;
+    }
+    let s = &st.store;
+    for (k, &i) in a.candidates.iter().enumerate() {
+        let j = assign[i] as usize;
+        if !a.candidate_outlier[k] || s.admitted[i] || j >= n_real {
+            continue;
+        }
+        let g = f64::from(s.missed[i]) + 1.0;
+        let z = corners[j];
+        let d = [z[0] - s.pos[i][0] - g * b[0], z[1] - s.pos[i][1] - g * b[1]];
+        if d[0].hypot(d[1]) <= tol {
+            a.candidate_outlier[k] = false;
+        }
     }
 }
 

@@ -181,7 +181,7 @@ impl Tracker {
             &sc.affine.basis,
         );
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
-        let affine = affine::run(st, sc, corners); // 5–6. basis, outliers, re-fit
+        let affine = affine::run(st, sc, corners, n_detected); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();
         // a rejected match is reported, forced or spawned as detected
         refine::unrefine_rejected(sc, &mut ext);

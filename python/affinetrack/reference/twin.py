@@ -724,6 +724,7 @@ class ReferenceCore:
                 if kept:
                     res = [z_all[match[i]] - predict_xy(h_frame, self.tracks[i].s) for i in kept]
                     rms_error = math.sqrt(float(np.mean(np.sum(np.square(res), axis=1))))
+                bad -= self._keep_background(bad, match, z_all, m)
                 if cfg["apply_structure"]:
                     for i in sorted(bad):
                         rejected[i] = match.pop(i)
@@ -876,6 +877,24 @@ class ReferenceCore:
         s = np.array([self.tracks[i].s for i in idx])
         xy = np.array([z_all[match[i]] for i in idx])
         return fit_basis(s, xy, self.rank)
+
+    def _keep_background(self, bad, match, z_all, n_real) -> set[int]:
+        """The structure outliers outside the object set whose match is a detected corner
+        (index < n_real) and whose displacement since last seen is within
+        background_keep_px of the background's over as many frames: correct matches on
+        the surround, kept (rust/track/affine.rs keep_background)."""
+        tol = self.cfg["background_keep_px"]
+        if not tol > 0:
+            return set()
+        keep = set()
+        for i in bad:
+            t = self.tracks[i]
+            if t.admitted or match[i] >= n_real:
+                continue
+            d = (z_all[match[i]] - t.pos) - (t.missed + 1.0) * self.bg_d
+            if math.hypot(d[0], d[1]) <= tol:
+                keep.add(i)
+        return keep
 
     def _distances(self, fit, idx, match, z_all) -> np.ndarray:
         """d^T C^-1 d of each track's match under `fit`, C its prediction covariance (inf
