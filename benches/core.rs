@@ -484,9 +484,9 @@ impl Variant {
 
     /// The variant's config: no cap on live tracks (the scene sets the corner count), and
     /// `AFFINETRACK_SEARCH_RADIUS` / `AFFINETRACK_REFINE_WINDOW` / `AFFINETRACK_COHERENCE_PX`
-    /// override the direct search's radius, the sub-pixel refinement's window and the
-    /// motion-coherence threshold (0: off), so that the step can be compared with and
-    /// without them.
+    /// / `AFFINETRACK_BACKGROUND_KEEP_PX` override the direct search's radius, the sub-pixel
+    /// refinement's window, the motion-coherence threshold and the surround's kept matches
+    /// (0: off), so that the step can be compared with and without them.
     fn config(self) -> Config {
         let env = |name: &str, default: usize| {
             std::env::var(name)
@@ -502,6 +502,10 @@ impl Variant {
                 .ok()
                 .and_then(|v| v.parse().ok())
                 .unwrap_or(Config::default().coherence_px),
+            background_keep_px: std::env::var("AFFINETRACK_BACKGROUND_KEEP_PX")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(Config::default().background_keep_px),
             ..Config::default()
         };
         match self {
