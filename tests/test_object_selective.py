@@ -224,10 +224,10 @@ def test_the_surrounds_correct_matches_are_kept():
     a corner of the surround, and rejecting it threw a correct correspondence away every
     frame. Measured on the built-in scene (120 frames, 2026-12-15): correct background
     matches rejected per frame 27.6 with background_keep_px=0 (every outlier rejected) and
-    3.5 at the default; correct/frame (all tracks) 210.5 -> 233.3; false rate 4.28 % ->
-    4.20 %. Asserted: at most 6.5 rejected per frame (the default's measured value + 3) and
-    at least 15 fewer than with 0 (measured 24.1); correct/frame at least 15 higher
-    (measured 22.8); false rate at most 0.2 percentage points above."""
+    2.8 at the default; correct/frame (all tracks) 210.5 -> 239.9; false rate 4.28 % ->
+    4.15 %. Asserted: at most 5.8 rejected per frame (the default's measured value + 3) and
+    at least 15 fewer than with 0 (measured 24.8); correct/frame at least 20 higher
+    (measured 29.4); false rate at most 0.2 percentage points above."""
     scene = Scene()
     off, s_off = _surround_rejections(scene, background_keep_px=0.0)
     on, s_on = _surround_rejections(scene)
@@ -236,7 +236,7 @@ def test_the_surrounds_correct_matches_are_kept():
         f" correct/frame {s_off['correct_per_frame']:.1f} -> {s_on['correct_per_frame']:.1f};"
         f" false {100 * s_off['false_rate']:.2f} % -> {100 * s_on['false_rate']:.2f} %"
     )
-    assert on <= 6.5, on
+    assert on <= 5.8, on
     assert off - on >= 15.0, (off, on)
-    assert s_on["correct_per_frame"] >= s_off["correct_per_frame"] + 15.0
+    assert s_on["correct_per_frame"] >= s_off["correct_per_frame"] + 20.0
     assert s_on["false_rate"] <= s_off["false_rate"] + 0.002

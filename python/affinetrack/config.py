@@ -100,8 +100,8 @@ class TrackerConfig:
             keeps its match, instead of being rejected, when its displacement since it was
             last seen is within this distance (px) of the background's motion over as many
             frames: a correct match on the surround, which the object's structure cannot
-            test. Matches of the direct search are not kept this way. 0 rejects every
-            outlier (the paper). docs/algorithm.md, "3–6"; what each value does:
+            test. A match of the direct search is kept only if the corner budget has
+            room after the new tracks. 0 rejects every outlier (the paper). docs/algorithm.md, "3–6"; what each value does:
             docs/benchmarks.md.
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.

@@ -229,8 +229,10 @@ fn rms_error(
 /// the background's over as many frames, |(z − p) − (missed + 1) b| ≤ background_keep_px,
 /// is a correct match on the surround, which the object's structure cannot test: its flag
 /// is cleared, so it keeps the match (after the consecutive-outlier count, which stays
-/// true). Matches of the direct search are left to the rejection: kept, the surround's
-/// searched tracks would take the corner budget's place of new tracks on the object.
+/// true). A match of the direct search is deferred instead (`a.deferred`, track order):
+/// rejected now, observed after the births if the corner budget has room
+/// (`update::keep_deferred`), so that the surround's searched tracks never take a new
+/// track's place on the object.
 fn keep_background(
     st: &TrackerState,
     a: &mut AffineScratch,
@@ -239,6 +241,7 @@ fn keep_background(
     n_real: usize,
     b: [f64; 2],
 ) {
+    a.deferred.clear();
     let tol = st.cfg.background_keep_px;
     if tol <= 0.0 {
         return;
@@ -246,14 +249,18 @@ fn keep_background(
     let s = &st.store;
     for (k, &i) in a.candidates.iter().enumerate() {
         let j = assign[i] as usize;
-        if !a.candidate_outlier[k] || s.admitted[i] || j >= n_real {
+        if !a.candidate_outlier[k] || s.admitted[i] {
             continue;
         }
         let g = f64::from(s.missed[i]) + 1.0;
         let z = corners[j];
         let d = [z[0] - s.pos[i][0] - g * b[0], z[1] - s.pos[i][1] - g * b[1]];
         if d[0].hypot(d[1]) <= tol {
-            a.candidate_outlier[k] = false;
+            if j < n_real {
+                a.candidate_outlier[k] = false;
+            } else {
+                a.deferred.push((i, j, s.hits[i]));
+            }
         }
     }
 }

@@ -37,6 +37,9 @@ pub struct AffineScratch {
     pub q: Vec<f64>,
     /// Corner each rejected track was Kalman-matched to, or −1.
     pub rejected: Vec<i64>,
+    /// The surround's searched matches kept only if the corner budget has room after the
+    /// births (`affine::keep_background`): (track, corner, its hits before this frame).
+    pub deferred: Vec<(usize, usize, u32)>,
 }
 
 /// `forced.rs`: forced-match candidates and the result.

@@ -132,6 +132,47 @@ pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize
     n_new
 }
 
+/// The surround's searched matches the affine stage deferred (`sc.affine.deferred`): each
+/// is observed after all, while the frame's observed tracks (matched, forced, new) are
+/// fewer than `max_tracks`, so that it never takes a birth's place in the corner budget;
+/// returns how many (they were counted as rejected).
+pub fn keep_deferred(
+    st: &mut TrackerState,
+    sc: &Scratch,
+    corners: &[[f64; 2]],
+    u: [f64; 2],
+) -> Result<usize, TrackError> {
+    if sc.affine.deferred.is_empty() {
+        return Ok(0);
+    }
+    let mut observed = st
+        .store
+        .state
+        .iter()
+        .filter(|&&c| {
+            matches!(
+                c,
+                TrackState::Matched | TrackState::Forced | TrackState::New
+            )
+        })
+        .count();
+    let mut n = 0;
+    for &(i, j, hits) in &sc.affine.deferred {
+        if observed >= st.cfg.max_tracks {
+            break;
+        }
+        if st.store.state[i] != TrackState::Rejected {
+            continue;
+        }
+        st.store.hits[i] = hits; // observe() counted the rejection as a miss
+        observe_one(st, sc, i, j, corners[j], u)?;
+        st.store.state[i] = TrackState::Matched;
+        observed += 1;
+        n += 1;
+    }
+    Ok(n)
+}
+
 /// Drop tracks that have gone unobserved too long (a track without a filter at once),
 /// compacting the store in place so ids stay in creation order.
 pub fn drop_stale(st: &mut TrackerState, keep: &mut Vec<bool>) {

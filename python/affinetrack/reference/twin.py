@@ -691,6 +691,7 @@ class ReferenceCore:
 
         # 5-8. affine structure
         n_rejected = n_forced = 0
+        deferred: list = []  # the surround's searched matches, kept if the budget has room
         rms_error = math.nan
         basis_inliers = basis_residual = math.nan
         forced: dict[int, int] = {}
@@ -724,7 +725,8 @@ class ReferenceCore:
                 if kept:
                     res = [z_all[match[i]] - predict_xy(h_frame, self.tracks[i].s) for i in kept]
                     rms_error = math.sqrt(float(np.mean(np.sum(np.square(res), axis=1))))
-                bad -= self._keep_background(bad, match, z_all, m)
+                keep, deferred = self._keep_background(bad, match, z_all, m)
+                bad -= keep
                 if cfg["apply_structure"]:
                     for i in sorted(bad):
                         rejected[i] = match.pop(i)
@@ -777,6 +779,18 @@ class ReferenceCore:
             t.out = z_all[j].copy()
             self.tracks.append(t)
             n_new += 1
+        # the surround's searched matches, while the budget has room (update.rs keep_deferred)
+        for i, j, hits in deferred:
+            if observed >= cfg["max_tracks"]:
+                break
+            t = self.tracks[i]
+            if t.state != REJECTED:
+                continue
+            t.hits = hits  # the rejection was counted as a miss
+            self._observe(t, z_all[j], t.tmpl, u)
+            t.state = MATCHED
+            observed += 1
+            n_rejected -= 1
 
         # the refinement templates of the tracks seen (zeros where the window leaves the frame)
         if w_ref:
@@ -878,23 +892,29 @@ class ReferenceCore:
         xy = np.array([z_all[match[i]] for i in idx])
         return fit_basis(s, xy, self.rank)
 
-    def _keep_background(self, bad, match, z_all, n_real) -> set[int]:
-        """The structure outliers outside the object set whose match is a detected corner
-        (index < n_real) and whose displacement since last seen is within
-        background_keep_px of the background's over as many frames: correct matches on
-        the surround, kept (rust/track/affine.rs keep_background)."""
+    def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
+        """The structure outliers outside the object set whose displacement since last
+        seen is within background_keep_px of the background's over as many frames:
+        correct matches on the surround (rust/track/affine.rs keep_background). Returns
+        those matched to a detected corner (index < n_real), kept, and [(track, corner,
+        hits)] of the searched ones, in track order, observed only if the corner budget
+        has room after the births."""
         tol = self.cfg["background_keep_px"]
+        keep: set[int] = set()
+        deferred: list = []
         if not tol > 0:
-            return set()
-        keep = set()
-        for i in bad:
+            return keep, deferred
+        for i in sorted(bad):
             t = self.tracks[i]
-            if t.admitted or match[i] >= n_real:
+            if t.admitted:
                 continue
             d = (z_all[match[i]] - t.pos) - (t.missed + 1.0) * self.bg_d
             if math.hypot(d[0], d[1]) <= tol:
-                keep.add(i)
-        return keep
+                if match[i] < n_real:
+                    keep.add(i)
+                else:
+                    deferred.append((i, match[i], t.hits))
+        return keep, deferred
 
     def _distances(self, fit, idx, match, z_all) -> np.ndarray:
         """d^T C^-1 d of each track's match under `fit`, C its prediction covariance (inf
