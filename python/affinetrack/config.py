@@ -101,8 +101,8 @@ class TrackerConfig:
             last seen is within this distance (px) of the background's motion over as many
             frames: a correct match on the surround, which the object's structure cannot
             test. A match of the direct search is kept only if the corner budget has
-            room after the new tracks. 0 rejects every outlier (the paper). docs/algorithm.md, "3–6"; what each value does:
-            docs/benchmarks.md.
+            room after the new tracks. 0 rejects every outlier (the paper).
+            docs/algorithm.md, "3–6"; what each value does: docs/benchmarks.md.
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
         max_force_radius: cap on a forced-match search radius (px).
