@@ -47,6 +47,7 @@ pub fn run(
     };
     sc.affine.rejected.clear();
     sc.affine.rejected.resize(n, -1);
+    sc.affine.deferred.clear(); // this frame's only (the store may have been compacted)
     if st.mode != Mode::Affine {
         return out;
     }
@@ -241,7 +242,6 @@ fn keep_background(
     n_real: usize,
     b: [f64; 2],
 ) {
-    a.deferred.clear();
     let tol = st.cfg.background_keep_px;
     if tol <= 0.0 {
         return;
