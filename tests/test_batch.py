@@ -297,8 +297,11 @@ def test_interrupt_in_process_keeps_finished_and_resume_does_only_the_missing(
 
 def test_ctrl_c_at_the_terminal_stops_the_pool_and_a_rerun_does_the_rest(tmp_path):
     """SIGINT to the whole process group (what Ctrl-C in a terminal does) while a pool
-    runs: exit 130, one line, no traceback from the workers; finished sources kept."""
-    scene = Scene(n_frames=60, width=200, height=150, seed=7)
+    runs: exit 130, one line, no traceback from the workers; finished sources kept. The
+    sources are long enough (150 frames, about 2 s each here) that a loaded machine cannot
+    finish all five before the interrupt: with 60 frames (0.8 s each) a CI run under load
+    finished them first and exited 0."""
+    scene = Scene(n_frames=150, width=200, height=150, seed=7)
     long = _write_pngs(tmp_path / "long0", scene)
     for k in range(1, 5):
         shutil.copytree(long, tmp_path / f"long{k}")
