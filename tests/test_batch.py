@@ -298,10 +298,10 @@ def test_interrupt_in_process_keeps_finished_and_resume_does_only_the_missing(
 def test_ctrl_c_at_the_terminal_stops_the_pool_and_a_rerun_does_the_rest(tmp_path):
     """SIGINT to the whole process group (what Ctrl-C in a terminal does) while a pool
     runs: exit 130, one line, no traceback from the workers; finished sources kept. The
-    sources are long enough (150 frames, about 2 s each here) that a loaded machine cannot
-    finish all five before the interrupt: with 60 frames (0.8 s each) a CI run under load
-    finished them first and exited 0."""
-    scene = Scene(n_frames=150, width=200, height=150, seed=7)
+    child starts with SIGINT at its default, as a terminal's foreground job has it: run as
+    a background job (`cmd &` in a script) the suite inherits SIGINT ignored, Python then
+    leaves it ignored, and the batch would run to the end and exit 0."""
+    scene = Scene(n_frames=60, width=200, height=150, seed=7)
     long = _write_pngs(tmp_path / "long0", scene)
     for k in range(1, 5):
         shutil.copytree(long, tmp_path / f"long{k}")
@@ -314,6 +314,7 @@ def test_ctrl_c_at_the_terminal_stops_the_pool_and_a_rerun_does_the_rest(tmp_pat
          "--workers", "2", "--backend", BACKEND],
         stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env,
         start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )  # fmt: skip
     deadline = time.monotonic() + 60
     while not list(out.glob("long*/summary.json")) and time.monotonic() < deadline:
