@@ -228,12 +228,8 @@ fn inside_hull(pos: &[[f64; 2]], g: [f64; 2]) -> bool {
     let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
     for pass in 0..2 {
         let start = hull.len();
-        let pts: Vec<[f64; 2]> = if pass == 0 {
-            p.clone()
-        } else {
-            p.iter().rev().copied().collect()
-        };
-        for q in pts {
+        for k in 0..p.len() {
+            let q = if pass == 0 { p[k] } else { p[p.len() - 1 - k] };
             while hull.len() >= start + 2
                 && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
             {
