@@ -61,12 +61,8 @@ def main(argv: list[str] | None = None) -> int:
             n_rank2[with_roi] += sum(m == "affine" and r == 2 for m, r in zip(rec.modes, ranks))
         print(f"{label}: {time.perf_counter() - t_all:.0f} s", file=sys.stderr, flush=True)
 
-    seqs = compare.load_sequences(Path(args.data), None, 120, {"synthetic"}, print)
-    seqs = [s for s in seqs if s.roi is None and len(s.frames) > compare.HORIZON]
-    head = ["sequence", "rank_recheck_residual", "rank 2 -> 3 at frame"]
-    head += ["correct/frame (truth)", "false (truth)", "correct/frame (local motion)"]
-    head += ["false (local motion)", "median px (local motion)", "gaze jitter px/f²"]
-    head += ["track smoothness px/f²"]
+    seqs = sensitivity.real_sequences(args.data)
+    head = ["sequence", "rank_recheck_residual", "rank 2 -> 3 at frame", *sensitivity.REAL_HEAD]
     rows = []
     for seq in seqs:
         mine = []
@@ -75,17 +71,11 @@ def main(argv: list[str] | None = None) -> int:
             ref = seq.truth if isinstance(seq.truth, ReferenceTracks) else None
             f = sensitivity.figures(rec, seq.truth, ref)
             up = [k for k in range(1, len(r)) if r[k - 1] == 2 and r[k] == 3]
-            cells = [f["correct"], f["false"], f["lm_correct"], f["lm_false"], f["lm_median"]]
-            specs = [".1f", "%", ".1f", "%", ".2f"]
             mine.append(
                 [seq.name, f"{v:g}" + (" (default)" if v == 0.5 else " (off)" if v == 0 else "")]
-                + [", ".join(map(str, up)) or "–"]
-                + [compare.fmt(c, s) for c, s in zip(cells, specs)]
-                + [compare.fmt(f["jitter"], ".2f"), compare.fmt(f["smooth"], ".2f")]
+                + [", ".join(map(str, up)) or "–", *sensitivity.real_cells(f)]
             )
-        if all(r[2:] == mine[0][2:] for r in mine):  # no value changes anything: one row
-            mine = [[seq.name, "every value", *mine[0][2:]]]
-        rows += mine
+        rows += sensitivity.one_row_if_same(mine)
         print(f"{seq.name}: {time.perf_counter() - t_all:.0f} s", file=sys.stderr, flush=True)
     body = (
         sensitivity.stamp("rank_recheck.py", argv)

@@ -73,27 +73,16 @@ def main(argv: list[str] | None = None) -> int:
         for i, runs in enumerate(fam)
     ]
 
-    seqs = compare.load_sequences(Path(args.data), None, 120, {"synthetic"}, print)
-    seqs = [s for s in seqs if s.roi is None and len(s.frames) > compare.HORIZON]
-    head = ["sequence", args.param, "correct/frame (truth)", "false (truth)"]
-    head += ["correct/frame (local motion)", "false (local motion)", "median px (local motion)"]
-    head += ["gaze jitter px/f²", "track smoothness px/f²"]
+    seqs = sensitivity.real_sequences(args.data)
+    head = ["sequence", args.param, *sensitivity.REAL_HEAD]
     rows = []
     for seq in seqs:
         ref = seq.truth if isinstance(seq.truth, ReferenceTracks) else None
         mine = []
         for i, cfg in enumerate(cfgs):
             f = sensitivity.figures(sensitivity.run_affine(seq.frames, None, cfg), seq.truth, ref)
-            cells = [f["correct"], f["false"], f["lm_correct"], f["lm_false"], f["lm_median"]]
-            specs = [".1f", "%", ".1f", "%", ".2f"]
-            mine.append(
-                [seq.name, label[i]]
-                + [compare.fmt(c, s) for c, s in zip(cells, specs)]
-                + [compare.fmt(f["jitter"], ".2f"), compare.fmt(f["smooth"], ".2f")]
-            )
-        if all(r[2:] == mine[0][2:] for r in mine):
-            mine = [[seq.name, "every value", *mine[0][2:]]]
-        rows += mine
+            mine.append([seq.name, label[i], *sensitivity.real_cells(f)])
+        rows += sensitivity.one_row_if_same(mine)
         print(f"{seq.name}: {time.perf_counter() - t_all:.0f} s", file=sys.stderr, flush=True)
     body = (
         sensitivity.stamp("sweep.py", argv)
