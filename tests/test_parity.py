@@ -11,8 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from affinetrack import synthetic
+from affinetrack import _core, synthetic
 from affinetrack.frames import frames
+from affinetrack.reference import twin
 from affinetrack.tracker import Tracker
 
 from .conftest import DATA, need_data
@@ -85,6 +86,69 @@ def test_parity_with_the_sub_pixel_refinement():
         n = []
         assert "affine" in _compare_runs(hotel, refined=n, max_corners=200, refine_window=11)
         assert sum(n) > 1000, sum(n)  # measured 2 187
+
+
+def _two_object_history(seed: int, depth: float, f: int = 6):
+    """F frames of 14 corners of an object within 25 px of the gaze (depth +-depth px,
+    turning 0.05 rad and moving (2, 1) px a frame) and 30 of a second object in a ring
+    35-90 px out (turning -0.3 rad, moving (-4, 3) px a frame), +-0.2 px noise; the columns
+    sorted by their last-frame distance to the gaze, and which are the object's."""
+    rng = np.random.default_rng(seed)
+
+    def trajectories(pts, spin, step):
+        k = np.arange(f)[:, None]
+        a, b = spin * k, 0.5 * spin * k
+        xz = np.cos(b) * pts[:, 0] + np.sin(b) * pts[:, 2]
+        w = np.empty((2 * f, len(pts)))
+        w[0::2] = 200 + np.cos(a) * xz - np.sin(a) * pts[:, 1] + step[0] * k
+        w[1::2] = 150 + np.sin(a) * xz + np.cos(a) * pts[:, 1] + step[1] * k
+        return w + 0.2 * rng.uniform(-1, 1, w.shape)
+
+    r, t = 25 * np.sqrt(rng.uniform(0, 1, 14)), rng.uniform(0, 2 * np.pi, 14)
+    obj = np.c_[r * np.cos(t), r * np.sin(t), depth * rng.uniform(-1, 1, 14)]
+    r, t = rng.uniform(35, 90, 30), rng.uniform(0, 2 * np.pi, 30)
+    dis = np.c_[r * np.cos(t), r * np.sin(t), 30 * rng.uniform(-1, 1, 30)]
+    w = np.c_[trajectories(obj, 0.05, (2, 1)), trajectories(dis, -0.3, (-4, 3))]
+    truth = np.r_[np.ones(14, bool), np.zeros(30, bool)]
+    order = np.argsort((w[-2] - 200) ** 2 + (w[-1] - 150) ** 2, kind="stable")
+    return w[:, order], truth[order]
+
+
+@pytest.mark.parametrize("depth", [60.0, 20.0])
+def test_parity_of_the_initialisation_consensus(depth):
+    """The consensus search (rust/track/init.rs consensus) gives the twin's mask on 20
+    histories where a second object outnumbers the object under the gaze. And it finds the
+    object there: measured (both depths), the factorisation of all 44 (the rule before it,
+    hypothesis 0) keeps every object corner in none of the 20 and at most one of them in
+    any; the consensus keeps all 14 in 19 of 20 at either depth, and 0-4 of the 30
+    second-object corners (mean 1.8) at depth 60 and 1-14 (mean 2.6: in one history it
+    keeps 4 object corners and 14 of the other's) at depth 20; a corner whose 6 frames the
+    object's motion explains is not told apart. Margins: >= 17 of 20, mean + 1.0."""
+    cfg = dict(min_affine_corners=8, max_affine_residual=1.5)
+    whole, extra = 0, []
+    for seed in range(20):
+        w, truth = _two_object_history(seed, depth)
+        fac = twin.factorize(w, 2.0)
+        fit = fac["motion"] @ fac["structure"].T + fac["centroid"][:, None]
+        h0 = np.sqrt(np.mean((w - fit) ** 2, axis=0)) <= 1.5
+        want = twin.consensus(w, h0, cfg, 2.0)
+        got = _core.init_consensus(w, 2.0, 8, 1.5)
+        np.testing.assert_array_equal(got, want, err_msg=f"seed {seed}")
+        assert np.count_nonzero(h0 & truth) <= 1, f"seed {seed}: hypothesis 0 finds it"
+        whole += bool(np.all(got[truth]))
+        extra.append(np.count_nonzero(got & ~truth))
+    assert whole >= 17
+    assert np.mean(extra) <= {60.0: 1.8, 20.0: 2.6}[depth] + 1.0
+
+
+def test_init_consensus_bad_inputs():
+    w, _ = _two_object_history(0, 60.0)
+    with pytest.raises(ValueError, match="min_affine_corners"):
+        _core.init_consensus(w, 2.0, 3, 1.5)
+    with pytest.raises(ValueError, match="max_affine_residual"):
+        _core.init_consensus(w, 2.0, 8, float("nan"))
+    with pytest.raises(ValueError, match="P"):
+        _core.init_consensus(w[:, :3])
 
 
 @need_data("cmu_hotel")

@@ -14,6 +14,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use crate::config::Config;
 use crate::core::lstsq::BasisFit;
 use crate::core::{factor, kalman, lstsq, patch};
 use crate::py::convert::{
@@ -21,7 +22,7 @@ use crate::py::convert::{
     state_to_numpy, vec2, vec4, FrameFault, StateOut,
 };
 use crate::py::errors::guard;
-use crate::track::gate;
+use crate::track::{gate, init};
 
 /// Largest patch half-size accepted from Python (side 2049).
 const MAX_HALF: usize = 1024;
@@ -231,6 +232,45 @@ fn factorize<'py>(
     })
 }
 
+/// The initialisation's consensus search (rust/track/init.rs `consensus`) on W (2F, P)
+/// float64 raw image coordinates whose columns are sorted by distance to the fixation
+/// point (nearest first): the (P,) bool mask of the columns it keeps. Raises ValueError
+/// for bad shapes or values and DegenerateError when W's factorisation fails.
+#[pyfunction]
+#[pyo3(signature = (w, degenerate_ratio=2.0, min_affine_corners=8, max_affine_residual=1.5))]
+fn init_consensus<'py>(
+    py: Python<'py>,
+    w: &Bound<'py, PyAny>,
+    degenerate_ratio: f64,
+    min_affine_corners: usize,
+    max_affine_residual: f64,
+) -> PyResult<Bound<'py, PyArray1<bool>>> {
+    guard(|| {
+        let (wv, shape) = f64_array(w, "W", &[None, None], "(2F, P)")?;
+        let (rows, cols) = (
+            shape.first().copied().unwrap_or(0),
+            shape.get(1).copied().unwrap_or(0),
+        );
+        if min_affine_corners < 4 {
+            return Err(PyValueError::new_err(format!(
+                "min_affine_corners must be >= 4; got {min_affine_corners}"
+            )));
+        }
+        if !(max_affine_residual.is_finite() && max_affine_residual > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "max_affine_residual must be a finite number > 0; got {max_affine_residual}"
+            )));
+        }
+        let cfg = Config {
+            min_affine_corners,
+            max_affine_residual,
+            ..Config::default()
+        };
+        let mask = py.detach(|| init::consensus_of(&wv, rows, cols, &cfg, degenerate_ratio))?;
+        Ok(PyArray1::from_vec(py, mask))
+    })
+}
+
 // ─── lstsq ───────────────────────────────────────────────────────────────────
 
 fn check_rank(rank: usize) -> PyResult<usize> {
@@ -375,6 +415,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(extract_patch, m)?)?;
     m.add_function(wrap_pyfunction!(ncc, m)?)?;
     m.add_function(wrap_pyfunction!(factorize, m)?)?;
+    m.add_function(wrap_pyfunction!(init_consensus, m)?)?;
     m.add_function(wrap_pyfunction!(fit_basis, m)?)?;
     m.add_function(wrap_pyfunction!(prediction_cov, m)?)?;
     m.add_function(wrap_pyfunction!(solve_structure, m)?)?;

@@ -1,11 +1,13 @@
 //! SPEC steps 3–4, initialisation: with ≥ M corners matched in each of the last F frames,
-//! factorise (Tomasi–Kanade) the K of them nearest the fixation point, with a robust start
-//! (corners the rank-r model misses are dropped and the rest re-factorised), seed their
-//! structure and switch to AFFINE mode.
+//! factorise (Tomasi–Kanade) the K of them nearest the fixation point, find the largest
+//! set of them consistent with one rank-r motion by a consensus search (`consensus`), re-
+//! factorise that set, seed its structure and switch to AFFINE mode.
 
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Vector2, Vector3};
 
+use crate::config::Config;
 use crate::core::factor::{self, Factorization};
+use crate::error::TrackError;
 use crate::track::background;
 use crate::track::scratch::InitScratch;
 use crate::track::state::{Mode, TrackState, TrackerState};
@@ -13,6 +15,15 @@ use crate::track::structure;
 
 /// The affine origin goes under the mean structure of this many corners nearest the gaze.
 pub const GAZE_NEIGHBOURS: usize = 5;
+
+/// The consensus search's minimal hypotheses (`consensus`) are seeded at this many corners
+/// nearest the gaze, each with every three of its `CONSENSUS_NEIGHBOURS` nearest neighbours
+/// (8 × 35 = 280 four-corner hypotheses).
+pub const CONSENSUS_SEEDS: usize = 8;
+pub const CONSENSUS_NEIGHBOURS: usize = 7;
+
+/// Re-fits of a minimal winner of the consensus search to its inliers, at most.
+pub const CONSENSUS_REFITS: usize = 3;
 
 /// Try to initialise; on success the state is in AFFINE mode with a basis.
 pub fn run(st: &mut TrackerState, sc: &mut InitScratch) {
@@ -30,7 +41,7 @@ pub fn run(st: &mut TrackerState, sc: &mut InitScratch) {
 ///
 /// Re-initialise from the current history of the same object: the object set's
 /// (admitted) corners seen in each of the last F frames, nearest the gaze, not
-/// re-selected against the background; `run`'s robust start and gaze-preserving origin;
+/// re-selected against the background; `run`'s consensus search and gaze-preserving origin;
 /// ids kept, structure re-seeded; rank 3 whenever the history's σ₃ is numerically
 /// non-zero (degenerate ratio 1). Nothing changes when that factorisation fails or is
 /// still rank 2. Only when the structure is applied (method affine): the Kalman-only
@@ -97,9 +108,10 @@ fn select(st: &TrackerState, sc: &mut InitScratch, object_set: bool) -> bool {
     true
 }
 
-/// Factorise the eligible tracks' histories; drop the columns the model misses by more
-/// than `max_affine_residual` (RMS px over the 2F coordinates, e.g. background corners)
-/// and re-factorise the rest. None if either factorisation fails or too few are left.
+/// Factorise the eligible tracks' histories; keep the columns of the consensus search's
+/// set (`consensus`: the corners the model misses by more than `max_affine_residual`, RMS
+/// px over the 2F coordinates, e.g. background corners, are out) and re-factorise them.
+/// None if either factorisation fails or too few are left.
 fn factorise(st: &TrackerState, sc: &mut InitScratch, ratio: f64) -> Option<Factorization> {
     let cfg = &st.cfg;
     let f = cfg.history_frames;
@@ -114,18 +126,8 @@ fn factorise(st: &TrackerState, sc: &mut InitScratch, ratio: f64) -> Option<Fact
         }
     }
     let fac = factor::factorize(&sc.w, 2 * f, p, ratio).ok()?;
-    sc.inlier.clear();
-    for col in 0..p {
-        let mut ss = 0.0;
-        for row in 0..2 * f {
-            let m = &fac.motion[row * 3..row * 3 + 3];
-            let s = &fac.structure[col * 3..col * 3 + 3];
-            let fit = m[0] * s[0] + m[1] * s[1] + m[2] * s[2] + fac.centroid[row];
-            ss += (sc.w[row * p + col] - fit).powi(2);
-        }
-        sc.inlier
-            .push((ss / (2 * f) as f64).sqrt() <= cfg.max_affine_residual);
-    }
+    own_fit_inliers(&fac, &sc.w, p, cfg.max_affine_residual, &mut sc.inlier);
+    consensus(cfg, sc, ratio);
     let n_in = sc.inlier.iter().filter(|&&k| k).count();
     if n_in < cfg.min_affine_corners {
         return None;
@@ -148,6 +150,221 @@ fn factorise(st: &TrackerState, sc: &mut InitScratch, ratio: f64) -> Option<Fact
         inlier[k - 1]
     });
     factor::factorize(&sc.w_in, 2 * f, n_in, ratio).ok()
+}
+
+/// The consensus search on its own (for the parity tests): the inlier mask it leaves over
+/// the columns of `w` (2F × P, row-major, raw image coordinates; the columns sorted by
+/// distance to the fixation point, nearest first), the factorisation of all P at `ratio`
+/// being hypothesis 0, under `cfg` (`min_affine_corners`, `max_affine_residual`;
+/// `history_frames` is taken as F).
+pub fn consensus_of(
+    w: &[f64],
+    rows: usize,
+    p: usize,
+    cfg: &Config,
+    ratio: f64,
+) -> Result<Vec<bool>, TrackError> {
+    let fac = factor::factorize(w, rows, p, ratio)?;
+    let cfg = Config {
+        history_frames: rows / 2,
+        ..cfg.clone()
+    };
+    let mut sc = InitScratch::default();
+    sc.eligible.extend(0..p);
+    sc.w.extend_from_slice(w);
+    own_fit_inliers(&fac, w, p, cfg.max_affine_residual, &mut sc.inlier);
+    consensus(&cfg, &mut sc, ratio);
+    Ok(sc.inlier)
+}
+
+/// The columns of `w` (2F × P) that `fac`, their own factorisation, fits to within `tol`
+/// (RMS px over the 2F coordinates): the consensus search's hypothesis 0.
+fn own_fit_inliers(fac: &Factorization, w: &[f64], p: usize, tol: f64, out: &mut Vec<bool>) {
+    let rows = fac.centroid.len();
+    out.clear();
+    for col in 0..p {
+        let mut ss = 0.0;
+        for row in 0..rows {
+            let m = &fac.motion[row * 3..row * 3 + 3];
+            let s = &fac.structure[col * 3..col * 3 + 3];
+            let fit = m[0] * s[0] + m[1] * s[1] + m[2] * s[2] + fac.centroid[row];
+            ss += (w[row * p + col] - fit).powi(2);
+        }
+        out.push((ss / rows as f64).sqrt() <= tol);
+    }
+}
+
+/// The columns of `w` (2F × P) whose trajectory, less `fac`'s centroid, its motion M
+/// explains to within `tol` (RMS px over the 2F coordinates of the residual of the least
+/// squares projection onto M's columns; `d` holds one column's residual).
+fn motion_inliers(
+    fac: &Factorization,
+    w: &[f64],
+    p: usize,
+    tol: f64,
+    d: &mut Vec<f64>,
+    out: &mut Vec<bool>,
+) {
+    let rows = fac.centroid.len();
+    out.clear();
+    for col in 0..p {
+        d.clear();
+        d.extend((0..rows).map(|row| w[row * p + col] - fac.centroid[row]));
+        // M's columns are orthogonal (U Σ / √P): project on each in turn
+        for k in 0..fac.rank {
+            let mk = |row: usize| fac.motion[row * 3 + k];
+            let nk: f64 = (0..rows).map(|row| mk(row) * mk(row)).sum();
+            if nk > 0.0 {
+                let c = (0..rows).map(|row| mk(row) * d[row]).sum::<f64>() / nk;
+                for (row, v) in d.iter_mut().enumerate() {
+                    *v -= c * mk(row);
+                }
+            }
+        }
+        let ss: f64 = d.iter().map(|v| v * v).sum();
+        out.push((ss / rows as f64).sqrt() <= tol);
+    }
+}
+
+/// The consensus search over the P eligible columns of `sc.w` (2F × P): which columns
+/// share one affine motion. Hypothesis 0 is the rank-r factorisation of all P (its inliers
+/// in `sc.inlier` on entry). The others are minimal: four corners, whose trajectories fix
+/// a rank-3 affine motion exactly (one corner's trajectory and the three differences to
+/// it). Each of the `CONSENSUS_SEEDS` corners nearest the gaze is taken with every three of
+/// its `CONSENSUS_NEIGHBOURS` nearest eligible neighbours (last-frame positions, ties:
+/// lower column), since corners next to each other in the image are the likeliest to lie
+/// on one object. A column is an inlier of a hypothesis when the least-squares projection
+/// of its trajectory onto the hypothesis' motion misses it by at most
+/// `max_affine_residual` (RMS px over the 2F coordinates). The winner has ≥ M inliers
+/// (`min_affine_corners`), then has most of the `GAZE_NEIGHBOURS` corners nearest the gaze
+/// (the object is what the fixation point is on), then the most inliers, then is the
+/// earlier hypothesis. A minimal winner is re-fitted, the rank-r factorisation of its inliers whose
+/// inliers are taken, until they settle (at most `CONSENSUS_REFITS` times). The set is left
+/// in `sc.inlier`. So a background or a second object that outnumbers the object under the
+/// fovea does not take the model, and a clean history keeps hypothesis 0's set.
+fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
+    let rows = 2 * cfg.history_frames;
+    let p = sc.eligible.len();
+    let m = cfg.min_affine_corners;
+    let tol = cfg.max_affine_residual;
+    if p <= m {
+        return; // no hypothesis could beat all of them
+    }
+    let InitScratch {
+        w,
+        inlier,
+        pos,
+        subset,
+        w_sub,
+        d,
+        q,
+        cand,
+        ..
+    } = sc;
+    pos.clear();
+    for col in 0..p {
+        pos.push([w[(rows - 2) * p + col], w[(rows - 1) * p + col]]);
+    }
+    // the eligible columns come sorted by distance to the gaze (`select`)
+    let score = |mask: &[bool]| {
+        let n = mask.iter().filter(|&&k| k).count();
+        let g_n = GAZE_NEIGHBOURS.min(p);
+        let near = mask[..g_n].iter().filter(|&&k| k).count();
+        (n >= m, 2 * near > g_n, n)
+    };
+    let mut best = score(inlier);
+    let mut minimal = false;
+    for seed in 0..CONSENSUS_SEEDS.min(p) {
+        let ps = pos[seed];
+        let d2 = |c: usize| (pos[c][0] - ps[0]).powi(2) + (pos[c][1] - ps[1]).powi(2);
+        subset.clear();
+        subset.extend((0..p).filter(|&c| c != seed));
+        subset.sort_by(|&a, &b| d2(a).total_cmp(&d2(b)).then(a.cmp(&b)));
+        subset.truncate(CONSENSUS_NEIGHBOURS);
+        let k = subset.len();
+        for i in 0..k {
+            for j in i + 1..k {
+                for l in j + 1..k {
+                    let four = [seed, subset[i], subset[j], subset[l]];
+                    minimal_inliers(w, p, rows, four, tol, q, d, cand);
+                    let s = score(cand);
+                    if s > best {
+                        best = s;
+                        minimal = true;
+                        std::mem::swap(inlier, cand);
+                    }
+                }
+            }
+        }
+    }
+    for _ in 0..if minimal { CONSENSUS_REFITS } else { 0 } {
+        subset.clear();
+        subset.extend((0..p).filter(|&c| inlier[c]));
+        w_sub.clear();
+        for row in 0..rows {
+            w_sub.extend(subset.iter().map(|&c| w[row * p + c]));
+        }
+        let Ok(fac) = factor::factorize(w_sub, rows, subset.len(), ratio) else {
+            break;
+        };
+        motion_inliers(&fac, w, p, tol, d, cand);
+        if *cand == *inlier || cand.iter().filter(|&&k| k).count() < m {
+            break;
+        }
+        std::mem::swap(inlier, cand);
+    }
+}
+
+/// The inliers (`out`) of the rank-3 motion fixed by the trajectories of the columns `four`
+/// of `w` (2F × P): the first's trajectory and the span of the three differences to it,
+/// orthonormalised (Gram–Schmidt, into `q`; a difference with nothing left of it is
+/// skipped). A column is an inlier when its trajectory less the first's, less its
+/// projection on that span, has RMS ≤ `tol` px; `d` holds one column's residual.
+#[allow(clippy::too_many_arguments)]
+fn minimal_inliers(
+    w: &[f64],
+    p: usize,
+    rows: usize,
+    four: [usize; 4],
+    tol: f64,
+    q: &mut Vec<f64>,
+    d: &mut Vec<f64>,
+    out: &mut Vec<bool>,
+) {
+    let o = four[0];
+    q.clear();
+    let mut n_q = 0;
+    for &c in &four[1..] {
+        d.clear();
+        d.extend((0..rows).map(|row| w[row * p + c] - w[row * p + o]));
+        project_out(q, n_q, d);
+        let nn: f64 = d.iter().map(|v| v * v).sum();
+        if nn > 1e-12 {
+            let inv = 1.0 / nn.sqrt();
+            q.extend(d.iter().map(|v| v * inv));
+            n_q += 1;
+        }
+    }
+    out.clear();
+    for col in 0..p {
+        d.clear();
+        d.extend((0..rows).map(|row| w[row * p + col] - w[row * p + o]));
+        project_out(q, n_q, d);
+        let ss: f64 = d.iter().map(|v| v * v).sum();
+        out.push((ss / rows as f64).sqrt() <= tol);
+    }
+}
+
+/// d less its projection on each of the `n` orthonormal rows of `q` in turn.
+fn project_out(q: &[f64], n: usize, d: &mut [f64]) {
+    let rows = d.len();
+    for k in 0..n {
+        let qk = &q[k * rows..(k + 1) * rows];
+        let c: f64 = qk.iter().zip(d.iter()).map(|(a, b)| a * b).sum();
+        for (v, a) in d.iter_mut().zip(qk) {
+            *v -= c * a;
+        }
+    }
 }
 
 /// Seed the structure of the factorised tracks (their normal equations as if accumulated
@@ -301,4 +518,151 @@ fn origin_under_gaze(
         }
     }
     s0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::test_rng::Lcg;
+
+    const F: usize = 6;
+
+    /// Trajectories (2F × P, row-major) of `pts` (3-D) under an affine camera that turns
+    /// by `spin` rad and translates by `step` px a frame, plus ±`noise` px.
+    fn trajectories(
+        pts: &[[f64; 3]],
+        spin: f64,
+        step: [f64; 2],
+        noise: f64,
+        rng: &mut Lcg,
+    ) -> Vec<Vec<f64>> {
+        pts.iter()
+            .map(|p| {
+                let mut col = Vec::with_capacity(2 * F);
+                for k in 0..F {
+                    let (a, b) = ((spin * k as f64).cos(), (spin * k as f64).sin());
+                    let (c, e) = ((0.5 * spin * k as f64).cos(), (0.5 * spin * k as f64).sin());
+                    // rotation about y, then about z; the first two rows project
+                    let x = a * (c * p[0] + e * p[2]) - b * p[1];
+                    let y = b * (c * p[0] + e * p[2]) + a * p[1];
+                    col.push(200.0 + x + step[0] * k as f64 + noise * rng.next());
+                    col.push(150.0 + y + step[1] * k as f64 + noise * rng.next());
+                }
+                col
+            })
+            .collect()
+    }
+
+    /// The state and scratch of an initialisation over `cols` (sorted by distance to the
+    /// gaze at (200, 150)), hypothesis 0's inliers set; the cols' last-frame distances.
+    fn setup(mut cols: Vec<(Vec<f64>, bool)>) -> (TrackerState, InitScratch, Vec<bool>) {
+        let g = [200.0, 150.0];
+        let last = |c: &Vec<f64>| (c[2 * F - 2] - g[0]).powi(2) + (c[2 * F - 1] - g[1]).powi(2);
+        cols.sort_by(|a, b| last(&a.0).total_cmp(&last(&b.0)));
+        let mut st = TrackerState::new(Config::default());
+        st.gaze = Some(g);
+        let mut sc = InitScratch::default();
+        let p = cols.len();
+        sc.eligible.extend(0..p);
+        sc.w.resize(2 * F * p, 0.0);
+        for (col, (c, _)) in cols.iter().enumerate() {
+            for (row, v) in c.iter().enumerate() {
+                sc.w[row * p + col] = *v;
+            }
+        }
+        let fac = factor::factorize(&sc.w, 2 * F, p, st.cfg.degenerate_ratio).unwrap();
+        own_fit_inliers(&fac, &sc.w, p, st.cfg.max_affine_residual, &mut sc.inlier);
+        let truth = cols.iter().map(|(_, obj)| *obj).collect();
+        (st, sc, truth)
+    }
+
+    /// 14 object corners within 25 px of the gaze (depth ±60 px: a clearly rank-3 object; a
+    /// nearly planar one, depth ±20 px, leaves its rank-3 model a spare direction in which
+    /// two distractor corners that move together also fit, and they join the set), 30 of a
+    /// second object in a ring 35–90 px
+    /// out that turns the other way and moves (−4, 3) px a frame (a drift in y that no
+    /// depth on the object explains; one in x alone would be a depth): hypothesis 0
+    /// (the factorisation of all 44, the rule before the consensus search) does not give
+    /// the object's set; the consensus search gives it exactly (the columns the object's
+    /// own factorisation explains).
+    #[test]
+    fn the_object_under_the_gaze_wins_over_a_more_numerous_distractor() {
+        let mut rng = Lcg(7);
+        let obj: Vec<[f64; 3]> = (0..14)
+            .map(|_| [25.0 * rng.next(), 25.0 * rng.next(), 60.0 * rng.next()])
+            .map(|p| {
+                let r = (p[0] * p[0] + p[1] * p[1]).sqrt().max(1.0);
+                let k = r.min(25.0) / r;
+                [p[0] * k, p[1] * k, p[2]]
+            })
+            .collect();
+        let dis: Vec<[f64; 3]> = (0..30)
+            .map(|j| {
+                let a = j as f64 * 0.7;
+                let r = 35.0 + 55.0 * (0.5 + 0.5 * rng.next());
+                [r * a.cos(), r * a.sin(), 30.0 * rng.next()]
+            })
+            .collect();
+        let mut cols: Vec<(Vec<f64>, bool)> = Vec::new();
+        for c in trajectories(&obj, 0.05, [2.0, 1.0], 0.2, &mut rng) {
+            cols.push((c, true));
+        }
+        for c in trajectories(&dis, -0.3, [-4.0, 3.0], 0.2, &mut rng) {
+            cols.push((c, false));
+        }
+        let (st, mut sc, truth) = setup(cols);
+        // the set to find: every column the object's own motion (the factorisation of its
+        // 14 corners) explains within the tolerance; a distractor corner whose 6 frames
+        // that motion also explains is not told apart by any rule over this window
+        let p = truth.len();
+        let obj_cols: Vec<usize> = (0..p).filter(|&c| truth[c]).collect();
+        let mut w_obj = Vec::new();
+        for row in 0..2 * F {
+            w_obj.extend(obj_cols.iter().map(|&c| sc.w[row * p + c]));
+        }
+        let ratio = st.cfg.degenerate_ratio;
+        let fac = factor::factorize(&w_obj, 2 * F, obj_cols.len(), ratio).unwrap();
+        let (mut d, mut want) = (Vec::new(), Vec::new());
+        motion_inliers(
+            &fac,
+            &sc.w,
+            p,
+            st.cfg.max_affine_residual,
+            &mut d,
+            &mut want,
+        );
+        assert!(
+            (0..p).all(|c| !truth[c] || want[c]),
+            "the object misses its own motion"
+        );
+        let n_dis = (0..p).filter(|&c| want[c] && !truth[c]).count();
+        assert!(
+            n_dis <= 3,
+            "{n_dis} of 30 distractor corners fit the object's motion"
+        );
+        assert_ne!(
+            sc.inlier, want,
+            "hypothesis 0 alone already finds the object"
+        );
+        consensus(&st.cfg, &mut sc, ratio);
+        assert_eq!(sc.inlier, want);
+    }
+
+    /// A clean history (one object, 30 corners): the consensus search keeps hypothesis 0's
+    /// set, every corner.
+    #[test]
+    fn a_clean_history_keeps_every_corner() {
+        let mut rng = Lcg(11);
+        let obj: Vec<[f64; 3]> = (0..30)
+            .map(|_| [60.0 * rng.next(), 60.0 * rng.next(), 20.0 * rng.next()])
+            .collect();
+        let cols = trajectories(&obj, 0.05, [2.0, 1.0], 0.2, &mut rng)
+            .into_iter()
+            .map(|c| (c, true))
+            .collect();
+        let (st, mut sc, truth) = setup(cols);
+        assert_eq!(sc.inlier, truth);
+        consensus(&st.cfg, &mut sc, st.cfg.degenerate_ratio);
+        assert_eq!(sc.inlier, truth);
+    }
 }

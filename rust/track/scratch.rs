@@ -63,6 +63,14 @@ pub struct InitScratch {
     pub pos: Vec<[f64; 2]>,
     /// The eligible tracks that did not move with the background.
     pub moving: Vec<usize>,
+    /// The consensus search (`init::consensus`): a seed's neighbours (then a re-fit's
+    /// columns) and the re-fit's measurement matrix, one column's residual, a minimal
+    /// hypothesis' orthonormal motion (rows of 2F) and a hypothesis' inlier columns.
+    pub subset: Vec<usize>,
+    pub w_sub: Vec<f64>,
+    pub d: Vec<f64>,
+    pub q: Vec<f64>,
+    pub cand: Vec<bool>,
 }
 
 /// `coherence.rs`: the matched tracks (track index, last position, frames since, velocity),

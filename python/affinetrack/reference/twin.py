@@ -11,6 +11,7 @@ is documented once, in docs/algorithm.md; keep the two in step.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -36,6 +37,12 @@ from affinetrack.codes import (
 GAZE_NEIGHBOURS = 5
 #: anchors that hold the origin (rust/track/structure.rs GAZE_ANCHORS)
 GAZE_ANCHORS = 12
+# the initialisation's consensus search (rust/track/init.rs): minimal hypotheses seeded at
+# this many columns nearest the gaze, each with every three of its nearest neighbours, and
+# the re-fits of a minimal winner
+CONSENSUS_SEEDS = 8
+CONSENSUS_NEIGHBOURS = 7
+CONSENSUS_REFITS = 3
 #: Motion coherence (rust/track/coherence.rs): neighbours compared, their radius (px), and
 #: how many must move like a match for it to be kept.
 COHERENCE_NEIGHBOURS, COHERENCE_RADIUS, COHERENCE_AGREE = 8, 40.0, 2
@@ -262,6 +269,70 @@ def _inside_hull(pos: np.ndarray, g: np.ndarray) -> bool:
         return False
     gg = (float(g[0]), float(g[1]))
     return all(cross(hull[k], hull[(k + 1) % len(hull)], gg) >= 0.0 for k in range(len(hull)))
+
+
+def _project_out(q: list, d: np.ndarray) -> np.ndarray:
+    """d (2F, or 2F x P) less its projection on each orthonormal vector of q in turn."""
+    for qk in q:
+        d = d - np.multiply.outer(qk, qk @ d)
+    return d
+
+
+def _inliers_within(d: np.ndarray, tol: float) -> np.ndarray:
+    """Columns of the residual d (2F x P) with RMS <= tol px."""
+    return np.sqrt(np.sum(d * d, axis=0) / d.shape[0]) <= tol
+
+
+def consensus(w: np.ndarray, inl: np.ndarray, cfg, ratio: float) -> np.ndarray:
+    """The initialisation's consensus search (rust/track/init.rs consensus): the inlier
+    mask of the winning hypothesis among hypothesis 0 (all columns, mask `inl`) and the
+    minimal ones, four columns fixing a rank-3 motion (the first's trajectory and the
+    span of the differences to it): each of the CONSENSUS_SEEDS columns nearest the gaze
+    (the columns come sorted by that distance) with every three of its
+    CONSENSUS_NEIGHBOURS nearest (last-frame positions). Winner: >= M inliers, then most of
+    the GAZE_NEIGHBOURS nearest columns in, then the most inliers, then the earlier
+    hypothesis; a minimal winner is re-fitted (the rank-r factorisation of its inliers,
+    whose inliers are taken) until they settle, at most CONSENSUS_REFITS times."""
+    rows, p = w.shape
+    m = cfg["min_affine_corners"]
+    if p <= m:
+        return inl
+    tol = cfg["max_affine_residual"]
+    pos = w[rows - 2 : rows].T
+    g_n = min(GAZE_NEIGHBOURS, p)
+
+    def score(mask):
+        n = int(np.count_nonzero(mask))
+        return (n >= m, 2 * int(np.count_nonzero(mask[:g_n])) > g_n, n)
+
+    best, best_mask, minimal = score(inl), inl, False
+    for seed in range(min(CONSENSUS_SEEDS, p)):
+        d2 = np.sum((pos - pos[seed]) ** 2, axis=1)
+        others = np.array([c for c in range(p) if c != seed])
+        neigh = others[np.argsort(d2[others], kind="stable")][:CONSENSUS_NEIGHBOURS]
+        for a, b, c in itertools.combinations(neigh, 3):
+            q: list = []
+            for col in (a, b, c):
+                v = _project_out(q, w[:, col] - w[:, seed])
+                nn = float(v @ v)
+                if nn > 1e-12:
+                    q.append(v / math.sqrt(nn))
+            cand = _inliers_within(_project_out(q, w - w[:, seed : seed + 1]), tol)
+            s = score(cand)
+            if s > best:
+                best, best_mask, minimal = s, cand, True
+    for _ in range(CONSENSUS_REFITS if minimal else 0):
+        try:
+            fac = factorize(w[:, best_mask], ratio)
+        except (ValueError, np.linalg.LinAlgError):
+            break
+        cols = [fac["motion"][:, k] for k in range(fac["rank"])]  # orthogonal: U S / sqrt(P)
+        q = [c / math.sqrt(float(c @ c)) for c in cols if float(c @ c) > 0.0]
+        cand = _inliers_within(_project_out(q, w - fac["centroid"][:, None]), tol)
+        if np.array_equal(cand, best_mask) or np.count_nonzero(cand) < m:
+            break
+        best_mask = cand
+    return best_mask
 
 
 def predict_xy(h: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -1100,11 +1171,12 @@ class ReferenceCore:
             w[1::2, col] = t.hist[:, 1]
         try:
             fac = factorize(w, ratio)
-            # robust start: drop corners whose trajectory the rank-r model misses by more
-            # than max_affine_residual (RMS px), e.g. background corners in the fovea
+            # the consensus search: keep the corners one rank-r motion explains to within
+            # max_affine_residual (RMS px); background corners in the fovea are out
             fit = fac["motion"] @ fac["structure"].T + fac["centroid"][:, None]
             resid = np.sqrt(np.mean((w - fit) ** 2, axis=0))
-            inl = [c for c in range(len(elig)) if resid[c] <= cfg["max_affine_residual"]]
+            mask = consensus(w, resid <= cfg["max_affine_residual"], cfg, ratio)
+            inl = [c for c in range(len(elig)) if mask[c]]
             if len(inl) < cfg["min_affine_corners"]:
                 return
             if len(inl) < len(elig):
