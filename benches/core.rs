@@ -165,8 +165,9 @@ fn bench_factor(c: &mut Criterion) {
         }
     }
     let mut g = c.benchmark_group("factor");
+    // the tracker's degenerate_ratio (a ratio below 1 is refused before any work is done)
     g.bench_function("factorize_10x50", |b| {
-        b.iter(|| factorize(black_box(&w), 2 * frames, pts, black_box(0.05)))
+        b.iter(|| factorize(black_box(&w), 2 * frames, pts, black_box(2.0)))
     });
     g.finish();
 }
