@@ -29,6 +29,10 @@ pub struct Config {
     /// A structure outlier outside the object set keeps its match when its displacement is
     /// within this (px) of the background's over as many frames; 0 = every outlier rejected.
     pub background_keep_px: f64,
+    /// The basis set's median normalised residual under the first fit above which the
+    /// model has lost consensus and the first fit is replaced by the best local one
+    /// (`affine::regain_consensus`; ≥ 0, 0 = never).
+    pub robust_fit_residual: f64,
     pub max_affine_residual: f64,
     pub structure_gate_chi2: f64,
     pub max_force_radius: f64,
@@ -73,6 +77,7 @@ impl Default for Config {
             rank_recheck_residual: 0.5,
             coherence_px: 0.0,
             background_keep_px: 1.0,
+            robust_fit_residual: 3.0,
             max_affine_residual: 1.5,
             structure_gate_chi2: 9.21,
             max_force_radius: 20.0,
@@ -131,6 +136,7 @@ impl Config {
             ("rank_recheck_residual", self.rank_recheck_residual),
             ("coherence_px", self.coherence_px),
             ("background_keep_px", self.background_keep_px),
+            ("robust_fit_residual", self.robust_fit_residual),
             ("background_px", self.background_px),
             ("gaze_hull_px", self.gaze_hull_px),
         ] {

@@ -850,21 +850,13 @@ def test_planted_false_matches_rejected_by_structure(scene_run):
     assert np.mean(outcomes) >= 0.90, (np.mean(outcomes), len(outcomes))
 
 
-def test_model_health_flags_a_coherent_false_group(scene_run):
-    """The model's health figures (`basis_residual`, `basis_inliers`) see a basis set that
-    has lost consensus: at frame 18 (AFFINE mode) the first 40 % of the object set's
-    Kalman-matched corners (in output order) are replaced by copies of themselves 10 px
-    to the right, one coherent false group, as a repeated texture or a reflection gives.
-
-    Measured (same state before the frame): basis_residual 0.047 clean → 3.99 planted
-    (85×), basis_inliers 1.00 → 0.84, and the gaze moved 3.9 px (the least squares is
-    dragged: only 18 of the 36 planted matches are rejected). Required: ≥ 20× the clean
-    residual (a quarter of the measured ratio) and at most 0.95 inside the gate, while the
-    clean frame keeps ≥ 0.98.
-    """
+def _planted_group(scene_run, config):
+    """Frame 18 of the scene run with 40 % of the object set's Kalman-matched corners
+    (output order) planted 10 px to the right: the clean and the planted step from the same
+    state under `config`, and how many planted corners there are."""
     frames, corner_sets = scene_run
     k = 18
-    log = _run_core(frames[: k + 1], corner_sets["object"][: k + 1])
+    log = _run_core(frames[: k + 1], corner_sets["object"][: k + 1], config)
     pre, clean, corners = log[k]
     assert clean["mode"] == 1 and clean["basis_inliers"] >= 0.98
     row = {int(i): n for n, i in enumerate(pre["id"])}
@@ -874,16 +866,53 @@ def test_model_health_flags_a_coherent_false_group(scene_run):
         if clean["state"][n] == MATCHED and p is not None and pre["admitted"][p]:
             group.append(int(np.argmin(np.hypot(*(corners - clean["xy"][n]).T))))
     frame, moved = frames[k], corners
+    n_planted = 0
     for j in group[: int(0.4 * len(group))]:
         planted = _plant(frame, moved, j, (10, 0), CFG.patch_size // 2)
         if planted is not None:
             frame, moved = planted
+            n_planted += 1
     tracker = core.CoreTracker(pre["config"])
     tracker.set_state(pre)
     out = tracker.step(frame, moved)
     assert out["mode"] == 1
+    return clean, out, n_planted
+
+
+def test_model_health_flags_a_coherent_false_group(scene_run):
+    """The model's health figures (`basis_residual`, `basis_inliers`) see a basis set that
+    has lost consensus: at frame 18 (AFFINE mode) the first 40 % of the object set's
+    Kalman-matched corners (in output order) are replaced by copies of themselves 10 px
+    to the right, one coherent false group, as a repeated texture or a reflection gives.
+    With the regain off (robust_fit_residual=0), as before it existed.
+
+    Measured (same state before the frame): basis_residual 0.047 clean → 3.99 planted
+    (85×), basis_inliers 1.00 → 0.84, and the gaze moved 3.9 px (the least squares is
+    dragged: only 18 of the 36 planted matches are rejected). Required: ≥ 20× the clean
+    residual (a quarter of the measured ratio) and at most 0.95 inside the gate, while the
+    clean frame keeps ≥ 0.98.
+    """
+    clean, out, _ = _planted_group(scene_run, {**CFG.core_dict(), "robust_fit_residual": 0.0})
     assert out["basis_residual"] >= 20 * clean["basis_residual"], (
         out["basis_residual"],
         clean["basis_residual"],
     )
     assert out["basis_inliers"] <= 0.95, out["basis_inliers"]
+
+
+def test_a_coherent_false_group_does_not_drag_the_fit(scene_run):
+    """The same planted group at the default robust_fit_residual (3): the first fit's
+    median (3.99) exceeds it, the least-median fit of a local group of the basis set
+    replaces it, and the planted corners are the outliers. Measured: the gaze moves 0.37 px
+    from the clean frame's (3.92 px with the regain off), basis_residual 0.24 (the
+    replacing fit's), basis_inliers 0.68 (36 of the basis set planted). Required: the gaze
+    within 0.9 px (measured + 0.5) and a third of the move without it; at most 0.75 inside
+    the gate (the planted group outside it)."""
+    clean, out, n = _planted_group(scene_run, CFG.core_dict())
+    _, off, _ = _planted_group(scene_run, {**CFG.core_dict(), "robust_fit_residual": 0.0})
+    move = float(np.hypot(*(np.asarray(out["gaze"]) - np.asarray(clean["gaze"]))))
+    move_off = float(np.hypot(*(np.asarray(off["gaze"]) - np.asarray(clean["gaze"]))))
+    print(f"\n{n} planted: the gaze moves {move:.2f} px ({move_off:.2f} px without the regain)")
+    assert move <= 0.9, move
+    assert move <= move_off / 3.0, (move, move_off)
+    assert out["basis_inliers"] <= 0.75, out["basis_inliers"]

@@ -240,3 +240,32 @@ def test_the_surrounds_correct_matches_are_kept():
     assert off - on >= 15.0, (off, on)
     assert s_on["correct_per_frame"] >= s_off["correct_per_frame"] + 20.0
     assert s_on["false_rate"] <= s_off["false_rate"] + 0.002
+
+
+def test_an_occluders_matches_do_not_drag_the_basis_fit():
+    """Model health acted on (robust_fit_residual, default 3): on the sparse static scene of
+    seed 4 the occluder crosses the object in frames 39-44 and its corners are matched in
+    place of the object corners it covers; the least-squares basis fit over the basis set,
+    dragged by them, had a median normalised residual of 6-51 and the gaze left the object
+    by up to 11.6 px. The least-median fit of a local group of the basis set replaces it.
+    Measured (frames 0-45, the gaze's fixity over frames 20-45 and its largest distance
+    from that object point in frames 36-45): 0.68 px and 1.62 px at the default, 3.53 px and
+    9.54 px with 0 (off). Asserted: fixity <= 1.2 px and distance <= 3.0 px (measured + ~0.5
+    and + ~1.4), and off at least twice as far (the test can fail both ways)."""
+    scene = Scene(seed=4, motion_seed=4)
+    truth = SceneTruth(scene)
+
+    def run(**kw):
+        tr = Tracker(roi=scene.object_roi(0), **kw)
+        g = np.array([tr.step(scene.frame(k)).gaze for k in range(46)], float)
+        g[:20] = np.nan
+        fix, _, x = truth.fixity(g)
+        p = np.array([scene.project(k, x[None])[0][0] for k in range(46)])
+        return fix, float(np.nanmax(np.hypot(*(g - p).T)[36:]))
+
+    on, off = run(), run(robust_fit_residual=0.0)
+    print(f"\nfixity, largest distance: default {on[0]:.2f} / {on[1]:.2f} px,", end=" ")
+    print(f"off {off[0]:.2f} / {off[1]:.2f} px")
+    assert on[0] <= 1.2, on
+    assert on[1] <= 3.0, on
+    assert off[1] >= 2.0 * on[1], (on, off)

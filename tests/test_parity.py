@@ -151,6 +151,18 @@ def test_init_consensus_bad_inputs():
         _core.init_consensus(w[:, :3])
 
 
+def test_parity_when_the_model_regains_consensus():
+    """The sparse static scene of seed 4, frames 0-45: the occluder's matches drag the
+    first basis fit (its median normalised residual exceeds robust_fit_residual, checked
+    with the regain off), and both backends replace it by the same local fit."""
+    scene = synthetic.Scene(seed=4, motion_seed=4)
+    frame_list = [scene.frame(k) for k in range(46)]
+    off = Tracker(roi=scene.object_roi(0), robust_fit_residual=0.0)
+    worst = np.nanmax([off.step(f).basis_residual for f in frame_list[:40]])
+    assert worst > 3.0, worst  # the default limit: the regain runs
+    _compare_runs(frame_list, roi=scene.object_roi(0))
+
+
 @need_data("cmu_hotel")
 def test_parity_when_the_rank_is_decided_again():
     # cmu_hotel at JPEG quality 30 starts a planar (rank-2) model that misfits as the house

@@ -426,6 +426,7 @@ BAD_CONFIG = {
     "rank_recheck_residual": [-0.1, 2e6, math.nan, math.inf],
     "coherence_px": [-0.1, 2e4, math.nan, math.inf],
     "background_keep_px": [-0.1, 2e4, math.nan, math.inf],
+    "robust_fit_residual": [-0.1, 2e6, math.nan, math.inf],
     "max_affine_residual": [0.0, 2e4, -1.0],
     "structure_gate_chi2": [0.0, 2e6, math.inf],
     "max_force_radius": [0.0, 2e4, math.nan],
@@ -811,6 +812,7 @@ def configs(draw):
         rank_recheck_residual=draw(st.floats(0.0, 5.0)),
         coherence_px=draw(st.sampled_from([0.0, 1.0, 2.0, 5.0])),
         background_keep_px=draw(st.sampled_from([0.0, 1.0, 3.0])),
+        robust_fit_residual=draw(st.sampled_from([0.0, 1.0, 3.0, 10.0])),
     )
     return TrackerConfig(**kw)
 

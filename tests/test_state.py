@@ -304,9 +304,10 @@ def test_reference_state_round_trip_is_exact(frames):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, frames):
-    """A config without `rank_recheck_residual`, `coherence_px` and `background_keep_px`
-    (saved before the rank was decided again, the coherence test existed and the surround's
-    matches were kept) loads at their defaults, so a default
+    """A config without `rank_recheck_residual`, `coherence_px`, `background_keep_px` and
+    `robust_fit_residual` (saved before the rank was decided again, the coherence test
+    existed, the surround's matches were kept and a model that lost consensus got a local
+    fit) loads at their defaults, so a default
     tracker takes it and continues exactly; checked against another value it is refused,
     naming the key."""
     cfg = TrackerConfig().core_dict()
@@ -319,6 +320,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     del old["config"]["rank_recheck_residual"]
     del old["config"]["coherence_px"]
     del old["config"]["background_keep_px"]
+    del old["config"]["robust_fit_residual"]
     if backend == "rust":
         resumed = core.CoreTracker(cfg)
         resumed.set_state(old)
@@ -329,6 +331,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     assert check_state(old)["config"]["rank_recheck_residual"] == 0.5
     assert check_state(old)["config"]["coherence_px"] == 0.0  # the default: off
     assert check_state(old)["config"]["background_keep_px"] == 1.0
+    assert check_state(old)["config"]["robust_fit_residual"] == 3.0
     for k in (2, 3):
         o = resumed.step(frames[k], np.zeros((0, 2)))
         np.testing.assert_array_equal(o["ids"], outs[k]["ids"])

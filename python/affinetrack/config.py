@@ -103,6 +103,13 @@ class TrackerConfig:
             test. A match of the direct search is kept only if the corner budget has
             room after the new tracks. 0 rejects every outlier (the paper).
             docs/algorithm.md, "3–6"; what each value does: docs/benchmarks.md.
+        robust_fit_residual: when the basis set's median normalised residual under the
+            first basis fit exceeds this (the model has lost consensus: e.g. an occluder's
+            corners matched in place of the object's), the first fit is replaced by the
+            best of fits to local groups of the basis set (the one with the least median)
+            before the outliers are dropped; 0 turns it off. Healthy models read 0.01–0.4
+            (the expected median at the assumed measurement_sigma is 1.39).
+            docs/algorithm.md, "5–6"; what each value does: docs/benchmarks.md.
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
         max_force_radius: cap on a forced-match search radius (px).
@@ -167,6 +174,7 @@ class TrackerConfig:
     rank_recheck_residual: float = 0.5
     coherence_px: float = 0.0
     background_keep_px: float = 1.0
+    robust_fit_residual: float = 3.0
     max_affine_residual: float = 1.5
     structure_gate_chi2: float = 9.21
     max_force_radius: float = 20.0
@@ -220,6 +228,7 @@ class TrackerConfig:
         _check_float("rank_recheck_residual", self.rank_recheck_residual, 0.0, 1e6)
         _check_float("coherence_px", self.coherence_px, 0.0, 1e4)
         _check_float("background_keep_px", self.background_keep_px, 0.0, 1e4)
+        _check_float("robust_fit_residual", self.robust_fit_residual, 0.0, 1e6)
         _check_float("max_affine_residual", self.max_affine_residual, 0.0, 1e4, open_lo=True)
         _check_float("structure_gate_chi2", self.structure_gate_chi2, 0.0, 1e6, open_lo=True)
         _check_float("max_force_radius", self.max_force_radius, 0.0, 1e4, open_lo=True)
@@ -265,7 +274,7 @@ class TrackerConfig:
             "gate_chi2", "init_search_radius", "max_search_radius", "max_missed",
             "max_missed_structured", "history_frames", "min_affine_corners",
             "basis_corners", "min_basis_corners", "degenerate_ratio", "rank_recheck_residual",
-            "coherence_px", "background_keep_px",
+            "coherence_px", "background_keep_px", "robust_fit_residual",
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",

@@ -81,8 +81,10 @@ without it (their member is ``unknown``).
                                structure gate under the first fit; nan in KALMAN mode
     basis_residual      float  the basis set's median normalised residual d^T C^-1 d under
                                that fit (C without the fit's own variance; the median of
-                               chi^2(2) is 1.39); nan in KALMAN mode. Both appended after
-                               ``ego_conf``; older files read with nan.
+                               chi^2(2) is 1.39; the local fit's when a first fit above
+                               robust_fit_residual was replaced); nan in KALMAN mode.
+                               Both appended after ``ego_conf``; older files read with
+                               nan.
 
 `read_tracks` and `read_gaze` return NumPy structured arrays with these field names
 (``state`` and ``mode`` as strings, ``h_valid`` as bool).

@@ -92,7 +92,12 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if "refine_window" not in cfg:  # saved before the sub-pixel refinement: it ran without
         # (refine_weight is unused there; TrackerConfig's default, as the Rust loader)
         cfg = {**cfg, "refine_window": 0, "refine_weight": TrackerConfig.refine_weight}
-    for key in ("rank_recheck_residual", "coherence_px", "background_keep_px"):
+    for key in (
+        "rank_recheck_residual",
+        "coherence_px",
+        "background_keep_px",
+        "robust_fit_residual",
+    ):
         if key not in cfg:  # saved before the rank recheck / the coherence test / the
             # surround's matches kept: it
             # continues with the default (a tracker at the defaults can load it; as the

@@ -87,7 +87,9 @@ class FrameResult:
         basis_residual, the basis set's median d^T C^-1 d (C from the corner's structure
         and measurement_sigma, without the fit's own residual variance; the median of
         chi^2(2) is 1.39; with the conservative default measurement_sigma a sound model
-        stays far below it, a model that fits the basis set badly rises above it).
+        stays far below it, a model that fits the basis set badly rises above it; above
+        robust_fit_residual the first fit is replaced by the best local one, and this is
+        that fit's median).
     """
 
     frame_index: int

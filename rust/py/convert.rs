@@ -288,6 +288,7 @@ config_fields!(
     rank_recheck_residual,
     coherence_px,
     background_keep_px,
+    robust_fit_residual,
     max_affine_residual,
     structure_gate_chi2,
     max_force_radius,

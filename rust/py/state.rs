@@ -120,6 +120,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
         ("rank_recheck_residual", d0.rank_recheck_residual),
         ("coherence_px", d0.coherence_px),
         ("background_keep_px", d0.background_keep_px),
+        ("robust_fit_residual", d0.robust_fit_residual),
     ] {
         if !cfg_dict.contains(key)? {
             cfg_dict.set_item(key, v)?;

@@ -3,9 +3,11 @@
 //! outliers and re-fit; then test every candidate under the final fit and, when the
 //! structure is applied, unmatch the outliers. Without a fit, fall back to KALMAN mode.
 //!
-//! Model health, measured every AFFINE frame and reported (not acted on): the share of
-//! the basis set inside the structure gate under the first fit, and the basis set's median
-//! normalised residual under it.
+//! Model health, measured every AFFINE frame and reported: the share of the basis set
+//! inside the structure gate under the first fit, and the basis set's median normalised
+//! residual under it. A median above `robust_fit_residual` replaces the first fit by the
+//! best local one (`regain_consensus`); a low rank-2 fit decides its rank again
+//! (`init::recheck_rank`).
 
 use nalgebra::Vector2;
 
@@ -13,6 +15,9 @@ use crate::core::lstsq::{self, BasisFit};
 use crate::track::gate::Gate;
 use crate::track::scratch::{AffineScratch, Scratch};
 use crate::track::state::{Mode, TrackerState};
+
+/// Corners in each local group of `regain_consensus` (at least `min_basis_corners`).
+pub const LOCAL_FIT_CORNERS: usize = 8;
 
 /// What the affine stage found this frame.
 #[derive(Debug, Default)]
@@ -26,7 +31,8 @@ pub struct AffineOutcome {
     /// fit (the corners the re-fit keeps); NaN without a first fit.
     pub basis_inliers: f64,
     /// Model health: the basis set's median normalised residual under the first fit
-    /// (`median_residual`); NaN without a first fit.
+    /// (`median_residual`; the local fit's when `regain_consensus` replaced it); NaN
+    /// without a first fit.
     pub basis_residual: f64,
 }
 
@@ -57,9 +63,12 @@ pub fn run(
     let fit2 = match fit(st, a, assign, corners, false) {
         None => None,
         Some(fit1) => {
-            // drop the basis set's outliers under fit1, re-fit; the model's health
+            // the model's health; a model that has lost consensus gets a local first fit;
+            // drop the basis set's outliers under fit1, re-fit
+            let res1 = median_residual(st, &fit1, a, assign, corners);
+            let (fit1, res1) = regain_consensus(st, a, assign, corners, fit1, res1);
+            out.basis_residual = res1;
             outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
-            out.basis_residual = median_residual(st, &fit1, a, assign, corners);
             let nb = a.basis.len();
             let n_in = a.basis_outlier.iter().filter(|&&o| !o).count();
             out.basis_inliers = n_in as f64 / nb as f64;
@@ -138,6 +147,58 @@ fn fit(
         return None;
     }
     a.solver.fit(&a.fit_s, &a.fit_xy, st.rank).ok()
+}
+
+/// Model health acted on: a first fit whose basis set's median normalised residual
+/// (`median_residual`) exceeds `robust_fit_residual` (0 = never) has lost consensus — a
+/// least-squares fit dragged by the matches that are not the object's, e.g. an occluder's
+/// corners matched in place of the ones it covers, which then hides the wrong ones among
+/// the outliers. Every basis-set corner, with its `LOCAL_FIT_CORNERS` − 1 nearest (this
+/// frame's match positions, ties: the earlier in the basis set), is fitted alone, and the
+/// fit with the least median over the whole basis set replaces the first (if that median
+/// is lower): those groups away from the intruders fit the object. Returns the fit and its
+/// median; the structure and the ids are untouched.
+fn regain_consensus(
+    st: &TrackerState,
+    a: &mut AffineScratch,
+    assign: &[i64],
+    corners: &[[f64; 2]],
+    fit1: BasisFit,
+    res1: f64,
+) -> (BasisFit, f64) {
+    let limit = st.cfg.robust_fit_residual;
+    if !(limit > 0.0 && res1 > limit) {
+        return (fit1, res1);
+    }
+    let nb = a.basis.len();
+    let m = LOCAL_FIT_CORNERS.max(st.cfg.min_basis_corners).min(nb);
+    let mut best = (fit1, res1);
+    for seed in 0..nb {
+        let at = |k: usize| corners[assign[a.basis[k]] as usize];
+        let zs = at(seed);
+        let d2 = |k: usize| (at(k)[0] - zs[0]).powi(2) + (at(k)[1] - zs[1]).powi(2);
+        a.local.clear();
+        a.local.extend(0..nb);
+        a.local
+            .sort_by(|&x, &y| d2(x).total_cmp(&d2(y)).then(x.cmp(&y)));
+        a.local.truncate(m);
+        a.fit_s.clear();
+        a.fit_xy.clear();
+        for &k in &a.local {
+            let i = a.basis[k];
+            let s = st.store.s[i];
+            a.fit_s.push([s[0], s[1], s[2]]);
+            a.fit_xy.push(corners[assign[i] as usize]);
+        }
+        let Ok(f) = a.solver.fit(&a.fit_s, &a.fit_xy, st.rank) else {
+            continue;
+        };
+        let r = median_residual(st, &f, a, assign, corners);
+        if r < best.1 {
+            best = (f, r);
+        }
+    }
+    best
 }
 
 /// The basis set's median normalised residual under `fit`: the median over the basis set

@@ -32,6 +32,8 @@ pub struct AffineScratch {
     pub fit_s: Vec<[f64; 3]>,
     pub fit_xy: Vec<[f64; 2]>,
     pub solver: BasisSolver,
+    /// One local group of `affine::regain_consensus` (basis-set entries).
+    pub local: Vec<usize>,
     /// The basis set's normalised residuals under the first fit, sorted in place for the
     /// median.
     pub q: Vec<f64>,

@@ -43,6 +43,8 @@ GAZE_ANCHORS = 12
 CONSENSUS_SEEDS = 8
 CONSENSUS_NEIGHBOURS = 7
 CONSENSUS_REFITS = 3
+# corners in each local group of the basis fit that regains consensus (rust/track/affine.rs)
+LOCAL_FIT_CORNERS = 8
 #: Motion coherence (rust/track/coherence.rs): neighbours compared, their radius (px), and
 #: how many must move like a match for it to be kept.
 COHERENCE_NEIGHBOURS, COHERENCE_RADIUS, COHERENCE_AGREE = 8, 40.0, 2
@@ -773,12 +775,14 @@ class ReferenceCore:
             fit1 = self._fit(basis_set, match, z_all)
             fit2 = None
             if fit1 is not None:
+                # the model's health: the median normalised residual (C without the fit's
+                # own variance: rust/track/affine.rs median_residual); a model that has
+                # lost consensus gets the best local first fit; the share inside the gate
+                basis_residual = self._median_residual(fit1, basis_set, match, z_all)
+                fit1, basis_residual = self._regain_consensus(
+                    fit1, basis_residual, basis_set, match, z_all
+                )
                 out1 = self._outliers(fit1, basis_set, match, z_all)
-                # the model's health (reported): the median normalised residual, the share
-                # inside the gate
-                # (C without the fit's own variance: rust/track/affine.rs median_residual)
-                f0 = dict(fit1, sigma2=0.0)
-                basis_residual = _median(self._distances(f0, basis_set, match, z_all))
                 basis_inliers = (len(basis_set) - len(out1)) / len(basis_set)
                 fit2 = self._fit([i for i in basis_set if i not in out1], match, z_all)
             if fit2 is None:
@@ -962,6 +966,32 @@ class ReferenceCore:
         s = np.array([self.tracks[i].s for i in idx])
         xy = np.array([z_all[match[i]] for i in idx])
         return fit_basis(s, xy, self.rank)
+
+    def _median_residual(self, fit, idx, match, z_all) -> float:
+        return _median(self._distances(dict(fit, sigma2=0.0), idx, match, z_all))
+
+    def _regain_consensus(self, fit1, res1, basis_set, match, z_all):
+        """A first fit whose median exceeds robust_fit_residual (0 = never) is replaced by
+        the least-median fit of a local group: each basis corner with its
+        LOCAL_FIT_CORNERS - 1 nearest (match positions; ties: earlier in the basis set),
+        if that median is lower (rust/track/affine.rs regain_consensus)."""
+        limit = self.cfg["robust_fit_residual"]
+        if not (limit > 0 and res1 > limit):
+            return fit1, res1
+        nb = len(basis_set)
+        m = min(max(LOCAL_FIT_CORNERS, self.cfg["min_basis_corners"]), nb)
+        z = np.array([z_all[match[i]] for i in basis_set])
+        best = (fit1, res1)
+        for seed in range(nb):
+            d2 = (z[:, 0] - z[seed, 0]) ** 2 + (z[:, 1] - z[seed, 1]) ** 2
+            group = [basis_set[k] for k in np.argsort(d2, kind="stable")[:m]]
+            f = self._fit(group, match, z_all)
+            if f is None:
+                continue
+            r = self._median_residual(f, basis_set, match, z_all)
+            if r < best[1]:
+                best = (f, r)
+        return best
 
     def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
         """The structure outliers outside the object set whose displacement since last
