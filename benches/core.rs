@@ -169,6 +169,12 @@ fn bench_factor(c: &mut Criterion) {
     g.bench_function("factorize_10x50", |b| {
         b.iter(|| factorize(black_box(&w), 2 * frames, pts, black_box(2.0)))
     });
+    // the initialisation's consensus search on the same matrix: hypothesis 0 (the one
+    // factorisation above) and the 280 four-corner hypotheses
+    let cfg = affinetrack::config::Config::default();
+    g.bench_function("init_consensus_10x50", |b| {
+        b.iter(|| affinetrack::track::init::consensus_of(black_box(&w), 2 * frames, pts, &cfg, 2.0))
+    });
     g.finish();
 }
 

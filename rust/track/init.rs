@@ -259,11 +259,14 @@ fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
         d,
         q,
         cand,
+        wt,
         ..
     } = sc;
     pos.clear();
+    wt.clear();
     for col in 0..p {
         pos.push([w[(rows - 2) * p + col], w[(rows - 1) * p + col]]);
+        wt.extend((0..rows).map(|row| w[row * p + col]));
     }
     // the eligible columns come sorted by distance to the gaze (`select`)
     let score = |mask: &[bool]| {
@@ -286,7 +289,7 @@ fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
             for j in i + 1..k {
                 for l in j + 1..k {
                     let four = [seed, subset[i], subset[j], subset[l]];
-                    minimal_inliers(w, p, rows, four, tol, q, d, cand);
+                    minimal_inliers(wt, p, rows, four, tol, q, d, cand);
                     let s = score(cand);
                     if s > best {
                         best = s;
@@ -316,13 +319,13 @@ fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
 }
 
 /// The inliers (`out`) of the rank-3 motion fixed by the trajectories of the columns `four`
-/// of `w` (2F × P): the first's trajectory and the span of the three differences to it,
+/// of `wt` (P trajectories of 2F, contiguous: W transposed): the first's trajectory and the span of the three differences to it,
 /// orthonormalised (Gram–Schmidt, into `q`; a difference with nothing left of it is
 /// skipped). A column is an inlier when its trajectory less the first's, less its
 /// projection on that span, has RMS ≤ `tol` px; `d` holds one column's residual.
 #[allow(clippy::too_many_arguments)]
 fn minimal_inliers(
-    w: &[f64],
+    wt: &[f64],
     p: usize,
     rows: usize,
     four: [usize; 4],
@@ -331,12 +334,13 @@ fn minimal_inliers(
     d: &mut Vec<f64>,
     out: &mut Vec<bool>,
 ) {
-    let o = four[0];
+    let traj = |c: usize| &wt[c * rows..(c + 1) * rows];
+    let o = traj(four[0]);
     q.clear();
     let mut n_q = 0;
     for &c in &four[1..] {
         d.clear();
-        d.extend((0..rows).map(|row| w[row * p + c] - w[row * p + o]));
+        d.extend(traj(c).iter().zip(o).map(|(a, b)| a - b));
         project_out(q, n_q, d);
         let nn: f64 = d.iter().map(|v| v * v).sum();
         if nn > 1e-12 {
@@ -348,7 +352,7 @@ fn minimal_inliers(
     out.clear();
     for col in 0..p {
         d.clear();
-        d.extend((0..rows).map(|row| w[row * p + col] - w[row * p + o]));
+        d.extend(traj(col).iter().zip(o).map(|(a, b)| a - b));
         project_out(q, n_q, d);
         let ss: f64 = d.iter().map(|v| v * v).sum();
         out.push((ss / rows as f64).sqrt() <= tol);

@@ -73,6 +73,8 @@ pub struct InitScratch {
     pub d: Vec<f64>,
     pub q: Vec<f64>,
     pub cand: Vec<bool>,
+    /// W transposed: the P trajectories of 2F, each contiguous.
+    pub wt: Vec<f64>,
 }
 
 /// `coherence.rs`: the matched tracks (track index, last position, frames since, velocity),
