@@ -491,9 +491,10 @@ impl Variant {
 
     /// The variant's config: no cap on live tracks (the scene sets the corner count), and
     /// `AFFINETRACK_SEARCH_RADIUS` / `AFFINETRACK_REFINE_WINDOW` / `AFFINETRACK_COHERENCE_PX`
-    /// / `AFFINETRACK_BACKGROUND_KEEP_PX` override the direct search's radius, the sub-pixel
-    /// refinement's window, the motion-coherence threshold and the surround's kept matches
-    /// (0: off), so that the step can be compared with and without them.
+    /// / `AFFINETRACK_BACKGROUND_KEEP_PX` / `AFFINETRACK_ROBUST_FIT_RESIDUAL` override the
+    /// direct search's radius, the sub-pixel refinement's window, the motion-coherence
+    /// threshold, the surround's kept matches and the regained consensus (0: off), so that
+    /// the step can be compared with and without them.
     fn config(self) -> Config {
         let env = |name: &str, default: usize| {
             std::env::var(name)
@@ -501,18 +502,20 @@ impl Variant {
                 .and_then(|v| v.parse().ok())
                 .unwrap_or(default)
         };
+        let envf = |name: &str, default: f64| {
+            std::env::var(name)
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(default)
+        };
+        let d0 = Config::default();
         let base = Config {
             max_tracks: usize::MAX >> 1,
             search_radius: env("AFFINETRACK_SEARCH_RADIUS", Config::default().search_radius),
             refine_window: env("AFFINETRACK_REFINE_WINDOW", Config::default().refine_window),
-            coherence_px: std::env::var("AFFINETRACK_COHERENCE_PX")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(Config::default().coherence_px),
-            background_keep_px: std::env::var("AFFINETRACK_BACKGROUND_KEEP_PX")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(Config::default().background_keep_px),
+            coherence_px: envf("AFFINETRACK_COHERENCE_PX", d0.coherence_px),
+            background_keep_px: envf("AFFINETRACK_BACKGROUND_KEEP_PX", d0.background_keep_px),
+            robust_fit_residual: envf("AFFINETRACK_ROBUST_FIT_RESIDUAL", d0.robust_fit_residual),
             ..Config::default()
         };
         match self {
