@@ -201,6 +201,13 @@ fn ncc(a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>) -> PyResult<f64> {
 
 // ─── factor ──────────────────────────────────────────────────────────────────
 
+/// W (2F, P) float64 as a row-major Vec with its rows and columns.
+fn measurement_matrix(w: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, usize, usize)> {
+    let (wv, shape) = f64_array(w, "W", &[None, None], "(2F, P)")?;
+    let rows = shape.first().copied().unwrap_or(0);
+    Ok((wv, rows, shape.get(1).copied().unwrap_or(0)))
+}
+
 /// Tomasi–Kanade factorisation of W (2F, P) float64 raw image coordinates, rows
 /// x_f0, y_f0, x_f1, …
 ///
@@ -215,11 +222,7 @@ fn factorize<'py>(
     degenerate_ratio: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     guard(|| {
-        let (wv, shape) = f64_array(w, "W", &[None, None], "(2F, P)")?;
-        let (rows, cols) = (
-            shape.first().copied().unwrap_or(0),
-            shape.get(1).copied().unwrap_or(0),
-        );
+        let (wv, rows, cols) = measurement_matrix(w)?;
         let fz = py.detach(|| factor::factorize(&wv, rows, cols, degenerate_ratio))?;
         let d = PyDict::new(py);
         d.set_item("singular_values", array1(py, fz.singular_values))?;
@@ -246,11 +249,7 @@ fn init_consensus<'py>(
     max_affine_residual: f64,
 ) -> PyResult<Bound<'py, PyArray1<bool>>> {
     guard(|| {
-        let (wv, shape) = f64_array(w, "W", &[None, None], "(2F, P)")?;
-        let (rows, cols) = (
-            shape.first().copied().unwrap_or(0),
-            shape.get(1).copied().unwrap_or(0),
-        );
+        let (wv, rows, cols) = measurement_matrix(w)?;
         if min_affine_corners < 4 {
             return Err(PyValueError::new_err(format!(
                 "min_affine_corners must be >= 4; got {min_affine_corners}"

@@ -20,6 +20,7 @@ pub const GAZE_NEIGHBOURS: usize = 5;
 /// nearest the gaze, each with every three of its `CONSENSUS_NEIGHBOURS` nearest neighbours
 /// (8 × 35 = 280 four-corner hypotheses).
 pub const CONSENSUS_SEEDS: usize = 8;
+/// The neighbours of a seed (last-frame positions) its hypotheses take three of.
 pub const CONSENSUS_NEIGHBOURS: usize = 7;
 
 /// Re-fits of a minimal winner of the consensus search to its inliers, at most.
