@@ -107,8 +107,8 @@ class TrackerConfig:
             first basis fit exceeds this (the model has lost consensus: e.g. an occluder's
             corners matched in place of the object's), the first fit is replaced by the
             best of fits to local groups of the basis set (the one with the least median)
-            before the outliers are dropped; 0 turns it off. Healthy models read 0.01–0.4
-            (the expected median at the assumed measurement_sigma is 1.39).
+            before the outliers are dropped; 0 turns it off. The expected median at the
+            assumed measurement_sigma is 1.39; a healthy model stays far below it.
             docs/algorithm.md, "5–6"; what each value does: docs/benchmarks.md.
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
         structure_gate_chi2: gate of outlier rejection and forced-match windows.
