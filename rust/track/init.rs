@@ -270,9 +270,9 @@ fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
         wt.extend((0..rows).map(|row| w[row * p + col]));
     }
     // the eligible columns come sorted by distance to the gaze (`select`)
+    let g_n = GAZE_NEIGHBOURS.min(p);
     let score = |mask: &[bool]| {
         let n = mask.iter().filter(|&&k| k).count();
-        let g_n = GAZE_NEIGHBOURS.min(p);
         let near = mask[..g_n].iter().filter(|&&k| k).count();
         (n >= m, 2 * near > g_n, n)
     };
@@ -290,7 +290,10 @@ fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
             for j in i + 1..k {
                 for l in j + 1..k {
                     let four = [seed, subset[i], subset[j], subset[l]];
-                    minimal_inliers(wt, p, rows, four, tol, q, d, cand);
+                    let bound = Bound { best, m, g_n };
+                    if !minimal_inliers(wt, p, rows, four, tol, bound, q, d, cand) {
+                        continue; // it cannot beat the best
+                    }
                     let s = score(cand);
                     if s > best {
                         best = s;
@@ -319,11 +322,23 @@ fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
     }
 }
 
+/// The score to beat in `minimal_inliers`: `consensus`'s best (≥ M inliers, most of the
+/// `g_n` columns nearest the gaze, inliers) so far.
+#[derive(Clone, Copy)]
+struct Bound {
+    best: (bool, bool, usize),
+    m: usize,
+    g_n: usize,
+}
+
 /// The inliers (`out`) of the rank-3 motion fixed by the trajectories of the columns `four`
 /// of `wt` (P trajectories of 2F, contiguous: W transposed): the first's trajectory and the span of the three differences to it,
 /// orthonormalised (Gram–Schmidt, into `q`; a difference with nothing left of it is
 /// skipped). A column is an inlier when its trajectory less the first's, less its
-/// projection on that span, has RMS ≤ `tol` px; `d` holds one column's residual.
+/// projection on that span, has RMS ≤ `tol` px; `d` holds one column's residual. False,
+/// with `out` incomplete, as soon as the hypothesis cannot score above `bound.best` even
+/// if every column left were an inlier (the columns come in `consensus`'s gaze order, so
+/// the first `g_n` decide the near part of the score): the search's result is the same.
 #[allow(clippy::too_many_arguments)]
 fn minimal_inliers(
     wt: &[f64],
@@ -331,10 +346,11 @@ fn minimal_inliers(
     rows: usize,
     four: [usize; 4],
     tol: f64,
+    bound: Bound,
     q: &mut Vec<f64>,
     d: &mut Vec<f64>,
     out: &mut Vec<bool>,
-) {
+) -> bool {
     let traj = |c: usize| &wt[c * rows..(c + 1) * rows];
     let o = traj(four[0]);
     q.clear();
@@ -351,13 +367,26 @@ fn minimal_inliers(
         }
     }
     out.clear();
+    let (mut n, mut near) = (0usize, 0usize);
     for col in 0..p {
         d.clear();
         d.extend(traj(col).iter().zip(o).map(|(a, b)| a - b));
         project_out(q, n_q, d);
         let ss: f64 = d.iter().map(|v| v * v).sum();
-        out.push((ss / rows as f64).sqrt() <= tol);
+        let inl = (ss / rows as f64).sqrt() <= tol;
+        out.push(inl);
+        n += usize::from(inl);
+        if col < bound.g_n {
+            near += usize::from(inl);
+        }
+        if col + 1 >= bound.g_n {
+            let most = n + (p - col - 1);
+            if (most >= bound.m, 2 * near > bound.g_n, most) <= bound.best {
+                return false;
+            }
+        }
     }
+    true
 }
 
 /// d less its projection on each of the `n` orthonormal rows of `q` in turn.
