@@ -195,36 +195,51 @@ fn own_fit_inliers(fac: &Factorization, w: &[f64], p: usize, tol: f64, out: &mut
     }
 }
 
-/// The columns of `w` (2F × P) whose trajectory, less `fac`'s centroid, its motion M
-/// explains to within `tol` (RMS px over the 2F coordinates of the residual of the least
-/// squares projection onto M's columns; `d` holds one column's residual).
+/// The columns of `wt` (P trajectories of 2F, contiguous) whose trajectory, less `fac`'s
+/// centroid, its motion M explains to within `tol` (`explained`; M's columns are
+/// orthogonal, U Σ / √P, and go into `q` normalised).
 fn motion_inliers(
     fac: &Factorization,
-    w: &[f64],
+    wt: &[f64],
     p: usize,
     tol: f64,
+    q: &mut Vec<f64>,
     d: &mut Vec<f64>,
     out: &mut Vec<bool>,
 ) {
     let rows = fac.centroid.len();
+    q.clear();
+    let mut n_q = 0;
+    for k in 0..fac.rank {
+        let nk: f64 = (0..rows).map(|row| fac.motion[row * 3 + k].powi(2)).sum();
+        if nk > 0.0 {
+            let inv = 1.0 / nk.sqrt();
+            q.extend((0..rows).map(|row| fac.motion[row * 3 + k] * inv));
+            n_q += 1;
+        }
+    }
     out.clear();
     for col in 0..p {
-        d.clear();
-        d.extend((0..rows).map(|row| w[row * p + col] - fac.centroid[row]));
-        // M's columns are orthogonal (U Σ / √P): project on each in turn
-        for k in 0..fac.rank {
-            let mk = |row: usize| fac.motion[row * 3 + k];
-            let nk: f64 = (0..rows).map(|row| mk(row) * mk(row)).sum();
-            if nk > 0.0 {
-                let c = (0..rows).map(|row| mk(row) * d[row]).sum::<f64>() / nk;
-                for (row, v) in d.iter_mut().enumerate() {
-                    *v -= c * mk(row);
-                }
-            }
-        }
-        let ss: f64 = d.iter().map(|v| v * v).sum();
-        out.push((ss / rows as f64).sqrt() <= tol);
+        let traj = &wt[col * rows..(col + 1) * rows];
+        out.push(explained(traj, &fac.centroid, q, n_q, tol, d));
     }
+}
+
+/// Is `traj` less `origin`, less its projection on the `n_q` orthonormal rows of `q`,
+/// within `tol` (RMS px over its 2F coordinates)? `d` holds the residual.
+fn explained(
+    traj: &[f64],
+    origin: &[f64],
+    q: &[f64],
+    n_q: usize,
+    tol: f64,
+    d: &mut Vec<f64>,
+) -> bool {
+    d.clear();
+    d.extend(traj.iter().zip(origin).map(|(a, b)| a - b));
+    project_out(q, n_q, d);
+    let ss: f64 = d.iter().map(|v| v * v).sum();
+    (ss / traj.len() as f64).sqrt() <= tol
 }
 
 /// The consensus search over the P eligible columns of `sc.w` (2F × P): which columns
@@ -314,7 +329,7 @@ fn consensus(cfg: &Config, sc: &mut InitScratch, ratio: f64) {
         let Ok(fac) = factor::factorize(w_sub, rows, subset.len(), ratio) else {
             break;
         };
-        motion_inliers(&fac, w, p, tol, d, cand);
+        motion_inliers(&fac, wt, p, tol, q, d, cand);
         if *cand == *inlier || cand.iter().filter(|&&k| k).count() < m {
             break;
         }
@@ -369,11 +384,7 @@ fn minimal_inliers(
     out.clear();
     let (mut n, mut near) = (0usize, 0usize);
     for col in 0..p {
-        d.clear();
-        d.extend(traj(col).iter().zip(o).map(|(a, b)| a - b));
-        project_out(q, n_q, d);
-        let ss: f64 = d.iter().map(|v| v * v).sum();
-        let inl = (ss / rows as f64).sqrt() <= tol;
+        let inl = explained(traj(col), o, q, n_q, tol, d);
         out.push(inl);
         n += usize::from(inl);
         if col < bound.g_n {
@@ -656,15 +667,13 @@ mod tests {
         }
         let ratio = st.cfg.degenerate_ratio;
         let fac = factor::factorize(&w_obj, 2 * F, obj_cols.len(), ratio).unwrap();
-        let (mut d, mut want) = (Vec::new(), Vec::new());
-        motion_inliers(
-            &fac,
-            &sc.w,
-            p,
-            st.cfg.max_affine_residual,
-            &mut d,
-            &mut want,
-        );
+        let wt: Vec<f64> = (0..p)
+            .flat_map(|c| (0..2 * F).map(move |row| (row, c)))
+            .map(|(row, c)| sc.w[row * p + c])
+            .collect();
+        let (mut q, mut d, mut want) = (Vec::new(), Vec::new(), Vec::new());
+        let tol = st.cfg.max_affine_residual;
+        motion_inliers(&fac, &wt, p, tol, &mut q, &mut d, &mut want);
         assert!(
             (0..p).all(|c| !truth[c] || want[c]),
             "the object misses its own motion"
