@@ -482,3 +482,35 @@ def test_track_smoothness_is_zero_on_constant_velocity_and_sees_jitter():
     assert track_smoothness(RunRecord("gap", ids, gap, obs_gap, g, g, 1.0)) < 1e-12
     none = [np.array([False, False]) for _ in range(n)]
     assert np.isnan(track_smoothness(RunRecord("none", ids, steady, none, g, g, 1.0)))
+
+
+def test_track_continuity_counts_what_a_horizon_metric_can_score(tmp_path):
+    """A worked example (10 frames, horizon 5): track 1 observed throughout, track 2 missing
+    in frame 6 (a predicted row), track 3 born in frame 7. Over frames 5..9: observed rows
+    2+1+3+3+3 = 12, eligible (observed 5 frames before too) 2+1+2+2+2 = 9, one unobserved
+    row; one birth over frames 1..9; track 3 is short (3 rows). The eligible count is the one
+    `score_local_motion` starts from (same record, a reference moving with it)."""
+    from affinetrack.eval.metrics import track_continuity
+
+    n = 10
+    ids, xys, obs = [], [], []
+    for k in range(n):
+        live = [1, 2] + ([3] if k >= 7 else [])
+        ids.append(np.array(live))
+        xys.append(np.array([[50.0 + 3 * t + k, 60.0 + 2 * t] for t in live]))
+        obs.append(np.array([not (t == 2 and k == 6) for t in live]))
+    g = np.zeros((n, 2))
+    rec = RunRecord("worked", ids, xys, obs, g, g, 1.0)
+    c = track_continuity(rec, horizon=5)
+    assert c["observed"] == pytest.approx(12 / 5)
+    assert c["eligible"] == pytest.approx(9 / 5)
+    assert c["unobserved"] == pytest.approx(1 / 5)
+    assert c["births"] == pytest.approx(1 / 9)
+    assert (c["tracks"], c["short"], c["short_rows"]) == (3, 1, 3)
+    ref, _ = _affine_reference(tmp_path, n_frames=n)
+    assert score_local_motion(rec, ref, horizon=5)["eligible"] == 9
+    with pytest.raises(ValueError, match="horizon"):
+        track_continuity(rec, horizon=0)
+    # no frame beyond the horizon: nothing to average
+    short = RunRecord("short", ids[:5], xys[:5], obs[:5], g[:5], g[:5], 1.0)
+    assert math.isnan(track_continuity(short, horizon=5)["eligible"])

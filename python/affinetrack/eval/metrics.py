@@ -80,6 +80,7 @@ __all__ = [
     "score",
     "score_local_motion",
     "switch_jumps",
+    "track_continuity",
 ]
 
 
@@ -894,6 +895,53 @@ def track_smoothness(record: RunRecord) -> float:
                 now[tid] = (k, p, None)
         last = now
     return math.sqrt(acc / cnt) if cnt else math.nan
+
+
+def track_continuity(record: RunRecord, horizon: int = 5) -> dict[str, float]:
+    """Where a tracker's observed rows go, truth-free: how many of them can enter a
+    `horizon`-frame displacement metric (`score_local_motion` scores a row of frame k only
+    when its track was also observed in frame k - horizon), and what keeps the others out.
+
+    Per-frame means over frames horizon..F-1 (NaN with fewer frames): ``observed`` (rows
+    that claim the corner was seen), ``eligible`` (observed rows whose track was observed
+    `horizon` frames earlier too), ``unobserved`` (rows of live tracks that are not
+    observed: predicted or rejected). Over frames 1..F-1: ``births`` (tracks whose first row
+    is in that frame; frame 0's are the start). Over the run: ``tracks`` (distinct ids),
+    ``short`` (tracks whose first and last rows are fewer than `horizon` frames apart) and
+    ``short_rows`` (the observed rows of those tracks)."""
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1; got {horizon}")
+    n_f = record.n_frames
+    first: dict[int, int] = {}
+    last: dict[int, int] = {}
+    seen_rows: dict[int, int] = {}
+    observed: list[set[int]] = []
+    n_obs = n_elig = n_unobs = 0
+    for k in range(n_f):
+        ids, obs = record.frame_ids[k], record.frame_observed[k]
+        for tid in ids.tolist():
+            first.setdefault(tid, k)
+            last[tid] = k
+        now = set(ids[obs].tolist())
+        for tid in now:
+            seen_rows[tid] = seen_rows.get(tid, 0) + 1
+        observed.append(now)
+        if k >= horizon:
+            n_obs += len(now)
+            n_elig += len(now & observed[k - horizon])
+            n_unobs += int((~obs).sum())
+    span = n_f - horizon
+    births = sum(1 for f in first.values() if f > 0)
+    short = [t for t in first if last[t] - first[t] < horizon]
+    return {
+        "observed": n_obs / span if span > 0 else math.nan,
+        "eligible": n_elig / span if span > 0 else math.nan,
+        "unobserved": n_unobs / span if span > 0 else math.nan,
+        "births": births / (n_f - 1) if n_f > 1 else math.nan,
+        "tracks": float(len(first)),
+        "short": float(len(short)),
+        "short_rows": float(sum(seen_rows.get(t, 0) for t in short)),
+    }
 
 
 def switch_jumps(record: RunRecord, truth: Any = None) -> list[dict[str, float]]:
