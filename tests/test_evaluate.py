@@ -514,3 +514,63 @@ def test_track_continuity_counts_what_a_horizon_metric_can_score(tmp_path):
     # no frame beyond the horizon: nothing to average
     short = RunRecord("short", ids[:5], xys[:5], obs[:5], g[:5], g[:5], 1.0)
     assert math.isnan(track_continuity(short, horizon=5)["eligible"])
+
+
+class _HalfPlaneTruth:
+    """A truth whose surface is the object left of x = 100 and the background right of it."""
+
+    group_names = {0: "object", 1: "background", 2: "occluder", 3: "second object"}
+
+    def bind(self, k, xy):
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        surf = np.where(xy[:, 0] < 100, 0.0, 1.0)
+        return np.column_stack((surf, xy, np.zeros(len(xy)))), np.ones(len(xy), bool)
+
+    def group(self, handles):
+        return np.asarray(handles)[:, 0].astype(np.int64)
+
+
+def test_membership_scores_the_object_set_against_the_birth_surface():
+    """A worked example (3 frames): tracks 1 and 4 born on the object, 2 and 3 on the
+    background. Over frames 1..2 the object set holds t1 twice and t2 once (3 rows: purity
+    2/3, 1.0 object-born and 0.5 background-born rows a frame); the object's rows are t1 x 2
+    and t4 x 1 (recall 2/3); one row is classed background, t2's in frame 2 (precision 1);
+    the background's rows are t2 x 2 and t3 x 2 (recall 1/4). Without membership codes the
+    metric refuses."""
+    from affinetrack.eval.metrics import membership
+
+    ids = [np.array([1, 2, 3, 4])] * 3
+    xy = [np.array([[50.0, 10.0], [150.0, 10.0], [160.0, 20.0], [60.0, 30.0]])] * 3
+    obs = [np.ones(4, bool), np.ones(4, bool), np.array([True, True, True, False])]
+    member = [np.array([1, 1, 0, 0]), np.array([1, 1, 0, 0]), np.array([1, 2, 0, 0])]
+    g = np.zeros((3, 2))
+    rec = RunRecord("m", ids, xy, obs, g, g, 1.0, frame_member=member)
+    m = membership(rec, _HalfPlaneTruth())
+    assert m["object_set_rows"] == pytest.approx(1.5)
+    assert m["purity"] == pytest.approx(2 / 3)
+    assert m["object_set_by_birth"]["object"] == pytest.approx(1.0)
+    assert m["object_set_by_birth"]["background"] == pytest.approx(0.5)
+    assert m["object_recall"] == pytest.approx(2 / 3)
+    assert m["background_precision"] == pytest.approx(1.0)
+    assert m["background_recall"] == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="membership"):
+        membership(RunRecord("none", ids, xy, obs, g, g, 1.0), _HalfPlaneTruth())
+    with pytest.raises(ValueError, match="member codes"):
+        RunRecord("bad", ids, xy, obs, g, g, 1.0, frame_member=[np.zeros(3)] * 3)
+
+
+def test_membership_on_the_built_in_scene_keeps_the_object_set_on_the_object():
+    """affinetrack affine on the built-in scene (`Scene()`, 120 frames): measured
+    (python benches/membership.py --docs, docs/membership.md) purity 94.6 %, 9.3
+    background-born rows a frame in the object set, object recall 88.5 %. Asserted with a
+    margin: purity >= 92 %, at most 14 background-born rows a frame, recall >= 80 %."""
+    from affinetrack import Tracker
+    from affinetrack.eval.metrics import SceneTruth, membership
+
+    scene = Scene()
+    tr = Tracker(method="affine", roi=scene.object_roi(0), max_corners=300)
+    res = [tr.step(scene.frame(k)) for k in range(scene.n_frames)]
+    m = membership(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))
+    assert m["purity"] >= 0.92, m
+    assert m["object_set_by_birth"]["background"] <= 14.0, m
+    assert m["object_recall"] >= 0.80, m

@@ -80,6 +80,7 @@ __all__ = [
     "score",
     "score_local_motion",
     "switch_jumps",
+    "membership",
     "track_continuity",
 ]
 
@@ -97,6 +98,8 @@ class RunRecord:
     (detection included, decoding excluded). modes: optional per-frame mode names;
     timing: optional split of `seconds` by stage (name -> seconds). frame_state: optional
     per-frame (n_k,) int state codes of affinetrack (2 = forced; used for recoveries).
+    frame_member: optional per-frame (n_k,) int membership codes of affinetrack (0 unknown,
+    1 object set, 2 background; used by `membership`).
     Raises ValueError on inconsistent lengths, shapes or repeated ids within a frame.
     """
 
@@ -110,6 +113,7 @@ class RunRecord:
     modes: list[str] = field(default_factory=list)
     timing: dict[str, float] = field(default_factory=dict)
     frame_state: list[np.ndarray] = field(default_factory=list)
+    frame_member: list[np.ndarray] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         n = len(self.frame_ids)
@@ -157,6 +161,22 @@ class RunRecord:
                         f"{self.name}, frame {k}: {st.size} states for {self.frame_ids[k].size} ids"
                     )
             self.frame_state = states
+        self.frame_member = self._per_row("frame_member", self.frame_member, "member codes")
+
+    def _per_row(self, what: str, rows: list, noun: str) -> list[np.ndarray]:
+        """Optional per-frame int codes, one per row of frame_ids (an empty list: none)."""
+        if not rows:
+            return []
+        n = len(self.frame_ids)
+        if len(rows) != n:
+            raise ValueError(f"{self.name}: {what} has {len(rows)} frames")
+        out = [np.asarray(c, dtype=np.int64).reshape(-1) for c in rows]
+        for k, c in enumerate(out):
+            if c.size != self.frame_ids[k].size:
+                raise ValueError(
+                    f"{self.name}, frame {k}: {c.size} {noun} for {self.frame_ids[k].size} ids"
+                )
+        return out
 
     @property
     def n_frames(self) -> int:
@@ -180,6 +200,11 @@ class RunRecord:
             seconds=seconds,
             modes=[str(r.mode) for r in results],
             frame_state=[np.asarray(r.state) for r in results],
+            frame_member=(
+                [np.asarray(r.member) for r in results]
+                if all(hasattr(r, "member") for r in results)
+                else []
+            ),
         )
 
 
@@ -895,6 +920,66 @@ def track_smoothness(record: RunRecord) -> float:
                 now[tid] = (k, p, None)
         last = now
     return math.sqrt(acc / cnt) if cnt else math.nan
+
+
+def membership(record: RunRecord, truth: SceneTruth) -> dict[str, Any]:
+    """How well affinetrack's per-corner membership (``RunRecord.frame_member``: object set /
+    background / unknown) tells the object from the rest, against the surface each track
+    was born on (bound as in `score`: the front-most surface under its first observed row).
+
+    Over the observed rows of frames 1..F-1 of tracks born on a surface (a track born off
+    the image is left out): ``object_set_rows`` (rows in the object set, per frame);
+    ``purity`` (the fraction of those whose track was born on the object) and
+    ``object_set_by_birth`` (per frame, rows in the object set by birth surface name);
+    ``object_recall`` (of the rows of tracks born on the object, the fraction in the object
+    set); ``background_precision`` (of the rows classed background, the fraction born on
+    the background) and ``background_recall`` (of the rows of tracks born on the background,
+    the fraction classed background). NaN where nothing was counted. Raises ValueError
+    without membership codes."""
+    if not record.frame_member:
+        raise ValueError(f"{record.name}: no membership codes (frame_member) to score")
+    birth: dict[int, int] = {}
+    n_f = record.n_frames
+    names = truth.group_names
+    in_set = {g: 0 for g in names}
+    born = {g: 0 for g in names}
+    bg_class = bg_class_bg = bg_born_class = 0
+    for k in range(n_f):
+        ids, xy, obs = record.frame_ids[k], record.frame_xy[k], record.frame_observed[k]
+        mem = record.frame_member[k]
+        fresh = [r for r in np.flatnonzero(obs) if int(ids[r]) not in birth]
+        if fresh:
+            handles, bound = truth.bind(k, xy[fresh])
+            groups = truth.group(handles)
+            for r, g, b in zip(fresh, groups.tolist(), bound.tolist()):
+                birth[int(ids[r])] = int(g) if b else -1
+        if k == 0:
+            continue
+        for r in np.flatnonzero(obs):
+            g, m = birth[int(ids[r])], int(mem[r])
+            if g in born:
+                born[g] += 1
+            if m == 1 and g in in_set:
+                in_set[g] += 1
+            if m == 2:
+                bg_class += 1
+                bg_class_bg += g == 1
+            if m == 2 and g == 1:
+                bg_born_class += 1
+    span = max(n_f - 1, 1)
+    total = sum(in_set.values())
+
+    def frac(a: int, b: int) -> float:
+        return a / b if b else math.nan
+
+    return {
+        "object_set_rows": total / span,
+        "purity": frac(in_set.get(0, 0), total),
+        "object_set_by_birth": {names[g]: v / span for g, v in in_set.items()},
+        "object_recall": frac(in_set.get(0, 0), born.get(0, 0)),
+        "background_precision": frac(bg_class_bg, bg_class),
+        "background_recall": frac(bg_born_class, born.get(1, 0)),
+    }
 
 
 def track_continuity(record: RunRecord, horizon: int = 5) -> dict[str, float]:
