@@ -269,3 +269,20 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     assert on[0] <= 1.2, on
     assert on[1] <= 3.0, on
     assert off[1] >= 2.0 * on[1], (on, off)
+
+
+def test_the_object_set_is_matched_through_an_abrupt_reversal():
+    """The sparse static scene of seed 4 reverses its motion between frames 60 and 61
+    (-4.2 -> +4.2 px/frame, so every constant-velocity prediction is 8.4 px off). Measured
+    at frame 61 (rust/track/match_.rs, the object set matched again at its last position):
+    258 matched, 15 new tracks, the model still AFFINE with its basis fit's median
+    normalised residual 1.03; without the second matching 157 matched, 77 new (new tracks
+    on the object's own corners), residual 2.22. Asserted: >= 230 matched, <= 40 new, still
+    AFFINE at frames 61-63."""
+    scene = Scene(seed=4, motion_seed=4)
+    tr = Tracker(method="affine", roi=scene.object_roi(0))
+    res = [tr.step(scene.frame(k)) for k in range(64)]
+    assert res[60].mode == "affine"
+    assert res[61].n_matched >= 230, res[61].n_matched
+    assert res[61].n_new <= 40, res[61].n_new
+    assert [r.mode for r in res[61:]] == ["affine"] * 3

@@ -163,6 +163,15 @@ def test_parity_when_the_model_regains_consensus():
     _compare_runs(frame_list, roi=scene.object_roi(0))
 
 
+def test_parity_through_an_abrupt_reversal():
+    """The sparse static scene of seed 4 reverses its motion between frames 60 and 61
+    (-4.2 -> +4.2 px/frame): fewer than half of the object set's tracks match at their
+    constant-velocity prediction and both backends match them again at their last
+    position (rust/track/match_.rs STILL_FRACTION), frames 0-63."""
+    scene = synthetic.Scene(seed=4, motion_seed=4)
+    _compare_runs([scene.frame(k) for k in range(64)], roi=scene.object_roi(0))
+
+
 @need_data("cmu_hotel")
 def test_parity_when_the_rank_is_decided_again():
     # cmu_hotel at JPEG quality 30 starts a planar (rank-2) model that misfits as the house

@@ -4,6 +4,13 @@
 //! score: the correlation minus `match_distance_weight` times the normalised distance
 //! from the prediction, so that among near-equal correlations (a repeated texture, the
 //! diagonal neighbours of a checker's X-junction) the corner nearer the prediction wins.
+//!
+//! When the object set's tracks fail to match as a whole (fewer than `STILL_FRACTION` of
+//! the admitted tracks seen in the previous frame took a corner), the failure is the motion
+//! model's, not the corners': the object stopped or reversed (a constant-velocity
+//! prediction then misses every corner by up to twice a frame's motion). Those unmatched
+//! tracks are matched again, among the corners still free, with the same gate centred on
+//! their last position moved by the ego-motion (the prediction less one frame's velocity).
 
 use nalgebra::Vector2;
 
@@ -12,6 +19,10 @@ use crate::core::patch;
 use crate::track::gate::Gate;
 use crate::track::scratch::{Detections, Scratch};
 use crate::track::state::TrackerState;
+
+/// Below this fraction of the object set's tracks seen in the previous frame matched, the
+/// unmatched ones are matched again at their last position (module doc).
+pub const STILL_FRACTION: f64 = 0.5;
 
 /// One track's search for candidate corners.
 pub struct Search<'a> {
@@ -110,6 +121,60 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) {
         }
     }
     sc.assign.reset(n, corners.len());
+    let a = &mut sc.assign;
+    assign::one_to_one(&mut sc.match_pairs, &mut a.track, &mut a.owner);
+    rematch_still(st, sc, corners);
+}
+
+/// The object set's tracks that were seen in the previous frame: admitted, filtered, not
+/// missed.
+fn object_seen(s: &crate::track::store::Store, i: usize) -> bool {
+    s.admitted[i] && s.has_filter[i] && s.missed[i] == 0
+}
+
+/// The second matching of the object set's unmatched tracks at their last position when
+/// fewer than `STILL_FRACTION` of them matched (module doc); ≥ `min_basis_corners` of them
+/// seen, else nothing.
+fn rematch_still(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) {
+    let cfg = &st.cfg;
+    let s = &st.store;
+    let n = s.len();
+    let (mut seen, mut hit) = (0usize, 0usize);
+    for i in (0..n).filter(|&i| object_seen(s, i)) {
+        seen += 1;
+        hit += usize::from(sc.assign.track[i] >= 0);
+    }
+    if corners.is_empty()
+        || seen < cfg.min_basis_corners
+        || hit as f64 >= STILL_FRACTION * seen as f64
+    {
+        return;
+    }
+    let r = cfg.measurement_sigma * cfg.measurement_sigma;
+    let side2 = cfg.patch_size * cfg.patch_size;
+    sc.match_pairs.clear();
+    for i in (0..n).filter(|&i| object_seen(s, i) && sc.assign.track[i] < 0) {
+        let Some(g) = Gate::innovation(&s.p[i], r) else {
+            continue;
+        };
+        let x = &s.x[i];
+        let q = Search {
+            track: i,
+            tmpl: &s.tmpl[i * side2..(i + 1) * side2],
+            centre: [x[0] - x[2], x[1] - x[3]],
+            rad: cfg.max_search_radius,
+            gate: Some((&g, cfg.gate_chi2)),
+        };
+        candidates(
+            &sc.det,
+            corners,
+            Some(&sc.assign.owner[..]),
+            &q,
+            cfg.min_correlation,
+            cfg.match_distance_weight,
+            &mut sc.match_pairs,
+        );
+    }
     let a = &mut sc.assign;
     assign::one_to_one(&mut sc.match_pairs, &mut a.track, &mut a.owner);
 }

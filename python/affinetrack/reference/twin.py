@@ -55,6 +55,9 @@ MIN_ANCHOR_FRAMES = 20
 #: Background displacement from the surround: at least this many corners outside the
 #: object set's box, and at least MIN_OBJECT_BOX admitted corners to make the box.
 MIN_SURROUND, MIN_OBJECT_BOX = 8, 4
+# Below this fraction of the object set's tracks seen in the previous frame matched, the
+# unmatched ones are matched again at their last position (rust/track/match_.rs).
+STILL_FRACTION = 0.5
 #: A searched corner closer than this (px) to a corner another track holds is dropped.
 DUPLICATE_PX = 1.0
 #: The search's parabola refines a peak only when its second difference is below -this
@@ -717,6 +720,7 @@ class ReferenceCore:
                     if sc >= cfg["min_correlation"]:
                         pairs.append((sc - cfg["match_distance_weight"] * q_near, i, j))
         match = greedy_assign(pairs)
+        match.update(self._rematch_still(match, z_all, dpatch, dvalid))
         # tracks the detector missed, searched for directly (rust/track/search.rs); the
         # searched corners are appended after the frame's m corners
         n_searched = 0
@@ -1123,6 +1127,41 @@ class ReferenceCore:
             held.append(z)
             found.append((i, z))
         return found
+
+    def _rematch_still(self, match, z_all, dpatch, dvalid) -> dict[int, int]:
+        """When fewer than STILL_FRACTION of the object set's tracks seen in the previous
+        frame (admitted, filtered, not missed; >= min_basis_corners of them) matched, the
+        motion model failed (a stop, a reversal): each unmatched one is matched again among
+        the free corners, same gate and radius, centred on its last position moved by the
+        ego-motion (the prediction less one frame's velocity)."""
+        cfg = self.cfg
+        seen = [
+            i for i, t in enumerate(self.tracks) if t.admitted and t.has_filter and t.missed == 0
+        ]
+        hit = sum(1 for i in seen if i in match)
+        m = z_all.shape[0]
+        if m == 0 or len(seen) < cfg["min_basis_corners"] or hit >= STILL_FRACTION * len(seen):
+            return {}
+        r = cfg["measurement_sigma"] ** 2
+        free = np.ones(m, dtype=bool)
+        free[list(match.values())] = False
+        pairs = []
+        for i in seen:
+            if i in match:
+                continue
+            t = self.tracks[i]
+            d = z_all - np.array([t.x[0] - t.x[2], t.x[1] - t.x[3]])
+            dist2 = np.einsum("ij,ij->i", d, d)
+            cand = np.nonzero(free & dvalid & (dist2 <= cfg["max_search_radius"] ** 2))[0]
+            m2 = mahalanobis2_rows(d[cand], t.p[:2, :2] + r * _EYE2)
+            for j, q2 in zip(cand.tolist(), m2.tolist()):
+                if q2 <= cfg["gate_chi2"]:
+                    sc = float(t.tmpl @ dpatch[j])
+                    if sc >= cfg["min_correlation"]:
+                        pairs.append(
+                            (sc - cfg["match_distance_weight"] * q2 / cfg["gate_chi2"], i, j)
+                        )
+        return greedy_assign(pairs)
 
     def _force(self, fit, match, z_all, dpatch, dvalid) -> dict[int, int]:
         """SPEC step 8: correlate near the structure-predicted position of unmatched corners."""
