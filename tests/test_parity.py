@@ -163,13 +163,15 @@ def test_parity_when_the_model_regains_consensus():
     _compare_runs(frame_list, roi=scene.object_roi(0))
 
 
-def test_parity_through_an_abrupt_reversal():
+@pytest.mark.parametrize("method", ["affine", "kalman"])
+def test_parity_through_an_abrupt_reversal(method):
     """The sparse static scene of seed 4 reverses its motion between frames 60 and 61
     (-4.2 -> +4.2 px/frame): fewer than half of the object set's tracks match at their
     constant-velocity prediction and both backends match them again at their last
-    position (rust/track/match_.rs STILL_FRACTION), frames 0-63."""
+    position (rust/track/match_.rs STILL_FRACTION), frames 0-63; the Kalman-only method
+    does not, in either."""
     scene = synthetic.Scene(seed=4, motion_seed=4)
-    _compare_runs([scene.frame(k) for k in range(64)], roi=scene.object_roi(0))
+    _compare_runs([scene.frame(k) for k in range(64)], roi=scene.object_roi(0), method=method)
 
 
 @need_data("cmu_hotel")

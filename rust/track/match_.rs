@@ -11,6 +11,7 @@
 //! prediction then misses every corner by up to twice a frame's motion). Those unmatched
 //! tracks are matched again, among the corners still free, with the same gate centred on
 //! their last position moved by the ego-motion (the prediction less one frame's velocity).
+//! Method affine only (the Kalman-only method does not act on the object set).
 
 use nalgebra::Vector2;
 
@@ -134,7 +135,8 @@ fn object_seen(s: &crate::track::store::Store, i: usize) -> bool {
 
 /// The second matching of the object set's unmatched tracks at their last position when
 /// fewer than `STILL_FRACTION` of them matched (module doc); ≥ `min_basis_corners` of them
-/// seen, else nothing.
+/// seen, else nothing. Only when the structure is applied (method affine): the Kalman-only
+/// method's object set is not acted on.
 fn rematch_still(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) {
     let cfg = &st.cfg;
     let s = &st.store;
@@ -144,7 +146,8 @@ fn rematch_still(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) {
         seen += 1;
         hit += usize::from(sc.assign.track[i] >= 0);
     }
-    if corners.is_empty()
+    if !cfg.apply_structure
+        || corners.is_empty()
         || seen < cfg.min_basis_corners
         || hit as f64 >= STILL_FRACTION * seen as f64
     {

@@ -1133,14 +1133,19 @@ class ReferenceCore:
         frame (admitted, filtered, not missed; >= min_basis_corners of them) matched, the
         motion model failed (a stop, a reversal): each unmatched one is matched again among
         the free corners, same gate and radius, centred on its last position moved by the
-        ego-motion (the prediction less one frame's velocity)."""
+        ego-motion (the prediction less one frame's velocity). Method affine only."""
         cfg = self.cfg
         seen = [
             i for i, t in enumerate(self.tracks) if t.admitted and t.has_filter and t.missed == 0
         ]
         hit = sum(1 for i in seen if i in match)
         m = z_all.shape[0]
-        if m == 0 or len(seen) < cfg["min_basis_corners"] or hit >= STILL_FRACTION * len(seen):
+        if (
+            not cfg["apply_structure"]
+            or m == 0
+            or len(seen) < cfg["min_basis_corners"]
+            or hit >= STILL_FRACTION * len(seen)
+        ):
             return {}
         r = cfg["measurement_sigma"] ** 2
         free = np.ones(m, dtype=bool)
