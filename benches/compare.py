@@ -599,6 +599,29 @@ def run_family(seeds, n_frames, limit, backend, log) -> dict[str, dict[str, list
     return fam
 
 
+def config_overrides(ap: argparse.ArgumentParser, values: list[str] | None, reserved) -> dict:
+    """The TrackerConfig overrides of repeated ``--config KEY=VALUE`` options (the scripts
+    beside this one); ``ap.error`` on a bad one or on a key in `reserved`."""
+    from affinetrack.cli import UsageError, parse_config
+
+    try:
+        config = parse_config(values)
+        TrackerConfig.from_kwargs(**config)
+    except (UsageError, TypeError, ValueError) as exc:
+        ap.error(f"--config: {exc}")
+    if set(reserved) & set(config):
+        ap.error(f"--config: {', '.join(sorted(reserved))} are set by the script itself")
+    return config
+
+
+def publish(text: str, name: str, write: bool) -> None:
+    """Print `text`; with `write`, also write it to docs/`name`."""
+    print(text)
+    if write:
+        (REPO / "docs" / name).write_text(text)
+        print(f"wrote docs/{name}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=None, help="at most N frames per sequence")

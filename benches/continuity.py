@@ -142,14 +142,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.docs and args.config:
         ap.error("--docs writes the published table: run it without --config")
-    from affinetrack.cli import UsageError, parse_config
-
-    try:
-        config = parse_config(args.config)
-    except (UsageError, TypeError, ValueError) as exc:
-        ap.error(f"--config: {exc}")
-    if {"method", "max_corners", "roi"} & set(config):
-        ap.error("--config: method, max_corners and roi are set by the comparison itself")
+    config = compare.config_overrides(ap, args.config, ("method", "max_corners", "roi"))
     data = Path(args.data)
     if not (data / "cmu_hotel").is_dir():
         print(f"cmu_hotel is absent from {data}: nothing to measure", file=sys.stderr)
@@ -183,10 +176,7 @@ track's predicted position (the legend of `benches/continuity.py`).
 
 {table}
 """
-    print(text)
-    if args.docs:
-        (ROOT / "docs" / "continuity.md").write_text(text)
-        print("wrote docs/continuity.md", file=sys.stderr)
+    compare.publish(text, "continuity.md", args.docs)
     return 0
 
 

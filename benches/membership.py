@@ -94,15 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.docs and (args.config or args.seeds != "1-5" or args.frames != 120):
         ap.error("--docs writes the published table: run it at the defaults")
-    from affinetrack.cli import UsageError, parse_config
-
+    config = compare.config_overrides(ap, args.config, ("method", "max_corners", "roi"))
     try:
-        config = parse_config(args.config)
         seeds = compare.parse_seeds(args.seeds)
-    except (UsageError, TypeError, ValueError) as exc:
-        ap.error(str(exc))
-    if {"method", "max_corners", "roi"} & set(config):
-        ap.error("--config: method, max_corners and roi are set by the script itself")
+    except ValueError as exc:
+        ap.error(f"--seeds: {exc}")
     groups: dict[str, list[dict]] = {}
     t0 = time.perf_counter()
     groups["built-in Scene()"] = [run(Scene(n_frames=args.frames), config)]
@@ -137,10 +133,7 @@ unknown). `affinetrack.eval.metrics.membership` computes each figure.
 
 {table}
 """
-    print(text)
-    if args.docs:
-        (ROOT / "docs" / "membership.md").write_text(text)
-        print("wrote docs/membership.md", file=sys.stderr)
+    compare.publish(text, "membership.md", args.docs)
     return 0
 
 
