@@ -55,8 +55,8 @@ MIN_ANCHOR_FRAMES = 20
 #: Background displacement from the surround: at least this many corners outside the
 #: object set's box, and at least MIN_OBJECT_BOX admitted corners to make the box.
 MIN_SURROUND, MIN_OBJECT_BOX = 8, 4
-# Below this fraction of the object set's tracks seen in the previous frame matched, the
-# unmatched ones are matched again at their last position (rust/track/match_.rs).
+#: Below this fraction of the object set's tracks seen in the previous frame matched, the
+#: unmatched ones are matched again at their last position (rust/track/match_.rs).
 STILL_FRACTION = 0.5
 #: A searched corner closer than this (px) to a corner another track holds is dropped.
 DUPLICATE_PX = 1.0
