@@ -599,6 +599,11 @@ def run_family(seeds, n_frames, limit, backend, log) -> dict[str, dict[str, list
     return fam
 
 
+def add_config_option(ap: argparse.ArgumentParser, help_text: str) -> None:
+    """The repeatable ``--config KEY=VALUE`` option of this script and the ones beside it."""
+    ap.add_argument("--config", action="append", metavar="KEY=VALUE", help=help_text)
+
+
 def config_overrides(ap: argparse.ArgumentParser, values: list[str] | None, reserved) -> dict:
     """The TrackerConfig overrides of repeated ``--config KEY=VALUE`` options (the scripts
     beside this one); ``ap.error`` on a bad one or on a key in `reserved`."""
@@ -637,11 +642,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-family", action="store_true", help="leave out the scene family")
     ap.add_argument("--data", default=str(DATA), help="the shared data folder")
     ap.add_argument("--skip", default="", help="comma-separated sequence names to leave out")
-    ap.add_argument(
-        "--config",
-        action="append",
-        metavar="KEY=VALUE",
-        help="a TrackerConfig override for affinetrack's runs (repeatable; the KLT keeps its "
+    add_config_option(
+        ap,
+        "a TrackerConfig override for affinetrack's runs (repeatable; the KLT keeps its "
         "budget and spacing); not with --docs",
     )
     args = ap.parse_args(argv)

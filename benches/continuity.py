@@ -133,11 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--docs", action="store_true", help="also write docs/continuity.md")
     ap.add_argument("--data", default=str(compare.DATA), help="the shared data folder")
-    ap.add_argument(
-        "--config",
-        action="append",
-        metavar="KEY=VALUE",
-        help="a TrackerConfig override for affinetrack (repeatable); not with --docs",
+    compare.add_config_option(
+        ap, "a TrackerConfig override for affinetrack (repeatable); not with --docs"
     )
     args = ap.parse_args(argv)
     if args.docs and args.config:

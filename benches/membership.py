@@ -85,12 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--docs", action="store_true", help="also write docs/membership.md")
     ap.add_argument("--seeds", default="1-5", help="seeds of the scene family (e.g. 1-5)")
     ap.add_argument("--frames", type=int, default=120, help="length of the scenes")
-    ap.add_argument(
-        "--config",
-        action="append",
-        metavar="KEY=VALUE",
-        help="a TrackerConfig override (repeatable); not with --docs",
-    )
+    compare.add_config_option(ap, "a TrackerConfig override (repeatable); not with --docs")
     args = ap.parse_args(argv)
     if args.docs and (args.config or args.seeds != "1-5" or args.frames != 120):
         ap.error("--docs writes the published table: run it at the defaults")

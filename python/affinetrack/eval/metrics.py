@@ -151,16 +151,7 @@ class RunRecord:
             )
         self.seconds = float(self.seconds)
         self.modes = list(self.modes)
-        if self.frame_state:
-            if len(self.frame_state) != n:
-                raise ValueError(f"{self.name}: frame_state has {len(self.frame_state)} frames")
-            states = [np.asarray(st, dtype=np.int64).reshape(-1) for st in self.frame_state]
-            for k, st in enumerate(states):
-                if st.size != self.frame_ids[k].size:
-                    raise ValueError(
-                        f"{self.name}, frame {k}: {st.size} states for {self.frame_ids[k].size} ids"
-                    )
-            self.frame_state = states
+        self.frame_state = self._per_row("frame_state", self.frame_state, "states")
         self.frame_member = self._per_row("frame_member", self.frame_member, "member codes")
 
     def _per_row(self, what: str, rows: list, noun: str) -> list[np.ndarray]:
