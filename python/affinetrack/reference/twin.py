@@ -658,7 +658,6 @@ class ReferenceCore:
         self, frame: np.ndarray, corners: np.ndarray, ego_motion=(0.0, 0.0), background=None
     ) -> dict:
         cfg = self.cfg
-        r = cfg["measurement_sigma"] ** 2
         half = cfg["patch_size"] // 2
         side2 = (2 * half + 1) ** 2
         u = (float(ego_motion[0]), float(ego_motion[1]))
@@ -700,25 +699,14 @@ class ReferenceCore:
         for i, t in enumerate(self.tracks):
             if m == 0:
                 break
-            d = z_all - preds[i]
-            dist2 = np.einsum("ij,ij->i", d, d)
             if t.has_filter:
-                s = t.p[:2, :2] + r * _EYE2
-                ok = dist2 <= cfg["max_search_radius"] ** 2
-                cand = np.nonzero(ok)[0]
-                m2 = mahalanobis2_rows(d[cand], s)
-                inside = m2 <= cfg["gate_chi2"]
-                near = dict(zip(cand[inside].tolist(), (m2[inside] / cfg["gate_chi2"]).tolist()))
+                near = self._gated(t, preds[i], z_all)
             else:
+                d = z_all - preds[i]
+                dist2 = np.einsum("ij,ij->i", d, d)
                 rad2 = cfg["init_search_radius"] ** 2
                 near = {int(j): dist2[j] / rad2 for j in np.nonzero(dist2 <= rad2)[0]}
-            # score: the correlation minus match_distance_weight times the normalised
-            # distance (rust/track/match_.rs)
-            for j, q_near in near.items():
-                if dvalid[j]:
-                    sc = float(t.tmpl @ dpatch[j])
-                    if sc >= cfg["min_correlation"]:
-                        pairs.append((sc - cfg["match_distance_weight"] * q_near, i, j))
+            self._scored(i, t, near, dpatch, dvalid, pairs)
         match = greedy_assign(pairs)
         match.update(self._rematch_still(match, z_all, dpatch, dvalid))
         # tracks the detector missed, searched for directly (rust/track/search.rs); the
@@ -1147,26 +1135,42 @@ class ReferenceCore:
             or hit >= STILL_FRACTION * len(seen)
         ):
             return {}
-        r = cfg["measurement_sigma"] ** 2
         free = np.ones(m, dtype=bool)
         free[list(match.values())] = False
-        pairs = []
+        pairs: list[tuple[float, int, int]] = []
         for i in seen:
             if i in match:
                 continue
             t = self.tracks[i]
-            d = z_all - np.array([t.x[0] - t.x[2], t.x[1] - t.x[3]])
-            dist2 = np.einsum("ij,ij->i", d, d)
-            cand = np.nonzero(free & dvalid & (dist2 <= cfg["max_search_radius"] ** 2))[0]
-            m2 = mahalanobis2_rows(d[cand], t.p[:2, :2] + r * _EYE2)
-            for j, q2 in zip(cand.tolist(), m2.tolist()):
-                if q2 <= cfg["gate_chi2"]:
-                    sc = float(t.tmpl @ dpatch[j])
-                    if sc >= cfg["min_correlation"]:
-                        pairs.append(
-                            (sc - cfg["match_distance_weight"] * q2 / cfg["gate_chi2"], i, j)
-                        )
+            near = self._gated(t, np.array([t.x[0] - t.x[2], t.x[1] - t.x[3]]), z_all, free)
+            self._scored(i, t, near, dpatch, dvalid, pairs)
         return greedy_assign(pairs)
+
+    def _gated(self, t, centre, z_all, free=None) -> dict[int, float]:
+        """The corners (free ones, when `free` is given) within max_search_radius of
+        `centre` and inside filtered track t's gate, S = P[:2, :2] + R: {corner: its
+        normalised distance d^T S^-1 d / gate_chi2} (rust/track/match_.rs `candidates`)."""
+        cfg = self.cfg
+        d = z_all - centre
+        dist2 = np.einsum("ij,ij->i", d, d)
+        ok = dist2 <= cfg["max_search_radius"] ** 2
+        if free is not None:
+            ok &= free
+        cand = np.nonzero(ok)[0]
+        m2 = mahalanobis2_rows(d[cand], t.p[:2, :2] + cfg["measurement_sigma"] ** 2 * _EYE2)
+        inside = m2 <= cfg["gate_chi2"]
+        return dict(zip(cand[inside].tolist(), (m2[inside] / cfg["gate_chi2"]).tolist()))
+
+    def _scored(self, i, t, near, dpatch, dvalid, pairs) -> None:
+        """Append (score, i, corner) for every valid corner of `near` that correlates with
+        track t's template at least min_correlation; score = the correlation minus
+        match_distance_weight times the normalised distance (rust/track/match_.rs)."""
+        cfg = self.cfg
+        for j, q_near in near.items():
+            if dvalid[j]:
+                sc = float(t.tmpl @ dpatch[j])
+                if sc >= cfg["min_correlation"]:
+                    pairs.append((sc - cfg["match_distance_weight"] * q_near, i, j))
 
     def _force(self, fit, match, z_all, dpatch, dvalid) -> dict[int, int]:
         """SPEC step 8: correlate near the structure-predicted position of unmatched corners."""
