@@ -719,7 +719,16 @@ def main(argv: list[str] | None = None) -> int:
     for s in seqs:
         where = f"roi {s.roi}" if s.roi else "whole frame"
         h, w = s.frames[0].shape[:2]
-        md.append(f"- **{s.name}**: {len(s.frames)} frames {w}x{h}; {s.note}; {where}")
+        floor = ""
+        if isinstance(s.truth, ReferenceTracks):
+            f = s.truth.fixity_floor()
+            if f.size:
+                floor = (
+                    f"; fixity floor (each of its {f.size} complete reference points "
+                    "scored as a gaze against the others): median "
+                    f"{np.median(f):.2f} px, 10th percentile {np.percentile(f, 10):.2f} px"
+                )
+        md.append(f"- **{s.name}**: {len(s.frames)} frames {w}x{h}; {s.note}; {where}{floor}")
     md += ["", "## Details", "", details_table([(s.name, r) for s, r in named]), ""]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -178,6 +178,27 @@ def test_fixity_affine_recovers_a_fixed_affine_point():
     assert math.isnan(fixity_affine(gaze[:2], pts[:2])[0])
 
 
+def test_fixity_floor_is_each_reference_points_own_fixity(tmp_path):
+    # 40 points of one exact affine motion, one of them (point 5) with 1 px noise: the floor
+    # of the exact points is ~0 (they are fixed affine points of the others' motion, which
+    # the one noisy point barely perturbs), the noisy point's is of the order of its noise;
+    # fewer than 5 complete points: empty.
+    rng = np.random.default_rng(3)
+    n_f, n_p = 8, 40
+    struct = rng.normal(size=(3, n_p))
+    mats = rng.normal(size=(n_f, 2, 3)) * 20
+    trans = rng.normal(size=(n_f, 2)) * 50 + 200
+    pts = np.einsum("fij,jp->fpi", mats, struct) + trans[:, None, :]
+    pts[:, 5] += rng.normal(0.0, 1.0, (n_f, 2))
+    rows = [(f, p, *pts[f, p]) for f in range(n_f) for p in range(n_p)]
+    _write_csv(tmp_path / "ref.csv", rows)
+    floor = ReferenceTracks(tmp_path / "ref.csv").fixity_floor()
+    assert floor.shape == (n_p,)
+    assert np.delete(floor, 5).max() < 0.3 < 0.5 < floor[5] < 2.0, floor
+    few = ReferenceTracks(tmp_path / "ref.csv", ignore=range(36)).fixity_floor()
+    assert few.size == 0
+
+
 def _write_csv(path, rows):
     path.write_text("frame,point_id,x,y\n" + "".join(f"{f},{p},{x},{y}\n" for f, p, x, y in rows))
 
@@ -304,6 +325,11 @@ def test_cmu_hotel_reference_tracks():
     assert np.median(vals) <= 0.8, vals
     drift = tracks[:, 0] + np.column_stack((np.linspace(0.0, 20.0, 51), np.zeros(51)))
     assert truth.fixity(drift)[0] >= 3.0
+    # The same, every complete point left out in turn (fixity_floor). Measured: 473 points,
+    # median 0.41 px, 10th percentile 0.18 px; asserted: median within 0.3-0.55 px.
+    floor = truth.fixity_floor()
+    assert floor.size == 473
+    assert 0.3 <= np.median(floor) <= 0.55, np.median(floor)
 
 
 @pytest.fixture(scope="module")

@@ -52,7 +52,9 @@ Metrics (NaN with a reason in ``reasons`` when they cannot be computed):
   best fixed object point. SceneTruth: the 3-D object point X minimising
   sum_k |g_k - project_k(X)|^2 (linear start, then Gauss-Newton). ReferenceTracks: the
   affine motion of the reference points present in every frame by Tomasi-Kanade (rank 3),
-  then the fixed affine point by least squares. FlowTruth: NaN (two frames).
+  then the fixed affine point by least squares; `ReferenceTracks.fixity_floor` gives the
+  same measure of the reference points themselves (its resolution on that sequence).
+  FlowTruth: NaN (two frames).
 - ``gaze_jitter`` / ``com_jitter``: RMS of the second difference g_{k+1} - 2 g_k + g_{k-1}
   (px/frame^2), no truth needed.
 """
@@ -404,6 +406,23 @@ class ReferenceTracks:
         if full.sum() < 4:
             return math.nan, "fewer than 4 reference points present in every frame", None
         return fixity_affine(traj, pts[:, full, :], ok)
+
+    def fixity_floor(self) -> np.ndarray:
+        """The fixity of the reference points themselves: for each point present in every
+        frame (and not ignored), `fixity_affine` of its own track against the motion of the
+        others (leave-one-out), px. A tracker's gaze is one object point seen through the
+        same affine model, so differences well below these values are below what this
+        measure resolves on the sequence (the model's residual on a real, perspective
+        scene). Empty when fewer than 5 such points exist."""
+        pts = self.table[self.frames]
+        full = np.flatnonzero(np.isfinite(pts).all(axis=(0, 2)) & ~self.ignored)
+        if full.size < 5:
+            return np.empty(0)
+        out = np.empty(full.size)
+        for i, col in enumerate(full):
+            others = pts[:, np.delete(full, i), :]
+            out[i] = fixity_affine(pts[:, col, :], others)[0]
+        return out
 
 
 def fixity_affine(
