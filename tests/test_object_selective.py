@@ -195,14 +195,15 @@ def test_gaze_stays_on_one_point_while_the_structure_settles():
     assert fixity <= 10.0, fixity
 
 
-def _surround_rejections(scene: Scene, **kw) -> tuple[float, dict]:
+def _surround_rejections(scene: Scene, ego: bool = False, **kw) -> tuple[float, dict]:
     """Per frame, the rejected matches of tracks born on the background that were correct
-    (within 2 px of their truth point), and the run's score."""
+    (within 2 px of their truth point), and the run's score; `ego`: each step given the
+    scene's true ego-motion."""
     tr = Tracker(roi=scene.object_roi(0), **kw)
     truth = SceneTruth(scene)
     res, handles, n = [], {}, 0
     for k in range(scene.n_frames):
-        r = tr.step(scene.frame(k))
+        r = tr.step(scene.frame(k), ego_motion=scene.ego_motion(k) if ego else None)
         res.append(r)
         for j in np.flatnonzero(r.state != STATE_CODES["predicted"]):
             i = int(r.ids[j])
@@ -222,10 +223,10 @@ def test_the_surrounds_correct_matches_are_kept():
     """A structure outlier outside the object set whose displacement is the background's
     keeps its match (background_keep_px, default 1 px): the object's structure cannot test
     a corner of the surround, and rejecting it threw a correct correspondence away every
-    frame. Measured on the built-in scene (120 frames, 2026-12-15): correct background
+    frame. Measured on the built-in scene (120 frames, 2026-12-22): correct background
     matches rejected per frame 27.6 with background_keep_px=0 (every outlier rejected) and
-    2.8 at the default; correct/frame (all tracks) 210.5 -> 239.9; false rate 4.28 % ->
-    4.15 %. Asserted: at most 5.8 rejected per frame (the default's measured value + 3) and
+    2.8 at the default; correct/frame (all tracks) 210.5 -> 239.7; false rate 4.28 % ->
+    4.16 %. Asserted: at most 5.8 rejected per frame (the default's measured value + 3) and
     at least 15 fewer than with 0 (measured 24.8); correct/frame at least 20 higher
     (measured 29.4); false rate at most 0.2 percentage points above."""
     scene = Scene()
@@ -240,6 +241,29 @@ def test_the_surrounds_correct_matches_are_kept():
     assert off - on >= 15.0, (off, on)
     assert s_on["correct_per_frame"] >= s_off["correct_per_frame"] + 20.0
     assert s_on["false_rate"] <= s_off["false_rate"] + 0.002
+
+
+def test_the_surround_is_kept_through_a_shaking_camera():
+    """The background test of a corner re-found after frames unseen compares its
+    displacement with the background's summed over those frames (each frame's own), not
+    with this frame's times their number: under a shaking camera the background jumps by a
+    different vector every frame. Measured on Scene(seed=1, motion_seed=1, clutter=1.0,
+    camera="shake"), 120 frames, the true ego-motion given (2026-12-22): correct background
+    matches rejected per frame 43.5 with (missed + 1) x this frame's, 15.8 with the sum (the
+    rest are matches of the direct search deferred behind the births, 0.3 with
+    search_radius=0); correct/frame (all tracks) 213.5 -> 247.8 (the same scene with
+    camera="still": 254.4); false rate 4.95 % -> 4.78 %. Asserted: at most 18.8 rejected per
+    frame (measured + 3), correct/frame at least 240 (measured - ~8) and false rate at most
+    5.8 % (+ 1 point)."""
+    scene = Scene(seed=1, motion_seed=1, clutter=1.0, camera="shake")
+    rej, s = _surround_rejections(scene, ego=True)
+    print(
+        f"\ncorrect background matches rejected per frame {rej:.1f}; correct/frame "
+        f"{s['correct_per_frame']:.1f}; false {100 * s['false_rate']:.2f} %"
+    )
+    assert rej <= 18.8, rej
+    assert s["correct_per_frame"] >= 240.0, s["correct_per_frame"]
+    assert s["false_rate"] <= 0.058, s["false_rate"]
 
 
 def test_an_occluders_matches_do_not_drag_the_basis_fit():

@@ -338,3 +338,41 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     other = TrackerConfig(rank_recheck_residual=0.0).core_dict()
     with pytest.raises(ValueError, match="rank_recheck_residual"):
         check_state(old, other)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_state_saved_before_the_background_sum_loads_with_zeros(backend, scene, frames):
+    """A state without the `bsum` column (the background's displacement since each track
+    was last seen, added after the first release) loads into either backend with zeros
+    there (what the tracks seen in the saved frame carry anyway); a wrong shape is refused,
+    naming the key."""
+    cfg = TrackerConfig().core_dict()
+
+    def make():
+        return core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
+
+    def get(t):
+        return t.get_state() if backend == "rust" else reference_get_state(t)
+
+    def put(t, s):
+        return t.set_state(s) if backend == "rust" else reference_set_state(t, s)
+
+    from affinetrack.harris import detect_corners
+
+    corners = [detect_corners(f, max_corners=80) for f in frames]
+    half = make()
+    for f, c in zip(frames[:12], corners[:12]):
+        half.step(f, c)
+    saved = get(half)
+    seen = saved["missed"] == 0
+    assert seen.any() and not seen.all()  # both kinds of track are in the state
+    old = copy.deepcopy(saved)
+    del old["bsum"]
+    resumed = make()
+    put(resumed, old)
+    np.testing.assert_array_equal(get(resumed)["bsum"], np.zeros_like(saved["bsum"]))
+    np.testing.assert_array_equal(saved["bsum"][seen], 0.0)
+    bad = copy.deepcopy(saved)
+    bad["bsum"] = np.zeros((saved["bsum"].shape[0], 3))
+    with pytest.raises(ValueError, match="bsum"):
+        put(make(), bad)

@@ -55,6 +55,7 @@ TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "admitted": ("bool", ()),  # in the object set (basis, forced matches, gaze)
     "bad_run": ("count", ()),  # consecutive frames as a structure outlier
     "bhist": ("float64", ("history", 2)),  # positions relative to the background
+    "bsum": ("float64", (2,)),  # background displacement since last observed
     "member": ("uint8", ()),  # this frame's membership code
     "state": ("uint8", ()),  # this frame's state code
     "out": ("float64", (2,)),  # this frame's output position

@@ -98,8 +98,8 @@ class TrackerConfig:
             value does on the family and the real sequences: docs/benchmarks.md.
         background_keep_px: a structure outlier outside the object set (not admitted)
             keeps its match, instead of being rejected, when its displacement since it was
-            last seen is within this distance (px) of the background's motion over as many
-            frames: a correct match on the surround, which the object's structure cannot
+            last seen is within this distance (px) of the background's motion over the same
+            frames (each frame's own, summed): a correct match on the surround, which the object's structure cannot
             test. A match of the direct search is kept only if the corner budget has
             room after the new tracks. 0 rejects every outlier (the paper).
             docs/algorithm.md, "3–6"; what each value does: docs/benchmarks.md.

@@ -7,9 +7,9 @@ into either. Layout (n tracks), version 1:
     version int; config dict (the core config, `TrackerConfig.core_dict()`);
     next_id, mode, rank, frame_index int; h_valid, gaze_valid bool;
     gaze (2,), com (2,), h (2, 4) float64; frame_shape (rows, cols) or None;
-    one (n, *cell) array per per-track column of `affinetrack.codes.TRACK_COLUMNS`
-    (id, x, p, has_filter, pos, tmpl, lk, hits, seen, missed, hist, s_known, s, s_cov, info,
-    ivec, s_count, state, out), in the dtype the table gives (counts as int64).
+    one (n, *cell) array per per-track column of `affinetrack.codes.TRACK_COLUMNS`, in the
+    dtype the table gives (counts as int64); the columns of `ADDED_LATER`, which a state
+    saved by an earlier release lacks, are then read as zeros.
 
 `check_state` validates a state from outside (ValueError naming the key) the way the Rust
 `TrackerState::validate` does, so a restored reference core cannot fail later on it.
@@ -34,6 +34,9 @@ from affinetrack.config import TrackerConfig
 from affinetrack.reference import ReferenceCore, Track
 
 STATE_VERSION = 1
+#: Per-track columns added after the first release: absent from an older state, read as
+#: zeros (no refinement template yet; no background motion summed since last seen).
+ADDED_LATER = ("lk", "bsum")
 
 
 def _bad(msg: str) -> ValueError:
@@ -121,7 +124,7 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     refine = cfg["refine_window"]
     for key, (kind, _) in TRACK_COLUMNS.items():
         cell = column_shape(key, side, frames, refine)
-        if key == "lk" and key not in state:  # saved before the refinement templates
+        if key in ADDED_LATER and key not in state:  # saved before the column existed
             out[key] = np.zeros((n, *cell))
             continue
         out[key] = _array(state, key, column_dtype(key), (n, *cell))

@@ -10,6 +10,7 @@
 //! one array per store column (the `columns!` table of rust/track/store.rs), n rows first:
 //! id (n,) int64 · x (n, 4) · p (n, 4, 4) · pos (n, 2) · tmpl (n, side²) · hist (n, F, 2)
 //! lk (n, (refine_window + 2)²; absent in a state saved before it: zeros)
+//! bsum (n, 2; absent in a state saved before it: zeros)
 //! s (n, 3) · s_cov (n, 3, 3) · info (n, 3, 3) · ivec (n, 3) · out (n, 2) float64
 //! has_filter, s_known (n,) bool · hits, seen, missed, s_count (n,) int64 · state (n,) uint8
 //! ```
@@ -75,9 +76,13 @@ fn scalar<'py, T: FromPyObjectOwned<'py>>(d: &Bound<'py, PyDict>, key: &str) -> 
         .map_err(|e| bad(format!("{key}: {}", Into::<PyErr>::into(e))))
 }
 
+/// Columns a state saved by an earlier release may lack (read as zeros).
+const ADDED_LATER: [&str; 2] = ["lk", "bsum"];
+
 fn column(d: &Bound<'_, PyDict>, key: &str, kind: Kind, shape: &[usize]) -> PyResult<Values> {
-    if key == "lk" && !d.contains(key)? {
-        // saved before the refinement templates existed: none taken yet (zeros)
+    if ADDED_LATER.contains(&key) && !d.contains(key)? {
+        // saved before the column existed: zeros (no refinement template taken yet; no
+        // background motion summed since the track was last seen)
         return Ok(Values::F64(vec![0.0; shape.iter().product()]));
     }
     values_from_py(&item(d, key)?, key, kind, shape).map_err(bad)

@@ -96,7 +96,7 @@ pub fn run(
         *b = if a.candidate_outlier[k] { *b + 1 } else { 0 };
     }
     out.rms_error = rms_error(st, &fit2, a, assign, corners);
-    keep_background(st, a, assign, corners, n_real, sc.background);
+    keep_background(st, a, assign, corners, n_real);
     if st.cfg.apply_structure {
         out.n_rejected = reject(sc);
     }
@@ -288,7 +288,8 @@ fn rms_error(
 
 /// A structure outlier outside the object set (not admitted) whose match is a detected
 /// corner and whose displacement since it was last seen is within `background_keep_px` of
-/// the background's over as many frames, |(z − p) − (missed + 1) b| ≤ background_keep_px,
+/// the background's over the same frames, |(z − p) − Σ b| ≤ background_keep_px (Σ b: the
+/// track's `bsum`, each frame's own displacement, so a shaking camera's jumps add up),
 /// is a correct match on the surround, which the object's structure cannot test: its flag
 /// is cleared, so it keeps the match (after the consecutive-outlier count, which stays
 /// true). A match of the direct search is deferred instead (`a.deferred`, track order):
@@ -301,7 +302,6 @@ fn keep_background(
     assign: &[i64],
     corners: &[[f64; 2]],
     n_real: usize,
-    b: [f64; 2],
 ) {
     let tol = st.cfg.background_keep_px;
     if tol <= 0.0 {
@@ -313,9 +313,8 @@ fn keep_background(
         if !a.candidate_outlier[k] || s.admitted[i] {
             continue;
         }
-        let g = f64::from(s.missed[i]) + 1.0;
-        let z = corners[j];
-        let d = [z[0] - s.pos[i][0] - g * b[0], z[1] - s.pos[i][1] - g * b[1]];
+        let (z, b) = (corners[j], s.bsum[i]);
+        let d = [z[0] - s.pos[i][0] - b[0], z[1] - s.pos[i][1] - b[1]];
         if d[0].hypot(d[1]) <= tol {
             if j < n_real {
                 a.candidate_outlier[k] = false;

@@ -62,6 +62,15 @@ pub fn displacement(
     [median(buf, 0), median(buf, 1)]
 }
 
+/// Add this frame's background displacement `b` to every track's `bsum` (the background's
+/// motion since the track was last seen; `update` zeroes it when the track is observed).
+pub fn accumulate(st: &mut TrackerState, b: [f64; 2]) {
+    for v in st.store.bsum.iter_mut() {
+        v[0] += b[0];
+        v[1] += b[1];
+    }
+}
+
 /// The median of coordinate `a` (the mean of the middle two for an even count); reorders.
 fn median(v: &mut [[f64; 2]], a: usize) -> f64 {
     v.sort_by(|p, q| p[a].total_cmp(&q[a]));

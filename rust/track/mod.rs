@@ -180,6 +180,7 @@ impl Tracker {
             &mut sc.surround,
             &sc.affine.basis,
         );
+        background::accumulate(st, sc.background);
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners, n_detected); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();

@@ -396,6 +396,9 @@ columns! {
     bad_run: u32 = One;
     /// Positions relative to the background's motion, oldest first.
     bhist: [f64; 2] = History;
+    /// The background's displacement summed over the frames since the track was last
+    /// observed, this frame's included once it is known (zero when observed).
+    bsum: [f64; 2] = One;
     /// This frame's membership.
     member: Member = One;
     /// This frame's state of the track.

@@ -77,6 +77,7 @@ fn observe_one(
         last[1] + ((z[1] - s.pos[i][1]) - bg[1]),
     ];
     s.pos[i] = z;
+    s.bsum[i] = [0.0; 2];
     if j < sc.n_real {
         // a detection refreshes the template; a searched corner keeps it (no drift)
         s.tmpl[i * side2..(i + 1) * side2]

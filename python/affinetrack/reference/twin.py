@@ -476,6 +476,7 @@ class ReferenceCore:
         # background's (only differences within a run of consecutive frames are used)
         b = t.bhist[-1] + ((z - t.pos) - self.bg_d)
         t.bhist = np.vstack([t.bhist[1:], b[None]])
+        t.bsum = np.zeros(2)
         t.pos = z.copy()
         t.tmpl = tmpl
         t.hits += 1
@@ -752,6 +753,8 @@ class ReferenceCore:
         # background motion (used by the observations below) and the KALMAN-mode gaze,
         # both from this frame's Kalman matches
         self.bg_d = self._background(match, z_all, u, basis_set, background)
+        for t in self.tracks:  # the background's motion since each track was last seen
+            t.bsum = t.bsum + self.bg_d
         kalman_gaze = self._kalman_gaze(prev_gaze, match, z_all)
 
         # 5-8. affine structure
@@ -987,7 +990,7 @@ class ReferenceCore:
 
     def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
         """The structure outliers outside the object set whose displacement since last
-        seen is within background_keep_px of the background's over as many frames:
+        seen is within background_keep_px of the background's over the same frames (bsum):
         correct matches on the surround (rust/track/affine.rs keep_background). Returns
         those matched to a detected corner (index < n_real), kept, and [(track, corner,
         hits)] of the searched ones, in track order, observed only if the corner budget
@@ -1001,7 +1004,7 @@ class ReferenceCore:
             t = self.tracks[i]
             if t.admitted:
                 continue
-            d = (z_all[match[i]] - t.pos) - (t.missed + 1.0) * self.bg_d
+            d = (z_all[match[i]] - t.pos) - t.bsum
             if math.hypot(d[0], d[1]) <= tol:
                 if match[i] < n_real:
                     keep.add(i)
