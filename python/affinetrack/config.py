@@ -99,9 +99,9 @@ class TrackerConfig:
         background_keep_px: a structure outlier outside the object set (not admitted)
             keeps its match, instead of being rejected, when its displacement since it was
             last seen is within this distance (px) of the background's motion over the same
-            frames (each frame's own, summed): a correct match on the surround, which the object's structure cannot
-            test. A match of the direct search is kept only if the corner budget has
-            room after the new tracks. 0 rejects every outlier (the paper).
+            frames (each frame's own, summed): a correct match on the surround, which the
+            object's structure cannot test. A match of the direct search is kept only if
+            the corner budget has room after the new tracks. 0 rejects every outlier (the paper).
             docs/algorithm.md, "3–6"; what each value does: docs/benchmarks.md.
         robust_fit_residual: when the basis set's median normalised residual under the
             first basis fit exceeds this (the model has lost consensus: e.g. an occluder's
