@@ -182,6 +182,24 @@ def _subpix_errors(frame: np.ndarray, pts: np.ndarray, half: int) -> np.ndarray:
     return np.linalg.norm(found.reshape(-1, 2) - pts, axis=1)
 
 
+def _object_checker_errors(scene: Scene) -> np.ndarray:
+    """cornerSubPix errors (px) of the object's checker corners in every 5th frame (see
+    the test below)."""
+    ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    ring = 6.0 * np.column_stack((np.cos(ang), np.sin(ang)))
+    errors = []
+    for k in range(0, scene.n_frames, 5):
+        xy, vis = scene.project(k, scene.checker_points)
+        pts = xy[vis]
+        dist = np.linalg.norm(pts[:, None, :] - xy[None, :, :], axis=2)
+        dist[dist == 0.0] = np.inf
+        keep = np.nanmin(dist, axis=1) >= 7.0
+        for i in np.flatnonzero(keep):
+            keep[i] = scene.backproject(k, pts[i] + ring)[1].all()
+        errors.append(_subpix_errors(scene.frame(k), pts[keep], 3))
+    return np.concatenate(errors)
+
+
 def test_checker_corners_are_where_the_truth_projects_them(scene):
     """Absolute check of the truth against the pixels, in every 5th frame.
 
@@ -195,19 +213,7 @@ def test_checker_corners_are_where_the_truth_projects_them(scene):
     A 0.3-px offset, a 0.25-px shift, a half-texel texture offset or a 0.3 % scale error
     between renderer and truth each fail this test.
     """
-    ang = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
-    ring = 6.0 * np.column_stack((np.cos(ang), np.sin(ang)))
-    errors = []
-    for k in range(0, scene.n_frames, 5):
-        xy, vis = scene.project(k, scene.checker_points)
-        pts = xy[vis]
-        dist = np.linalg.norm(pts[:, None, :] - xy[None, :, :], axis=2)
-        dist[dist == 0.0] = np.inf
-        keep = np.nanmin(dist, axis=1) >= 7.0
-        for i in np.flatnonzero(keep):
-            keep[i] = scene.backproject(k, pts[i] + ring)[1].all()
-        errors.append(_subpix_errors(scene.frame(k), pts[keep], 3))
-    err = np.concatenate(errors)
+    err = _object_checker_errors(scene)
     print(
         f"\nchecker corners vs truth: {len(err)} corners, median {np.median(err):.3f} px, "
         f"90 % within {np.percentile(err, 90):.3f} px"
@@ -549,6 +555,7 @@ _FAMILY_CASES = {
     "default": {},
     "dense_pan": {"clutter": 2.0, "background": "pan", "seed": 3, "motion_seed": 3},
     "second_object": {"clutter": 1.0, "second_object": True, "seed": 2, "motion_seed": 2},
+    "shake_roll": {"clutter": 1.0, "camera": "shake-roll", "seed": 1, "motion_seed": 1},
 }
 
 
@@ -573,8 +580,10 @@ def test_surface_at_locate_round_trip(fscene, k):
     assert set(np.unique(surface)) <= ({0, 1, 2, 3} if fscene.second_object else {0, 1, 2})
     if fscene.second_object:
         assert (surface == synthetic.SURFACE_SECOND).sum() >= 50
-    # seed 2 (second_object) has its object half behind the bar at k = 31: 268 of 4000
-    assert (surface == synthetic.SURFACE_OBJECT).sum() >= (200 if fscene.second_object else 300)
+    # seed 2 (second_object) has its object half behind the bar at k = 31: 268 of 4000;
+    # seed 1 with the rolling camera 290
+    few = fscene.second_object or fscene.camera != "still"
+    assert (surface == synthetic.SURFACE_OBJECT).sum() >= (200 if few else 300)
     assert (surface == synthetic.SURFACE_BACKGROUND).sum() >= 1000
     if k in (20, 31):  # mid-sweep: the bar is in view
         assert (surface == synthetic.SURFACE_OCCLUDER).sum() >= 100
@@ -612,7 +621,7 @@ def test_background_behind_object_is_not_visible(fscene):
     """The background plane point on the ray of an object pixel is hidden by the object."""
     k = 40
     xy, _ = _on_object_points(fscene, k, 200)
-    dx = (xy - [fscene.cx, fscene.cy]) / fscene.focal * synthetic._Z_BACKGROUND
+    dx = (fscene.to_still(k, xy) - [fscene.cx, fscene.cy]) / fscene.focal * synthetic._Z_BACKGROUND
     plane = np.column_stack((dx - fscene.background_offset(k) * 14.0 / fscene.focal, 0 * dx[:, 0]))
     xy2, vis = fscene.locate(k, synthetic.SURFACE_BACKGROUND, plane)
     np.testing.assert_allclose(xy2, xy, atol=1e-9, rtol=0)
@@ -916,3 +925,42 @@ def test_second_object_truth_against_the_pixels():
         Scene(second_object=1)
     with pytest.raises(ValueError, match="no second object"):
         plain.second_pose(0)
+
+
+def test_rolling_camera_truth_against_the_pixels():
+    """camera="shake-roll": the offsets of "shake" and a slight roll, exact truth.
+
+    The offsets are those of camera="shake" with the same seeds; the roll stays within
+    [-2, 2] degrees and changes; the object's checker corners are where the truth puts
+    them in the pixels (as in the still-camera test above). Measured (seed 1, motion seed
+    1, clutter 1.0, 2026-12-22): roll within 1.93 degrees, 314 corners, median 0.048 px,
+    90 % within 0.086 px (camera="shake": 312, 0.050, 0.082). Thresholds as for the still
+    camera: >= 150 corners, median < 0.1 px, 90 % < 0.2 px; a roll of the wrong sign or
+    about another centre moves the corners by pixels and fails. A fixed object point's
+    image has fixity < 0.05 px under SceneTruth (which maps back through to_still).
+    """
+    kw = {"clutter": 1.0, "seed": 1, "motion_seed": 1}
+    shake, roll = Scene(camera="shake", **kw), Scene(camera="shake-roll", **kw)
+    ks = range(roll.n_frames)
+    for k in ks:
+        np.testing.assert_array_equal(roll.camera_offset(k), shake.camera_offset(k))
+        assert shake.camera_roll(k) == 0.0
+    r = np.degrees([roll.camera_roll(k) for k in ks])
+    assert np.abs(r).max() <= 2.0 and np.ptp(r) > 1.0
+    assert not np.array_equal(roll.frame(40), shake.frame(40))
+    err = _object_checker_errors(roll)
+    print(f"\nrolled camera: {len(err)} corners, median {np.median(err):.3f} px, "
+          f"90 % within {np.percentile(err, 90):.3f} px")  # fmt: skip
+    assert len(err) >= 150
+    assert np.median(err) < 0.1
+    assert np.percentile(err, 90) < 0.2
+    # to_still inverts the camera's map: the still image of a projected point is the same
+    # with and without the roll (the pose is the same).
+    point = np.array([[0.2, -0.1, 0.3]])
+    g = np.array([roll.project(k, point)[0][0] for k in ks])
+    still = np.array([roll.to_still(k, g[k][None])[0] for k in ks])
+    g0 = np.array([Scene(**kw).project(k, point)[0][0] for k in ks])
+    np.testing.assert_allclose(still, g0, atol=1e-9)
+    from affinetrack.eval.metrics import SceneTruth
+
+    assert SceneTruth(roll).fixity(g)[0] < 0.05

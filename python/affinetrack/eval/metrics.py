@@ -269,8 +269,8 @@ class SceneTruth:
             return math.nan, "fewer than 2 frames with a defined point", None
         ks = self.frames[: traj.shape[0]][ok]
         g = traj[ok]
-        if hasattr(self.scene, "camera_offset"):  # a moving camera: back to the still image
-            g = g - np.array([self.scene.camera_offset(int(k)) for k in ks])
+        if hasattr(self.scene, "to_still"):  # a moving camera: back to the still image
+            g = np.array([self.scene.to_still(int(k), p[None])[0] for k, p in zip(ks, g)])
         poses = [self.scene.pose(int(k)) for k in ks]
         rot = np.array([p[0] for p in poses])  # (m, 3, 3)
         t = np.array([p[1] for p in poses])  # (m, 3)

@@ -99,6 +99,11 @@ _CAM_PAN_X = (60.0, 160.0)  # amplitude (px at 640x480), period (frames)
 _CAM_PAN_Y = (25.0, 110.0)
 _CAM_JITTER = 30.0  # jitter offset uniform in [-30, 30] px per axis: jumps up to +-60 px
 _CAM_JITTER_P = 0.5  # chance per frame that the jitter takes a new value
+# camera="shake-roll": the same offsets, and the image also turns about its centre by a slow
+# roll (amplitude in degrees, period in frames) plus a roll jitter, a new uniform value in
+# [-0.5, 0.5] degrees in the frames where the offset jitter takes a new value.
+_CAM_ROLL = (1.5, 150.0)
+_CAM_ROLL_JITTER = 0.5
 
 # second_object=True: a flat textured card (a second object) at depth _Z_SECOND, between the
 # object and the background, facing the camera; it moves on its own: its centre's image
@@ -425,7 +430,12 @@ class Scene:
         last one): frame-to-frame jumps of up to 60 s px per axis (s = focal / 1200). An
         image-plane motion (a sensor shift; for a distant scene the same as small pan and
         tilt rotations), so the truth stays exact and the camera's own displacement of
-        frame k is ``ego_motion(k)`` (the image moves by minus it). No roll.
+        frame k is ``ego_motion(k)`` (the image moves by minus it). ``"shake-roll"``: the
+        same offsets, and the image also turns about its centre by ``camera_roll(k)`` =
+        1.5 sin(2 pi k / 150 + phr) degrees plus a roll jitter, a new uniform value in
+        [-0.5, 0.5] degrees in the frames where the offset jitter takes a new value (a
+        stream of its own, so the offsets are those of ``"shake"``); ``to_still`` maps
+        image points back to the still camera, ``ego_motion(k)`` is the image centre's.
     second_object : a second, independently moving object in the fovea: a flat textured
         card (1 unit square, about 109 px at 640x480) facing the camera at depth 11, between
         the object (which hides it where they overlap) and the background. Its centre's
@@ -448,7 +458,7 @@ class Scene:
     #: Values of the ``background`` argument.
     BACKGROUNDS = ("static", "pan")
     #: Values of the ``camera`` argument.
-    CAMERAS = ("still", "shake")
+    CAMERAS = ("still", "shake", "shake-roll")
 
     def __init__(
         self,
@@ -486,7 +496,7 @@ class Scene:
             raise ValueError(f"background must be 'static' or 'pan', got {background!r}")
         self.background = background
         if not isinstance(camera, str) or camera not in self.CAMERAS:
-            raise ValueError(f"camera must be 'still' or 'shake', got {camera!r}")
+            raise ValueError(f"camera must be 'still', 'shake' or 'shake-roll', got {camera!r}")
         self.camera = camera
         self.second_object = _check_bool("second_object", second_object)
         self.motion_seed = (
@@ -541,17 +551,22 @@ class Scene:
         self._pan_phase = (float(pan_phase[0]), float(pan_phase[1]))
         self._pan_scale = self.focal / _REF_FOCAL
         self._cam = np.zeros((n, 2))
+        #: roll (radians) of every frame; None without roll (camera "still" or "shake")
+        self._roll: np.ndarray | None = None
+        self._render_margin = 0  # px rendered beyond each image edge before the roll
         cam_margin = 0.0
-        if camera == "shake":  # its own stream: the other draws are those of camera="still"
+        if camera != "still":  # its own stream: the other draws are those of camera="still"
             rng_c = np.random.default_rng(
                 np.random.SeedSequence([self.seed if motion_seed is None else motion_seed, 0xCA3])
             )
             ph = rng_c.uniform(0.0, 2.0 * math.pi, 2)
             sc = self._pan_scale
             jit = np.zeros(2)
+            jumps = np.zeros(n, dtype=bool)
             for k in range(n):
                 if k == 0 or rng_c.random() < _CAM_JITTER_P:
                     jit = rng_c.uniform(-_CAM_JITTER, _CAM_JITTER, 2) * sc
+                    jumps[k] = True
                 self._cam[k, 0] = (
                     sc * _CAM_PAN_X[0] * math.sin(2 * math.pi * k / _CAM_PAN_X[1] + ph[0])
                 )
@@ -560,6 +575,25 @@ class Scene:
                 )
                 self._cam[k] += jit
             cam_margin = float(np.abs(self._cam).max()) + 2.0
+            if camera == "shake-roll":  # a stream of its own: the offsets are those of "shake"
+                rng_r = np.random.default_rng(
+                    np.random.SeedSequence(
+                        [self.seed if motion_seed is None else motion_seed, 0x7011]
+                    )
+                )
+                ph_r = float(rng_r.uniform(0.0, 2.0 * math.pi))
+                roll = np.zeros(n)
+                rj = 0.0
+                for k in range(n):
+                    if jumps[k]:
+                        rj = float(rng_r.uniform(-_CAM_ROLL_JITTER, _CAM_ROLL_JITTER))
+                    roll[k] = rj + _CAM_ROLL[0] * math.sin(2 * math.pi * k / _CAM_ROLL[1] + ph_r)
+                self._roll = np.radians(roll)
+                # an image point p comes from the unrolled image within |roll| * |p - centre
+                # - offset| of p: rendered on a canvas that much larger, then turned
+                reach = math.hypot(w / 2.0, h / 2.0) + float(np.abs(self._cam).max()) * 2**0.5
+                self._render_margin = int(math.ceil(float(np.abs(self._roll).max()) * reach)) + 2
+                cam_margin += self._render_margin
 
         # Object faces and their textures.
         obj_rho = _TEXEL_PER_PX * self.focal / _DISTANCE
@@ -685,14 +719,52 @@ class Scene:
     def camera_offset(self, k: int) -> np.ndarray:
         """(2,) px: the image-plane displacement of frame k by the camera's motion (zero
         with camera="still"); every image point of frame k is its still-camera image plus
-        this."""
+        this (with camera="shake-roll", turned first by :meth:`camera_roll` about the image
+        centre: see :meth:`to_still`)."""
         k = self._check_k(k)
         return self._cam[k].copy()
+
+    def camera_roll(self, k: int) -> float:
+        """The camera's roll in frame k (radians, positive turns the image from +x towards
+        +y about its centre); 0.0 unless camera="shake-roll"."""
+        k = self._check_k(k)
+        return 0.0 if self._roll is None else float(self._roll[k])
+
+    def to_still(self, k: int, xy) -> np.ndarray:
+        """(n, 2) still-camera image points of the image points xy (n, 2) of frame k.
+
+        Image point = centre + R(roll) (still point - centre) + camera_offset(k), centre =
+        (cx, cy), R(roll) the rotation by :meth:`camera_roll`; with camera="still" the
+        points themselves.
+        """
+        k = self._check_k(k)
+        xy = _check_points("xy", xy, 2)
+        xs, ys = self._to_still(k, xy[:, 0], xy[:, 1])
+        return np.column_stack((xs, ys))
+
+    def _to_still(self, k: int, x, y):
+        ox, oy = self._cam[k]
+        if self._roll is None:
+            return x - ox, y - oy
+        c, s = math.cos(self._roll[k]), math.sin(self._roll[k])
+        u, v = x - ox - self.cx, y - oy - self.cy
+        return self.cx + c * u + s * v, self.cy - s * u + c * v
+
+    def _to_image(self, k: int, x, y, unrolled: bool = False):
+        """Image point of frame k of still-camera image points (x, y); unrolled: without
+        the roll (the renderer's canvas before it is turned)."""
+        ox, oy = self._cam[k]
+        if self._roll is None or unrolled:
+            return x + ox, y + oy
+        c, s = math.cos(self._roll[k]), math.sin(self._roll[k])
+        u, v = x - self.cx, y - self.cy
+        return self.cx + c * u - s * v + ox, self.cy + s * u + c * v + oy
 
     def ego_motion(self, k: int) -> tuple[float, float]:
         """The camera's displacement (dx, dy) px from frame k - 1 to frame k, in the
         convention of ``Tracker.step(frame, ego_motion=...)`` (the image moves by minus
-        it); (0, 0) for frame 0."""
+        it); (0, 0) for frame 0. With camera="shake-roll" that of the image centre (a point
+        off the centre moves also by the change of roll)."""
         k = self._check_k(k)
         if k == 0:
             return (0.0, 0.0)
@@ -775,8 +847,9 @@ class Scene:
         """Card coordinates (a, b) of image points of frame k and whether they lie on it."""
         c, roll = self._second_pose(k)
         m = _Z_SECOND / self.focal  # px -> units on the card's plane
-        u = (x - self._cam[k, 0] - c[0]) * m
-        v = (y - self._cam[k, 1] - c[1]) * m
+        xs, ys = self._to_still(k, x, y)
+        u = (xs - c[0]) * m
+        v = (ys - c[1]) * m
         cr, sr = math.cos(roll), math.sin(roll)
         a = cr * u + sr * v + 0.5 * _SECOND_SIZE
         b = -sr * u + cr * v + 0.5 * _SECOND_SIZE
@@ -791,10 +864,7 @@ class Scene:
         u, v = a - 0.5 * _SECOND_SIZE, b - 0.5 * _SECOND_SIZE
         px = self.focal / _Z_SECOND
         return np.column_stack(
-            (
-                (cr * u - sr * v) * px + c[0] + self._cam[k, 0],
-                (sr * u + cr * v) * px + c[1] + self._cam[k, 1],
-            )
+            self._to_image(k, (cr * u - sr * v) * px + c[0], (sr * u + cr * v) * px + c[1])
         )
 
     def _occluder_span(self, k: int) -> tuple[float, float] | None:
@@ -833,9 +903,9 @@ class Scene:
         occluded: the ray hits the occluder, which is always nearer than the object).
         """
         rot, t = self._pose(k)
-        ox, oy = self._cam[k]
-        dx = (x - ox - self.cx) / self.focal
-        dy = (y - oy - self.cy) / self.focal
+        xs, ys = self._to_still(k, x, y)
+        dx = (xs - self.cx) / self.focal
+        dy = (ys - self.cy) / self.focal
         z_obj = np.full(x.shape, np.inf)
         face_id = np.full(x.shape, -1, dtype=np.int64)
         fa = np.full(x.shape, np.nan)
@@ -901,11 +971,9 @@ class Scene:
         with np.errstate(invalid="ignore", divide="ignore"):
             front = z > 1e-9
             zs = np.where(front, z, 1.0)
-            ox, oy = self._cam[k]
             xy = np.column_stack(
-                (
-                    self.focal * p[:, 0] / zs + self.cx + ox,
-                    self.focal * p[:, 1] / zs + self.cy + oy,
+                self._to_image(
+                    k, self.focal * p[:, 0] / zs + self.cx, self.focal * p[:, 1] / zs + self.cy
                 )
             )
         xy[~front] = np.nan
@@ -956,8 +1024,9 @@ class Scene:
             face = self._faces[int(i)]
             coords[sel] = face.origin + fa[sel, None] * face.eu + fb[sel, None] * face.ev
         surface[on_obj] = SURFACE_OBJECT
-        dx = (xs - self._cam[k, 0] - self.cx) / self.focal
-        dy = (ys - self._cam[k, 1] - self.cy) / self.focal
+        xs, ys = self._to_still(k, xs, ys)
+        dx = (xs - self.cx) / self.focal
+        dy = (ys - self.cy) / self.focal
         bx, by = self._pan(k)
         coords[on_bg, 0] = dx[on_bg] * _Z_BACKGROUND - bx
         coords[on_bg, 1] = dy[on_bg] * _Z_BACKGROUND - by
@@ -1006,9 +1075,10 @@ class Scene:
             with np.errstate(invalid="ignore"):
                 on = p[:, 2] == 0.0
             q = np.column_stack(
-                (
-                    self.focal * (p[:, 0] + bx) / _Z_BACKGROUND + self.cx + self._cam[k, 0],
-                    self.focal * (p[:, 1] + by) / _Z_BACKGROUND + self.cy + self._cam[k, 1],
+                self._to_image(
+                    k,
+                    self.focal * (p[:, 0] + bx) / _Z_BACKGROUND + self.cx,
+                    self.focal * (p[:, 1] + by) / _Z_BACKGROUND + self.cy,
                 )
             )
             q[~on] = np.nan
@@ -1022,9 +1092,10 @@ class Scene:
             with np.errstate(invalid="ignore"):
                 on = (p[:, 2] == 0.0) & (np.abs(p[:, 0]) <= 0.5 * _OCCLUDER_WIDTH)
             q = np.column_stack(
-                (
-                    self.focal * (p[:, 0] + xc) / _Z_OCCLUDER + self.cx + self._cam[k, 0],
-                    self.focal * p[:, 1] / _Z_OCCLUDER + self.cy + self._cam[k, 1],
+                self._to_image(
+                    k,
+                    self.focal * (p[:, 0] + xc) / _Z_OCCLUDER + self.cx,
+                    self.focal * p[:, 1] / _Z_OCCLUDER + self.cy,
                 )
             )
             q[~on] = np.nan
@@ -1069,10 +1140,10 @@ class Scene:
         """(2,) image position of the object-frame origin (centre of the large box)."""
         k = self._check_k(k)
         _, t = self._pose(k)
-        ox, oy = self._cam[k]
-        return np.array(
-            [self.focal * t[0] / t[2] + self.cx + ox, self.focal * t[1] / t[2] + self.cy + oy]
+        x, y = self._to_image(
+            k, self.focal * t[0] / t[2] + self.cx, self.focal * t[1] / t[2] + self.cy
         )
+        return np.array([x, y])
 
     def object_mask(self, k: int) -> np.ndarray:
         """(H, W) bool: pixels whose centre sees the object (not background or occluder)."""
@@ -1108,19 +1179,27 @@ class Scene:
             min(int(rows[-1]) + 1 + pad, self.height),
         )
 
-    def _vertex_box(self, k: int, scale: int, pts: np.ndarray | None = None):
+    def _vertex_box(self, k: int, scale: int, pts: np.ndarray | None = None, margin: int = -1):
         """Integer sample box (x0, y0, x1, y1) on a grid `scale` times finer that contains
-        the projections of `pts` (camera frame; default: all object vertices), or None."""
+        the projections of `pts` (camera frame; default: all object vertices), or None.
+        margin >= 0: on the renderer's canvas, unrolled and `margin` px larger on each side
+        (the image itself when margin is 0 and the camera does not roll)."""
         if pts is None:
             rot, t = self._pose(k)
             pts = self._verts @ rot.T + t
-        ox, oy = self._cam[k]
-        x = (self.focal * pts[:, 0] / pts[:, 2] + self.cx + ox + 0.5) * scale - 0.5
-        y = (self.focal * pts[:, 1] / pts[:, 2] + self.cy + oy + 0.5) * scale - 0.5
+        m = max(margin, 0)
+        x, y = self._to_image(
+            k,
+            self.focal * pts[:, 0] / pts[:, 2] + self.cx,
+            self.focal * pts[:, 1] / pts[:, 2] + self.cy,
+            unrolled=margin >= 0,
+        )
+        x = (x + m + 0.5) * scale - 0.5
+        y = (y + m + 0.5) * scale - 0.5
         x0 = max(int(math.floor(x.min())), 0)
         y0 = max(int(math.floor(y.min())), 0)
-        x1 = min(int(math.ceil(x.max())) + 1, self.width * scale)
-        y1 = min(int(math.ceil(y.max())) + 1, self.height * scale)
+        x1 = min(int(math.ceil(x.max())) + 1, (self.width + 2 * m) * scale)
+        y1 = min(int(math.ceil(y.max())) + 1, (self.height + 2 * m) * scale)
         if x1 <= x0 or y1 <= y0:
             return None
         return x0, y0, x1, y1
@@ -1131,13 +1210,14 @@ class Scene:
         """Frame k as a C-contiguous uint8 (height, width) array; deterministic."""
         k = self._check_k(k)
         s = _SUPERSAMPLE
-        hs, ws = self.height * s, self.width * s
+        mg = self._render_margin  # 0 without roll: the canvas is the image
+        hs, ws = (self.height + 2 * mg) * s, (self.width + 2 * mg) * s
         f32 = np.float32
-        # Sample (I, J) of the fine grid sits at image point (J + 0.5) / s - 0.5.
+        # Sample (I, J) of the fine grid sits at unrolled image point (J + 0.5) / s - 0.5 - mg.
         inv = 1.0 / (s * self.focal)
-        # (still-camera image point = image point - camera_offset(k))
-        off_x = (0.5 / s - 0.5 - self.cx - self._cam[k, 0]) / self.focal
-        off_y = (0.5 / s - 0.5 - self.cy - self._cam[k, 1]) / self.focal
+        # (still-camera image point = unrolled image point - camera_offset(k))
+        off_x = (0.5 / s - 0.5 - mg - self.cx - self._cam[k, 0]) / self.focal
+        off_y = (0.5 / s - 0.5 - mg - self.cy - self._cam[k, 1]) / self.focal
 
         # 1. Background plane: an affine map of its texture (fronto-parallel; static or
         #    translated by the pan).
@@ -1171,8 +1251,8 @@ class Scene:
             r = self._second_rho
             m_px = _Z_SECOND / self.focal  # image px -> card units
             # fine sample (J, I) -> image (J + 0.5) / s - 0.5 -> card (a, b) -> texel
-            x0 = 0.5 / s - 0.5 - self._cam[k, 0] - c[0]
-            y0 = 0.5 / s - 0.5 - self._cam[k, 1] - c[1]
+            x0 = 0.5 / s - 0.5 - mg - self._cam[k, 0] - c[0]
+            y0 = 0.5 / s - 0.5 - mg - self._cam[k, 1] - c[1]
             g = m_px * r / s
             half = 0.5 * _SECOND_SIZE * r - 0.5
             m = np.array(
@@ -1199,7 +1279,7 @@ class Scene:
 
         # 2. Object: ray cast every front face over its bounding box with a z-buffer.
         rot, t = self._pose(k)
-        box = self._vertex_box(k, s)
+        box = self._vertex_box(k, s, margin=mg)
         if box is not None:
             bx0, by0, bx1, by1 = box
             zbuf = np.full((by1 - by0, bx1 - bx0), np.inf, dtype=f32)
@@ -1208,7 +1288,7 @@ class Scene:
                 la, lb = face.la, face.lb
                 corners = np.array([[0, 0], [la, 0], [0, lb], [la, lb]])
                 pc = (face.origin + corners[:, :1] * face.eu + corners[:, 1:] * face.ev) @ rot.T + t
-                fbox = self._vertex_box(k, s, pc)
+                fbox = self._vertex_box(k, s, pc, margin=mg)
                 if fbox is None:
                     continue
                 x0, y0, x1, y1 = fbox
@@ -1247,6 +1327,25 @@ class Scene:
                 canvas[:, j0:j1] = cv2.remap(
                     self._occ_tex, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
                 )
+
+        # 3b. Roll: the image turns about its centre (the unrolled canvas about the centre
+        #     plus the camera offset). Fine sample J of the image sits at p = J / s + a0;
+        #     it shows unrolled point u = c + o + R(-roll) (p - c - o), canvas sample
+        #     (u + 0.5 + mg) s - 0.5.
+        if self._roll is not None:
+            cr, sr = math.cos(self._roll[k]), math.sin(self._roll[k])
+            a0 = 0.5 / s - 0.5
+            px_ = a0 - self.cx - self._cam[k, 0]
+            py_ = a0 - self.cy - self._cam[k, 1]
+            tx = s * (cr * px_ + sr * py_ + self.cx + self._cam[k, 0]) + (0.5 + mg) * s - 0.5
+            ty = s * (-sr * px_ + cr * py_ + self.cy + self._cam[k, 1]) + (0.5 + mg) * s - 0.5
+            canvas = cv2.warpAffine(
+                canvas,
+                np.array([[cr, sr, tx], [-sr, cr, ty]]),
+                (self.width * s, self.height * s),
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
 
         # 4. Box-filter the supersamples to pixels, add noise, quantise.
         img = cv2.resize(canvas, (self.width, self.height), interpolation=cv2.INTER_AREA)
