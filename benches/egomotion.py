@@ -66,15 +66,15 @@ class Shaken:
         self.name, self.frames, self.ego, self.truth, self.roi = name, frames, ego, truth, roi
 
 
-def shaken_scenes(seeds, clutters, n_frames) -> list[Shaken]:
+def shaken_scenes(seeds, clutters, n_frames, camera: str = "shake") -> list[Shaken]:
     out = []
     for c in clutters:
         for s in seeds:
-            sc = Scene(seed=s, motion_seed=s, clutter=c, camera="shake", n_frames=n_frames)
+            sc = Scene(seed=s, motion_seed=s, clutter=c, camera=camera, n_frames=n_frames)
             label = {None: "sparse", 1.0: "old", 2.0: "dense"}[c]
             out.append(
                 Shaken(
-                    f"{label}/shake/seed{s}",
+                    f"{label}/{camera}/seed{s}",
                     [sc.frame(k) for k in range(n_frames)],
                     [sc.ego_motion(k) for k in range(n_frames)],
                     SceneTruth(sc),
@@ -289,10 +289,14 @@ def main(argv: list[str] | None = None) -> int:
     a, _, b = args.seeds.partition("-")
     seeds = list(range(int(a), int(b) + 1)) if b else [int(x) for x in args.seeds.split(",")]
     groups: dict[str, list[dict]] = {}
-    for clutter, label in ((None, "sparse"), (1.0, "old")):
-        for seq in shaken_scenes(seeds, [clutter], args.frames):
+    for clutter, label, camera in (
+        (None, "sparse", "shake"),
+        (1.0, "old", "shake"),
+        (1.0, "old", "shake-roll"),
+    ):
+        for seq in shaken_scenes(seeds, [clutter], args.frames, camera):
             t0 = time.perf_counter()
-            groups.setdefault(f"scene family {label}/shake, seeds {args.seeds}", []).append(
+            groups.setdefault(f"scene family {label}/{camera}, seeds {args.seeds}", []).append(
                 figures(seq)
             )
             print(f"{seq.name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
@@ -316,20 +320,24 @@ core (`rust/core/egomotion.rs`: a four-level pyramid, a full global search on th
 level refined to level 2, up to 32 textured 16x16 blocks on level 1 spread over a 4x4 grid,
 each predicted from the global vector, the last frame's vector and zero, then a large and a
 small diamond, a half-pixel step on bilinear samples and, below half a pixel, an
-equiangular (V) fit per axis through the SADs half a pixel either side; the consensus is
-the mode of the
-block vectors with a 1 px inlier band on level 1). A translation model: the scene's camera
-pans and jumps without roll, and the shaken real sequence is pure translation; a roll or a
-zoom spreads the block vectors, which then fall outside the band (fewer inliers, lower
-`ego_conf`), not measured here. The estimate enters every filter's prediction as u(k) (an
-ego-motion given to `step` still wins) and is written to gaze.csv (`ego_dx`, `ego_dy`,
-`ego_conf`).
+equiangular (V) fit per axis through the SADs half a pixel either side). The consensus is a
+similarity (translation, rotation, scale) of the block vectors: the hypothesis most blocks
+agree with within a 1 px band on level 1 (the mode of the vectors, or the similarity through
+a pair of blocks), refitted by least squares on its inliers; the estimate is its value at
+the fovea's centre. A rolling camera moves the surround's blocks by roll x radius, so the
+mean of one band of vectors would be the motion of wherever those blocks sit. The estimate
+enters every filter's prediction as one translation u(k) (an ego-motion given to `step`
+still wins): under roll, corners away from the fovea's centre are still off by roll x their
+distance from it. It is written to gaze.csv (`ego_dx`, `ego_dy`, `ego_conf`).
 
 ## Tracking with a shaking camera
 
 Scenes: `Scene(camera="shake", seed=s, motion_seed=s, n_frames={args.frames})`: pan of 60/25 px
 amplitude plus a jitter that jumps, with probability 1/2 a frame, to a new offset uniform in
-±30 px (jumps of up to 60 px a frame). cmu_hotel: each frame cropped at an offset in
+±30 px (jumps of up to 60 px a frame). `camera="shake-roll"`: the same offsets, and the image
+turns about its centre by 1.5 sin(2 pi k / 150) degrees plus a jitter in ±0.5 degrees that
+changes with the offset's (at most 1.9 degrees); its "true ego-motion" is the image centre's
+displacement, a translation like the estimate. cmu_hotel: each frame cropped at an offset in
 [0, 80] px that pans and jumps (up to 60 px a frame), reference tracks shifted alike. Scored
 over every reported track (correct ≤ 2 px, false > 5 px); 300 corners for every tracker.
 
@@ -338,7 +346,9 @@ over every reported track (correct ≤ 2 px, false > 5 px); 300 corners for ever
 ## Estimation error of the camera motion (px, per frame)
 
 The error of the u the prediction used, every frame after the first (the coarse global
-vector on the frames where the blocks disagreed). Farnebäck: pyr_scale 0.5, 4 levels,
+vector on the frames where the blocks disagreed). With roll the truth is the image centre's
+displacement and the estimate the fovea centre's: their difference (roll change x the
+fovea's offset from the image centre) counts as error. Farnebäck: pyr_scale 0.5, 4 levels,
 window 21, 3 iterations, poly_n 5, poly_sigma 1.1 (its pyramid does not reach the largest
 jumps). {hotel_note}
 

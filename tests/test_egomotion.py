@@ -273,3 +273,44 @@ def test_camera_path_separates_the_pan_from_the_shake():
         camera_path([0.0, math.nan], [0.0, 0.0])
     with pytest.raises(ValueError, match="sigma"):
         camera_path([0.0], [0.0], sigma=0)
+
+
+def test_a_rolling_camera_gives_the_motion_at_the_fovea():
+    """A frame turned about the image centre and shifted (cv2.warpAffine of a rendered
+    frame): the estimate is the motion at the fovea's centre, which the block vectors of
+    the surround spread around by roll x radius.
+
+    Measured (2026-12-22; clutter 1.0, seed 2): errors 0.014 / 0.074 px (1 degree, fovea
+    at the centre / off it), 0.029 / 0.045 px (-1.5 degrees), 0.011 / 0.005 px (no roll);
+    the same consensus with the fit's rotation and scale forced to 0 (a translation: the
+    inliers' mean) is off by 0.33 / 2.41 / 1.07 / 3.39 px where there is roll. Thresholds:
+    0.3 px for the estimate, > 1 px for the translation at the off-centre fovea.
+    """
+    import affinetrack.reference.egomotion as ref
+
+    a = Scene(seed=2, clutter=1.0, n_frames=2, occluder=False).frame(0)
+    h, w = a.shape
+    centre = ((w - 1) / 2, (h - 1) / 2)
+    fit = ref._similarity_fit
+    for deg, t in ((1.0, (6.0, -4.0)), (-1.5, (-10.0, 3.0)), (0.0, (7.0, 2.0))):
+        m = cv2.getRotationMatrix2D(centre, deg, 1.0)
+        m[:, 2] += t
+        b = cv2.warpAffine(a, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        for box in ((200, 140, 440, 340), (330, 200, 530, 400)):
+            q = np.array([0.5 * (box[0] + box[2]), 0.5 * (box[1] + box[3])])
+            want = m[:, :2] @ q + m[:, 2] - q
+            e = EgoMotion()
+            e.estimate(a, box)
+            est = e.estimate(b, box)
+            assert est["valid"]
+            err = np.hypot(*(np.array(est["motion"]) - want))
+            assert err <= 0.3, (deg, box, est, want)
+            if deg != 0.0 and box[0] == 330:
+                r = ReferenceEgoMotion()
+                ref._similarity_fit = lambda *x: (lambda f: (f[0], f[1], 0.0, 0.0))(fit(*x))
+                try:
+                    r.estimate(a, box)
+                    flat = r.estimate(b, box)
+                finally:
+                    ref._similarity_fit = fit
+                assert np.hypot(*(np.array(flat["motion"]) - want)) > 1.0

@@ -18,14 +18,24 @@
 //!    pixel on bilinear samples, then below it by an equiangular (V) fit per axis through
 //!    the SADs half a pixel either side (`v_fit`).
 //! 3. **Consensus**: the mode of the block vectors (the vector with the most others
-//!    within `inlier_px` level-1 px on both axes); the blocks within that band of it are
-//!    inliers, and their mean, times `s`, is the image motion of the background.
-//!    Confidence = inliers / blocks; fewer than `min_inliers` inliers is no estimate
-//!    (`valid` false), and the global vector is then the fallback (`global_motion`).
+//!    within `inlier_px` level-1 px on both axes), and the similarity (translation,
+//!    rotation, scale) through each pair of votes at least two blocks apart (turning and
+//!    scaling by at most [`MAX_SIM`] a frame): the hypothesis most votes agree with
+//!    within the band (the mode on a tie) gives the first inliers. A similarity is
+//!    fitted to the inliers by least squares in closed form (`Similarity::fit`), the
+//!    votes within the band of the fit become the inliers, and it is refitted,
+//!    [`SIM_ROUNDS`] times; its
+//!    value at the fovea's centre (the exclusion box's; the frame's without one), times
+//!    `s`, is the image motion of the background there. A rolling camera moves the
+//!    surround's blocks by roll × radius: the mean of the mode's band would be the motion
+//!    of wherever that band's blocks sit, not of the fovea. Inliers spread by less than
+//!    one block (RMS) fit a translation only. Confidence = inliers / blocks; fewer than
+//!    `min_inliers` inliers is no estimate (`valid` false), and the global vector is then
+//!    the fallback (`global_motion`).
 //!
-//! A translation model: the block vectors of a rolling camera spread by roll × radius,
-//! which the inlier band absorbs for the small rolls of a hand-held camera (measured in
-//! docs/egomotion.md). Grey levels are stored as f32 and SADs summed in f64: for 8-bit
+//! The tracker subtracts one translation (the motion at the fovea) from every filter's
+//! prediction: corners away from the fovea's centre are off by the roll × their distance
+//! from it (measured in docs/egomotion.md). Grey levels are stored as f32 and SADs summed in f64: for 8-bit
 //! frames every value is a multiple of 1/256 and every sum exact, so the NumPy twin
 //! (`affinetrack.reference.egomotion`) gives the same estimate bit for bit. Buffers are
 //! reused: after the first frame nothing is allocated.
@@ -38,6 +48,10 @@ pub const LEVEL1_WIDTH: usize = 320;
 pub const BLOCK: usize = 16;
 /// Pyramid levels (1 = finest).
 pub const LEVELS: usize = 4;
+/// Refits of the similarity consensus after the first fit.
+pub const SIM_ROUNDS: usize = 2;
+/// Largest |σ| and |ω| (per frame) of a similarity hypothesis from a pair of votes.
+pub const MAX_SIM: f64 = 0.05;
 /// Blocks are spread over REGIONS × REGIONS parts of the frame.
 const REGIONS: usize = 4;
 /// Early stop of the diamond search: SAD per pixel below this (grey levels).
@@ -393,6 +407,92 @@ pub struct EgoMotion {
     /// (texture, x, y, rank in its region) of the voting blocks.
     blocks: Vec<(f64, usize, usize, usize)>,
     votes: Vec<[f64; 2]>,
+    /// Level-1 centre of each vote's block.
+    vpos: Vec<[f64; 2]>,
+    /// Inlier flag of each vote (scratch).
+    inl: Vec<bool>,
+}
+
+/// The background's motion field v(p) = v̄ + σ (p − p̄) + ω (p − p̄)⊥ (level-1 px), with
+/// (x, y)⊥ = (−y, x): a small rotation ω and scale change σ about the inliers' centroid p̄.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Similarity {
+    pub centroid: [f64; 2],
+    pub mean: [f64; 2],
+    pub scale: f64,
+    pub rotation: f64,
+}
+
+impl Similarity {
+    /// The motion at p.
+    pub fn at(&self, p: [f64; 2]) -> [f64; 2] {
+        let (dx, dy) = (p[0] - self.centroid[0], p[1] - self.centroid[1]);
+        [
+            self.mean[0] + self.scale * dx - self.rotation * dy,
+            self.mean[1] + self.scale * dy + self.rotation * dx,
+        ]
+    }
+
+    /// The similarity through votes i and j (exact at both), or None when they are less
+    /// than √min_d2 apart or it turns or scales by more than [`MAX_SIM`].
+    pub fn through(
+        votes: &[[f64; 2]],
+        pos: &[[f64; 2]],
+        i: usize,
+        j: usize,
+        min_d2: f64,
+    ) -> Option<Similarity> {
+        let (px, py) = (pos[j][0] - pos[i][0], pos[j][1] - pos[i][1]);
+        let d2 = px * px + py * py;
+        if d2 < min_d2 {
+            return None;
+        }
+        let (ux, uy) = (votes[j][0] - votes[i][0], votes[j][1] - votes[i][1]);
+        let (scale, rotation) = ((ux * px + uy * py) / d2, (uy * px - ux * py) / d2);
+        if scale.abs() > MAX_SIM || rotation.abs() > MAX_SIM {
+            return None;
+        }
+        Some(Similarity {
+            centroid: pos[i],
+            mean: votes[i],
+            scale,
+            rotation,
+        })
+    }
+
+    /// Least squares over the votes flagged in `inl` (k of them, k >= 1): with centred
+    /// positions d and vectors dv, σ = Σ d·dv / Σ |d|², ω = Σ d × dv / Σ |d|²; a
+    /// translation only (σ = ω = 0) when Σ |d|² < k · BLOCK².
+    pub fn fit(votes: &[[f64; 2]], pos: &[[f64; 2]], inl: &[bool], k: usize) -> Similarity {
+        let (mut px, mut py, mut vx, mut vy) = (0.0, 0.0, 0.0, 0.0);
+        for i in (0..votes.len()).filter(|&i| inl[i]) {
+            px += pos[i][0];
+            py += pos[i][1];
+            vx += votes[i][0];
+            vy += votes[i][1];
+        }
+        let kf = k as f64;
+        let (px, py, vx, vy) = (px / kf, py / kf, vx / kf, vy / kf);
+        let (mut ss, mut sa, mut sb) = (0.0, 0.0, 0.0);
+        for i in (0..votes.len()).filter(|&i| inl[i]) {
+            let (dx, dy) = (pos[i][0] - px, pos[i][1] - py);
+            let (ux, uy) = (votes[i][0] - vx, votes[i][1] - vy);
+            ss += dx * dx + dy * dy;
+            sa += dx * ux + dy * uy;
+            sb += dx * uy - dy * ux;
+        }
+        let (scale, rotation) = if ss >= kf * (BLOCK * BLOCK) as f64 {
+            (sa / ss, sb / ss)
+        } else {
+            (0.0, 0.0)
+        };
+        Similarity {
+            centroid: [px, py],
+            mean: [vx, vy],
+            scale,
+            rotation,
+        }
+    }
 }
 
 impl EgoMotion {
@@ -503,10 +603,13 @@ impl EgoMotion {
             self.prev_vector[1].round() as i64,
         );
         self.votes.clear();
+        self.vpos.clear();
+        let half = (BLOCK / 2) as f64;
         for &(_, bx, by, _) in &self.blocks {
             let v = block_vector(p1, c1, bx, by, [glob, pv, (0, 0)], rmax);
             if let Some(v) = v {
                 self.votes.push(v);
+                self.vpos.push([bx as f64 + half, by as f64 + half]);
             }
         }
         // 3. consensus
@@ -528,15 +631,35 @@ impl EgoMotion {
                 (best, best_n) = (i, c);
             }
         }
-        let [mx, my] = self.votes[best];
-        let (mut sx, mut sy, mut k) = (0.0, 0.0, 0usize);
-        for v in &self.votes {
-            if (v[0] - mx).abs() <= band && (v[1] - my).abs() <= band {
-                sx += v[0];
-                sy += v[1];
-                k += 1;
+        // hypotheses: the mode (a translation), then the similarity through each pair of
+        // votes at least two blocks apart; the one most votes agree with (the mode on a
+        // tie, then the first pair)
+        let mut hyp = Similarity {
+            centroid: [0.0; 2],
+            mean: self.votes[best],
+            scale: 0.0,
+            rotation: 0.0,
+        };
+        let min_d2 = (4 * BLOCK * BLOCK) as f64;
+        for i in 0..n {
+            for j in i + 1..n {
+                let Some(h) = Similarity::through(&self.votes, &self.vpos, i, j, min_d2) else {
+                    continue;
+                };
+                let c = (0..n)
+                    .filter(|&m| near(&self.votes[m], &h.at(self.vpos[m])))
+                    .count();
+                if c > best_n {
+                    (hyp, best_n) = (h, c);
+                }
             }
         }
+        self.inl.clear();
+        for i in 0..n {
+            let on = near(&self.votes[i], &hyp.at(self.vpos[i]));
+            self.inl.push(on);
+        }
+        let mut k = self.inl.iter().filter(|&&b| b).count();
         if k < self.params.min_inliers {
             return EgoEstimate {
                 n_blocks: n,
@@ -544,8 +667,27 @@ impl EgoMotion {
                 ..fallback
             };
         }
+        let mut fit = Similarity::fit(&self.votes, &self.vpos, &self.inl, k);
+        for _ in 0..SIM_ROUNDS {
+            let k2 = (0..n)
+                .filter(|&i| near(&self.votes[i], &fit.at(self.vpos[i])))
+                .count();
+            if k2 < self.params.min_inliers {
+                break;
+            }
+            for i in 0..n {
+                self.inl[i] = near(&self.votes[i], &fit.at(self.vpos[i]));
+            }
+            k = k2;
+            fit = Similarity::fit(&self.votes, &self.vpos, &self.inl, k);
+        }
+        let q = match exclude {
+            Some(e) => [0.5 * (e[0] + e[2]) / s, 0.5 * (e[1] + e[3]) / s],
+            None => [0.5 * p1.w as f64, 0.5 * p1.h as f64],
+        };
+        let m = fit.at(q);
         EgoEstimate {
-            motion: [s * sx / k as f64, s * sy / k as f64],
+            motion: [s * m[0], s * m[1]],
             confidence: k as f64 / n as f64,
             n_blocks: n,
             n_inliers: k,
@@ -822,6 +964,34 @@ mod tests {
         Array2::from_shape_fn((h, w), |(y, x)| {
             canvas[(y + oy, x + ox)].clamp(0.0, 255.0) as u8
         })
+    }
+
+    #[test]
+    fn similarity_fit_recovers_a_rotation_and_ignores_the_outliers_flag() {
+        // v(p) = t + σ (p − c) + ω (p − c)⊥ sampled at a 5×4 grid of block centres
+        let (t, sc, om, c) = ([3.0, -2.0], 0.004, -0.02, [150.0, 110.0]);
+        let (mut votes, mut pos) = (Vec::new(), Vec::new());
+        for j in 0..4 {
+            for i in 0..5 {
+                let p = [24.0 + 64.0 * i as f64, 24.0 + 64.0 * j as f64];
+                let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
+                votes.push([t[0] + sc * dx - om * dy, t[1] + sc * dy + om * dx]);
+                pos.push(p);
+            }
+        }
+        votes[7] = [40.0, 40.0]; // an outlier, flagged out
+        let mut inl = vec![true; votes.len()];
+        inl[7] = false;
+        let f = Similarity::fit(&votes, &pos, &inl, votes.len() - 1);
+        assert!((f.scale - sc).abs() < 1e-12 && (f.rotation - om).abs() < 1e-12);
+        let m = f.at(c);
+        assert!((m[0] - t[0]).abs() < 1e-9 && (m[1] - t[1]).abs() < 1e-9);
+        // inliers bunched within one block: a translation only (their mean)
+        let near: Vec<[f64; 2]> = (0..6).map(|i| [100.0 + i as f64, 100.0]).collect();
+        let v: Vec<[f64; 2]> = (0..6).map(|i| [1.0 + 0.1 * i as f64, 0.0]).collect();
+        let g = Similarity::fit(&v, &near, &[true; 6], 6);
+        assert_eq!((g.scale, g.rotation), (0.0, 0.0));
+        assert!((g.at([0.0, 0.0])[0] - 1.25).abs() < 1e-12);
     }
 
     #[test]

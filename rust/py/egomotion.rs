@@ -15,8 +15,9 @@ use crate::py::tracker::frame_from;
 /// surround (`rust/core/egomotion.rs`). `EgoMotion(max_shift=96.0, n_blocks=32,
 /// inlier_px=1.0, min_inliers=6)`; `estimate(frame, exclude=None)` with frame a 2-D uint8
 /// or float32 array and exclude an optional (x0, y0, x1, y1) box (the fovea) returns a dict:
-/// `motion` (dx, dy) px (the background's image motion; the camera's displacement is minus
-/// it), `global_motion` (the coarse global search's vector, the fallback when the blocks
+/// `motion` (dx, dy) px (the background's image motion at the centre of `exclude`, or of
+/// the frame without it: a similarity of the block vectors evaluated there; the camera's
+/// displacement is minus it), `global_motion` (the coarse global search's vector, the fallback when the blocks
 /// disagree) and `has_global`, `confidence` (inlier fraction, 0 without an estimate),
 /// `n_blocks`, `n_inliers`, `valid` (the blocks agreed). The first frame, and a frame of another size than the last, has no estimate.
 #[pyclass(module = "affinetrack._core")]

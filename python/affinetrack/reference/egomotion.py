@@ -1,7 +1,9 @@
 """The twin of the Rust ego-motion estimator (`rust/core/egomotion.rs`), rule for rule.
 
 Same pyramid, same search order, same tie-breaking: for 8-bit frames every grey level and
-every sum is exact in both, so the estimates agree bit for bit (tests/test_egomotion.py).
+every SAD is exact in both, and the similarity fit of the consensus is the same
+floating-point operations in the same order, so the estimates agree bit for bit
+(tests/test_egomotion.py).
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from affinetrack.errors import ConfigError
 LEVEL1_WIDTH = 320
 BLOCK = 16
 LEVELS = 4
+SIM_ROUNDS = 2  # refits of the similarity consensus (rust: SIM_ROUNDS)
+MAX_SIM = 0.05  # largest |scale|, |rotation| of a pair's hypothesis (rust: MAX_SIM)
 REGIONS = 4
 EARLY_STOP = 0.5
 MIN_TEXTURE = 1.0
@@ -362,11 +366,13 @@ class ReferenceEgoMotion:
         blocks = _select_blocks(p1, prev[1], ex1, nb, mi)
         rmax = math.ceil(self.params["max_shift"] / s) + 2
         pv = (_round_half_away(self._vector[0]), _round_half_away(self._vector[1]))
-        votes = []
+        votes, vpos = [], []
+        half = float(BLOCK // 2)
         for _, bx, by in blocks:
             v = _block_vector(p1, c1, bx, by, [glob, pv, (0, 0)], rmax)
             if v is not None:
                 votes.append(v)
+                vpos.append((bx + half, by + half))
         n = len(votes)
         if n < self.params["min_inliers"]:
             return _invalid(n, 0, gm)
@@ -380,17 +386,35 @@ class ReferenceEgoMotion:
             c = sum(1 for w in votes if near(v, w))
             if c > best_n:
                 best, best_n = i, c
-        m = votes[best]
-        inl = [v for v in votes if near(m, v)]
-        k = len(inl)
+        hyp = ((0.0, 0.0), votes[best], 0.0, 0.0)  # the mode, then each pair's similarity
+        min_d2 = float(4 * BLOCK * BLOCK)
+        for i in range(n):
+            for j in range(i + 1, n):
+                h = _similarity_through(votes, vpos, i, j, min_d2)
+                if h is None:
+                    continue
+                c = sum(1 for m in range(n) if near(votes[m], _similarity_at(h, vpos[m])))
+                if c > best_n:
+                    hyp, best_n = h, c
+        inl = [near(votes[i], _similarity_at(hyp, vpos[i])) for i in range(n)]
+        k = sum(inl)
         if k < self.params["min_inliers"]:
             return _invalid(n, k, gm)
-        sx = sy = 0.0
-        for v in inl:
-            sx += v[0]
-            sy += v[1]
+        fit = _similarity_fit(votes, vpos, inl, k)
+        for _ in range(SIM_ROUNDS):
+            new = [near(votes[i], _similarity_at(fit, vpos[i])) for i in range(n)]
+            k2 = sum(new)
+            if k2 < self.params["min_inliers"]:
+                break
+            inl, k = new, k2
+            fit = _similarity_fit(votes, vpos, inl, k)
+        if exclude is not None:
+            q = (0.5 * (exclude[0] + exclude[2]) / s, 0.5 * (exclude[1] + exclude[3]) / s)
+        else:
+            q = (0.5 * p1.shape[1], 0.5 * p1.shape[0])
+        mx, my = _similarity_at(fit, q)
         return {
-            "motion": (s * sx / k, s * sy / k),
+            "motion": (s * mx, s * my),
             "global_motion": gm,
             "has_global": True,
             "confidence": k / n,
@@ -398,6 +422,49 @@ class ReferenceEgoMotion:
             "n_inliers": k,
             "valid": True,
         }
+
+
+def _similarity_through(votes, vpos, i: int, j: int, min_d2: float):
+    """`Similarity::through`: exact at votes i and j, or None."""
+    px, py = vpos[j][0] - vpos[i][0], vpos[j][1] - vpos[i][1]
+    d2 = px * px + py * py
+    if d2 < min_d2:
+        return None
+    ux, uy = votes[j][0] - votes[i][0], votes[j][1] - votes[i][1]
+    sc, rot = (ux * px + uy * py) / d2, (uy * px - ux * py) / d2
+    if abs(sc) > MAX_SIM or abs(rot) > MAX_SIM:
+        return None
+    return (vpos[i], votes[i], sc, rot)
+
+
+def _similarity_fit(votes, vpos, inl, k: int):
+    """(centroid, mean, scale, rotation): `Similarity::fit` of the Rust core."""
+    px = py = vx = vy = 0.0
+    for i in range(len(votes)):
+        if inl[i]:
+            px += vpos[i][0]
+            py += vpos[i][1]
+            vx += votes[i][0]
+            vy += votes[i][1]
+    px, py, vx, vy = px / k, py / k, vx / k, vy / k
+    ss = sa = sb = 0.0
+    for i in range(len(votes)):
+        if inl[i]:
+            dx, dy = vpos[i][0] - px, vpos[i][1] - py
+            ux, uy = votes[i][0] - vx, votes[i][1] - vy
+            ss += dx * dx + dy * dy
+            sa += dx * ux + dy * uy
+            sb += dx * uy - dy * ux
+    if ss >= float(k) * float(BLOCK * BLOCK):
+        return (px, py), (vx, vy), sa / ss, sb / ss
+    return (px, py), (vx, vy), 0.0, 0.0
+
+
+def _similarity_at(fit, p) -> tuple[float, float]:
+    """The fitted motion at p (`Similarity::at`)."""
+    (cx, cy), (vx, vy), sc, rot = fit
+    dx, dy = p[0] - cx, p[1] - cy
+    return (vx + sc * dx - rot * dy, vy + sc * dy + rot * dx)
 
 
 def _round_half_away(v: float) -> int:
