@@ -325,10 +325,10 @@ similarity (translation, rotation, scale) of the block vectors: the hypothesis m
 agree with within a 1 px band on level 1 (the mode of the vectors, or the similarity through
 a pair of blocks), refitted by least squares on its inliers; the estimate is its value at
 the fovea's centre. A rolling camera moves the surround's blocks by roll x radius, so the
-mean of one band of vectors would be the motion of wherever those blocks sit. The estimate
-enters every filter's prediction as one translation u(k) (an ego-motion given to `step`
-still wins): under roll, corners away from the fovea's centre are still off by roll x their
-distance from it. It is written to gaze.csv (`ego_dx`, `ego_dy`, `ego_conf`).
+mean of one band of vectors would be the motion of wherever those blocks sit. Every track's
+prediction subtracts the similarity's motion at the track's own position, and its background
+motion is the same (an ego-motion given to `step` still wins for the prediction). The
+fovea's value is written to gaze.csv (`ego_dx`, `ego_dy`, `ego_conf`).
 
 ## Tracking with a shaking camera
 

@@ -204,12 +204,20 @@ def test_parity_with_the_motion_coherence_test():
 
 @pytest.mark.parametrize(
     "mode, camera, given",
-    [("auto", "shake", False), ("auto", "shake", True), ("background", "still", False)],
+    [
+        ("auto", "shake", False),
+        ("auto", "shake", True),
+        ("background", "still", False),
+        ("auto", "shake-roll", False),
+        ("background", "shake-roll", True),
+    ],
 )
 def test_parity_with_estimated_ego_motion(mode, camera, given):
     # the estimator's twin too (affinetrack.reference.egomotion), and its estimate feeding
     # the prediction ("auto") and the background model (both modes); with `given` a user
-    # ego-motion wins over it for the prediction in both backends
+    # ego-motion wins over it for the prediction in both backends; with a rolling camera
+    # the estimate's motion field gives every track its own background motion (and with
+    # "auto" its own ego-motion)
     scene = synthetic.Scene(n_frames=30, camera=camera, background="pan", seed=2, motion_seed=2)
     ego = [scene.ego_motion(k) for k in range(30)] if given else None
     modes = _compare_runs(

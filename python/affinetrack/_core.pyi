@@ -27,6 +27,8 @@ class CoreTracker:
         corners: F64,
         ego_motion: tuple[float, float] = (0.0, 0.0),
         background: tuple[float, float] | None = None,
+        field: tuple[float, float, float, float] | None = None,
+        field_ego: bool = False,
     ) -> dict[str, Any]: ...
 
 class EgoMotion:

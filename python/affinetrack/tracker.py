@@ -175,7 +175,8 @@ class Tracker:
     follows the gaze. Without roi the whole frame is searched, or with `object_fovea=True`
     only the object set's box once the object is tracked (see `TrackerConfig`). `ego_motion="auto"`
     estimates the camera's image motion every frame from the surround of the fovea
-    (`affinetrack._core.EgoMotion`, block matching), subtracts it in the prediction and
+    (`affinetrack._core.EgoMotion`, block matching; a similarity of the surround, so each
+    track gets the motion at its own position), subtracts it in the prediction and
     takes it as the background's motion for the object/background decision; an ego-motion
     given to `step` still wins for the prediction. `ego_motion="background"` estimates it
     for the background model only (a still camera before a moving background, or a camera
@@ -279,7 +280,8 @@ class Tracker:
         try:
             pts = self._corners(grey, corners)
             conf = math.nan
-            background = None
+            background = field = None
+            field_ego = False
             if self._ego is not None:
                 est = self._ego.estimate(grey, self._fovea)
                 estimated = True
@@ -287,13 +289,17 @@ class Tracker:
                     conf = float(est["confidence"])
                 if est["valid"]:
                     background = (float(est["motion"][0]), float(est["motion"][1]))
+                    # the similarity about the fovea's centre: each track's own motion
+                    c = est["centre"]
+                    field = (float(est["scale"]), float(est["rotation"]), float(c[0]), float(c[1]))
                 # the blocks' consensus, else the coarse global vector (0 on a first frame)
                 m = est["motion"] if est["valid"] else est["global_motion"]
                 if ego_motion is None and self.ego_motion == "auto":
                     # 0.0 - m, not -m: no "-0.000" in gaze.csv for a zero estimate
                     u = (0.0 - float(m[0]), 0.0 - float(m[1]))
+                    field_ego = field is not None
             pts64 = np.ascontiguousarray(pts, dtype=np.float64)
-            out = self._core.step(grey, pts64, u, background)
+            out = self._core.step(grey, pts64, u, background, field, field_ego)
         except BaseException:
             self._fovea = fovea_before
             if estimated:

@@ -19,24 +19,24 @@
 //!    the SADs half a pixel either side (`v_fit`).
 //! 3. **Consensus**: the mode of the block vectors (the vector with the most others
 //!    within `inlier_px` level-1 px on both axes), and the similarity (translation,
-//!    rotation, scale) through each pair of votes at least two blocks apart (turning and
-//!    scaling by at most [`MAX_SIM`] a frame): the hypothesis most votes agree with
+//!    rotation, scale) through each pair of the first [`PAIR_VOTES`] votes at least two
+//!    blocks apart (turning and scaling by at most [`MAX_SIM`] a frame): the hypothesis most votes agree with
 //!    within the band (the mode on a tie) gives the first inliers. A similarity is
 //!    fitted to the inliers by least squares in closed form (`Similarity::fit`), the
 //!    votes within the band of the fit become the inliers, and it is refitted,
-//!    [`SIM_ROUNDS`] times; its
-//!    value at the fovea's centre (the exclusion box's; the frame's without one), times
-//!    `s`, is the image motion of the background there. A rolling camera moves the
-//!    surround's blocks by roll × radius: the mean of the mode's band would be the motion
-//!    of wherever that band's blocks sit, not of the fovea. Inliers spread by less than
-//!    one block (RMS) fit a translation only. Confidence = inliers / blocks; fewer than
-//!    `min_inliers` inliers is no estimate (`valid` false), and the global vector is then
-//!    the fallback (`global_motion`).
+//!    [`SIM_ROUNDS`] times. Its value at the fovea's centre (the exclusion box's; the
+//!    frame's without one), times `s`, is the image motion of the background there
+//!    (`motion`), with the similarity's `scale` and `rotation` about that `centre`. A
+//!    rolling camera moves the surround's blocks by roll × radius: the mean of the mode's
+//!    band would be the motion of wherever that band's blocks sit, not of the fovea.
+//!    Inliers spread by less than one block (RMS) fit a translation only. Confidence =
+//!    inliers / blocks; fewer than `min_inliers` inliers is no estimate (`valid` false),
+//!    and the global vector is then the fallback (`global_motion`).
 //!
-//! The tracker subtracts one translation (the motion at the fovea) from every filter's
-//! prediction: corners away from the fovea's centre are off by the roll × their distance
-//! from it (measured in docs/egomotion.md). Grey levels are stored as f32 and SADs summed in f64: for 8-bit
-//! frames every value is a multiple of 1/256 and every sum exact, so the NumPy twin
+//! The tracker gives each track the similarity's motion at its own position
+//! (`track::MotionField`). Grey levels are stored as f32 and SADs summed in f64: for 8-bit
+//! frames every value is a multiple of 1/256 and every SAD exact, and the similarity is
+//! the same floating-point operations in the same order, so the NumPy twin
 //! (`affinetrack.reference.egomotion`) gives the same estimate bit for bit. Buffers are
 //! reused: after the first frame nothing is allocated.
 
@@ -52,6 +52,9 @@ pub const LEVELS: usize = 4;
 pub const SIM_ROUNDS: usize = 2;
 /// Largest |σ| and |ω| (per frame) of a similarity hypothesis from a pair of votes.
 pub const MAX_SIM: f64 = 0.05;
+/// Pair hypotheses come from the first this many votes (the blocks' round-robin order over
+/// the regions), so that the consensus costs O(n) for any `n_blocks`.
+pub const PAIR_VOTES: usize = 32;
 /// Blocks are spread over REGIONS × REGIONS parts of the frame.
 const REGIONS: usize = 4;
 /// Early stop of the diamond search: SAD per pixel below this (grey levels).
@@ -157,6 +160,13 @@ pub struct EgoEstimate {
     pub n_inliers: usize,
     /// Whether there was an estimate (a previous frame of the same size, enough inliers).
     pub valid: bool,
+    /// The similarity's scale change σ and rotation ω (radians) per frame about `centre`
+    /// (px: the fovea's centre, or the frame's): the background moves at p by
+    /// `motion` + σ (p − centre) + ω (p − centre)⊥, (x, y)⊥ = (−y, x). Zero without an
+    /// estimate.
+    pub scale: f64,
+    pub rotation: f64,
+    pub centre: [f64; 2],
 }
 
 /// One pyramid level, row-major.
@@ -641,8 +651,9 @@ impl EgoMotion {
             rotation: 0.0,
         };
         let min_d2 = (4 * BLOCK * BLOCK) as f64;
-        for i in 0..n {
-            for j in i + 1..n {
+        let np = n.min(PAIR_VOTES);
+        for i in 0..np {
+            for j in i + 1..np {
                 let Some(h) = Similarity::through(&self.votes, &self.vpos, i, j, min_d2) else {
                     continue;
                 };
@@ -681,13 +692,22 @@ impl EgoMotion {
             k = k2;
             fit = Similarity::fit(&self.votes, &self.vpos, &self.inl, k);
         }
-        let q = match exclude {
-            Some(e) => [0.5 * (e[0] + e[2]) / s, 0.5 * (e[1] + e[3]) / s],
-            None => [0.5 * p1.w as f64, 0.5 * p1.h as f64],
+        let (q, centre) = match exclude {
+            Some(e) => {
+                let c = [0.5 * (e[0] + e[2]), 0.5 * (e[1] + e[3])];
+                ([c[0] / s, c[1] / s], c)
+            }
+            None => {
+                let q = [0.5 * p1.w as f64, 0.5 * p1.h as f64];
+                (q, [s * q[0], s * q[1]])
+            }
         };
         let m = fit.at(q);
         EgoEstimate {
             motion: [s * m[0], s * m[1]],
+            scale: fit.scale,
+            rotation: fit.rotation,
+            centre,
             confidence: k as f64 / n as f64,
             n_blocks: n,
             n_inliers: k,

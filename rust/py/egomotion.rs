@@ -19,7 +19,9 @@ use crate::py::tracker::frame_from;
 /// the frame without it: a similarity of the block vectors evaluated there; the camera's
 /// displacement is minus it), `global_motion` (the coarse global search's vector, the fallback when the blocks
 /// disagree) and `has_global`, `confidence` (inlier fraction, 0 without an estimate),
-/// `n_blocks`, `n_inliers`, `valid` (the blocks agreed). The first frame, and a frame of another size than the last, has no estimate.
+/// `n_blocks`, `n_inliers`, `valid` (the blocks agreed), `scale`, `rotation` and `centre`
+/// (the similarity's σ, ω per frame about centre (x, y) px: the background moves at p by
+/// motion + σ (p − centre) + ω (p − centre)⊥, (x, y)⊥ = (−y, x); zeros without an estimate). The first frame, and a frame of another size than the last, has no estimate.
 #[pyclass(module = "affinetrack._core")]
 pub struct EgoMotion {
     inner: Estimator,
@@ -34,6 +36,9 @@ fn estimate_dict<'py>(py: Python<'py>, e: &EgoEstimate) -> PyResult<Bound<'py, P
     d.set_item("n_blocks", e.n_blocks)?;
     d.set_item("n_inliers", e.n_inliers)?;
     d.set_item("valid", e.valid)?;
+    d.set_item("scale", e.scale)?;
+    d.set_item("rotation", e.rotation)?;
+    d.set_item("centre", (e.centre[0], e.centre[1]))?;
     Ok(d)
 }
 

@@ -15,7 +15,7 @@ use crate::core::patch::GreyView;
 use crate::py::convert::{self, config_from_dict, config_to_dict, describe, FrameFault};
 use crate::py::errors::{config_error, frame_error, guard};
 use crate::py::state;
-use crate::track::{FrameSummary, Tracker};
+use crate::track::{FrameSummary, MotionField, Tracker};
 
 /// The frame borrowed, or TypeError (not an array, wrong dtype) / FrameError (not 2-D).
 pub(crate) fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<convert::Frame<'py>> {
@@ -33,7 +33,10 @@ pub(crate) fn frame_from<'py>(obj: &Bound<'py, PyAny>) -> PyResult<convert::Fram
 /// until `reset()`), corners an (n, 2) float64 array of (x, y) px inside the frame (any
 /// strides), ego_motion (dx, dy) px, finite, |·| ≤ 1e6, background an optional (dx, dy)
 /// px, the background's image motion measured this frame (`EgoMotion`), which the
-/// background model then uses instead of its own estimate; returns a dict (see
+/// background model then uses instead of its own estimate, field an optional (scale,
+/// rotation, cx, cy): the background's motion field about (cx, cy) (`EgoMotion`'s
+/// similarity; each track's background motion is background plus the field's offset at
+/// the track, and with field_ego=True its ego-motion is ego_motion minus it); returns a dict (see
 /// `affinetrack.FrameResult`). Raises TypeError for a wrong type or dtype, FrameError for
 /// a bad frame, ValueError for bad corners or ego-motion; a rejected frame changes nothing.
 ///
@@ -76,7 +79,8 @@ impl CoreTracker {
         config_to_dict(py, self.inner.cfg())
     }
 
-    #[pyo3(signature = (frame, corners, ego_motion=(0.0, 0.0), background=None))]
+    #[pyo3(signature = (frame, corners, ego_motion=(0.0, 0.0), background=None, field=None, field_ego=false))]
+    #[allow(clippy::too_many_arguments)]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -84,11 +88,19 @@ impl CoreTracker {
         corners: &Bound<'py, PyAny>,
         ego_motion: (f64, f64),
         background: Option<(f64, f64)>,
+        field: Option<(f64, f64, f64, f64)>,
+        field_ego: bool,
     ) -> PyResult<Bound<'py, PyDict>> {
         guard(|| {
             let frame = frame_from(frame)?;
             let pts = convert::corners(corners)?;
             let u = [ego_motion.0, ego_motion.1];
+            let field = field.map(|f| MotionField {
+                scale: f.0,
+                rotation: f.1,
+                centre: [f.2, f.3],
+                on_ego: field_ego,
+            });
             let arm = std::mem::take(&mut self.panic_next_step);
             let inner = &mut self.inner;
             let view: GreyView = frame.view();
@@ -97,7 +109,8 @@ impl CoreTracker {
                     if arm {
                         panic!("deliberate panic inside CoreTracker.step (test hook)");
                     }
-                    Ok(inner.step_with_background(&view, &pts, u, background.map(|b| [b.0, b.1])))
+                    let b = background.map(|b| [b.0, b.1]);
+                    Ok(inner.step_with_field(&view, &pts, u, b, field))
                 })
             })??;
             pack(py, &self.inner, &summary)

@@ -3,6 +3,7 @@
 //! (each track keeps `bhist`, its positions relative to the background's motion). A track
 //! in the object set is `admitted` (`structure.rs`); its membership is reported per frame.
 
+use crate::track::scratch::Scratch;
 use crate::track::state::{Member, Mode, TrackerState};
 
 /// Corners outside the object set's box needed for an estimate from the surround.
@@ -62,10 +63,12 @@ pub fn displacement(
     [median(buf, 0), median(buf, 1)]
 }
 
-/// Add this frame's background displacement `b` to every track's `bsum` (the background's
-/// motion since the track was last seen; `update` zeroes it when the track is observed).
-pub fn accumulate(st: &mut TrackerState, b: [f64; 2]) {
-    for v in st.store.bsum.iter_mut() {
+/// Add this frame's background displacement at each track (`Scratch::background_of`) to
+/// its `bsum` (the background's motion since the track was last seen; `update` zeroes it
+/// when the track is observed).
+pub fn accumulate(st: &mut TrackerState, sc: &Scratch) {
+    for (i, v) in st.store.bsum.iter_mut().enumerate() {
+        let b = sc.background_of(i);
         v[0] += b[0];
         v[1] += b[1];
     }

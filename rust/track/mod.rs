@@ -39,6 +39,67 @@ pub use scratch::Scratch;
 pub use state::{Mode, TrackState, TrackerState, STATE_VERSION};
 pub use store::Store;
 
+/// The background's image-motion field about a centre, from `EgoMotion`'s similarity: at
+/// image point p it moves by `background` + σ (p − c) + ω (p − c)⊥, (x, y)⊥ = (−y, x).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotionField {
+    /// σ (scale change per frame).
+    pub scale: f64,
+    /// ω (radians per frame).
+    pub rotation: f64,
+    /// c (px).
+    pub centre: [f64; 2],
+    /// Whether the camera displacement u of the prediction is the field's too (u minus
+    /// the offset at each track), as with `ego_motion="auto"`.
+    pub on_ego: bool,
+}
+
+/// Largest |σ|, |ω| of a motion field accepted.
+pub const MAX_FIELD: f64 = 1.0;
+
+impl MotionField {
+    /// The field's offset at p: σ (p − c) + ω (p − c)⊥.
+    pub fn offset(&self, p: [f64; 2]) -> [f64; 2] {
+        let (dx, dy) = (p[0] - self.centre[0], p[1] - self.centre[1]);
+        [
+            self.scale * dx - self.rotation * dy,
+            self.scale * dy + self.rotation * dx,
+        ]
+    }
+
+    fn check(&self) -> Result<(), TrackError> {
+        let ok = [self.scale, self.rotation]
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= MAX_FIELD)
+            && self
+                .centre
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= MAX_EGO_MOTION);
+        if ok {
+            return Ok(());
+        }
+        Err(TrackError::InvalidInput(format!(
+            "motion field must have finite scale and rotation with |.| <= {MAX_FIELD} and a \
+             finite centre with |x|, |y| <= {MAX_EGO_MOTION:e} px; got scale {}, rotation {}, \
+             centre ({}, {})",
+            self.scale, self.rotation, self.centre[0], self.centre[1]
+        )))
+    }
+}
+
+/// Each track's motion-field offset at its last position (`Scratch::delta`), and whether
+/// the background (only with a measured `background`) and the prediction use it.
+fn field_offsets(st: &TrackerState, sc: &mut Scratch, field: Option<MotionField>, measured: bool) {
+    sc.delta.clear();
+    sc.field_background = false;
+    sc.field_ego = false;
+    if let Some(f) = field {
+        sc.delta.extend(st.store.pos.iter().map(|&p| f.offset(p)));
+        sc.field_background = measured;
+        sc.field_ego = f.on_ego;
+    }
+}
+
 /// Largest ego-motion accepted per axis (px per frame): far beyond any real camera, small
 /// enough that predicted positions stay finite over every track's lifetime.
 pub const MAX_EGO_MOTION: f64 = 1e6;
@@ -137,6 +198,22 @@ impl Tracker {
         u: [f64; 2],
         background: Option<[f64; 2]>,
     ) -> Result<FrameSummary, TrackError> {
+        self.step_with_field(img, corners, u, background, None)
+    }
+
+    /// [`Tracker::step_with_background`] with the background's motion field measured this
+    /// frame (`field`, from `EgoMotion`'s similarity): each track's background
+    /// displacement is `background` plus the field's offset at the track's last position,
+    /// and with `field.on_ego` its camera displacement is `u` minus that offset. Ignored
+    /// for the background without `background`.
+    pub fn step_with_field(
+        &mut self,
+        img: &GreyView,
+        corners: &[[f64; 2]],
+        u: [f64; 2],
+        background: Option<[f64; 2]>,
+        field: Option<MotionField>,
+    ) -> Result<FrameSummary, TrackError> {
         self.check_frame(img)?;
         self.check_points(img.dim(), corners, u)?;
         if let Some(b) = background {
@@ -148,13 +225,17 @@ impl Tracker {
                 )));
             }
         }
+        if let Some(f) = &field {
+            f.check()?;
+        }
         let (st, sc) = (&mut self.state, &mut self.scratch);
         st.frame_dim = Some(img.dim());
         st.frame_index += 1;
         let gaze0 = gaze::previous(st, img.dim(), corners);
         st.h_valid = false;
         corners::prepare(&mut sc.det, img, corners, &st.cfg);
-        predict::run(st, &mut sc.pred, u); // 2. predict
+        field_offsets(st, sc, field, background.is_some());
+        predict::run(st, sc, u); // 2. predict
         match_::run(st, sc, corners); // 2. gate, correlate, assign one-to-one
                                       // tracks the detector missed, searched for directly; from here on `corners` is the
                                       // frame's corners followed by the searched ones
@@ -180,7 +261,7 @@ impl Tracker {
             &mut sc.surround,
             &sc.affine.basis,
         );
-        background::accumulate(st, sc.background);
+        background::accumulate(st, sc);
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners, n_detected); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();

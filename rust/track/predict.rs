@@ -3,14 +3,18 @@
 //! its prediction.
 
 use crate::core::kalman;
+use crate::track::scratch::Scratch;
 use crate::track::state::{TrackState, TrackerState};
 
-/// Predict every track; `pred[i]` = track i's predicted position.
-pub fn run(st: &mut TrackerState, pred: &mut Vec<[f64; 2]>, u: [f64; 2]) {
+/// Predict every track with its camera displacement (`Scratch::ego_of`: u, or u minus the
+/// motion field at the track); `sc.pred[i]` = track i's predicted position.
+pub fn run(st: &mut TrackerState, sc: &mut Scratch, u0: [f64; 2]) {
     let q = kalman::process_noise(st.cfg.process_noise);
     let s = &mut st.store;
+    let mut pred = std::mem::take(&mut sc.pred);
     pred.clear();
     for i in 0..s.len() {
+        let u = sc.ego_of(i, u0);
         let p = if s.has_filter[i] {
             kalman::predict(&mut s.x[i], &mut s.p[i], &q, u);
             [s.x[i][0], s.x[i][1]]
@@ -21,4 +25,5 @@ pub fn run(st: &mut TrackerState, pred: &mut Vec<[f64; 2]>, u: [f64; 2]) {
         s.state[i] = TrackState::Predicted;
         s.out[i] = p;
     }
+    sc.pred = pred;
 }

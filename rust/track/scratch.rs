@@ -110,6 +110,12 @@ pub struct Scratch {
     /// the surround's displacements it is the median of.
     pub background: [f64; 2],
     pub surround: Vec<[f64; 2]>,
+    /// `mod.rs`: the background's motion field this frame (`MotionField`), as each track's
+    /// offset from `background` at its last position; used for the background
+    /// (`field_background`) and for the prediction (`field_ego`).
+    pub delta: Vec<[f64; 2]>,
+    pub field_background: bool,
+    pub field_ego: bool,
     /// `search.rs`: the frame's corner count (searched corners are appended after it),
     /// the NCC window of one track and a patch buffer; `ext` the corners and the
     /// searched ones (moved out for the step, so stages can borrow it beside `self`).
@@ -122,4 +128,27 @@ pub struct Scratch {
     pub refine_buf: Vec<f64>,
     pub raw: Vec<[f64; 2]>,
     pub coherence: CoherenceScratch,
+}
+
+impl Scratch {
+    /// Track i's background displacement this frame: `background`, plus the motion
+    /// field's offset at the track when there is one.
+    pub fn background_of(&self, i: usize) -> [f64; 2] {
+        let b = self.background;
+        if self.field_background {
+            [b[0] + self.delta[i][0], b[1] + self.delta[i][1]]
+        } else {
+            b
+        }
+    }
+
+    /// Track i's camera displacement this frame: `u`, minus the motion field's offset at
+    /// the track when the ego-motion is the field's.
+    pub fn ego_of(&self, i: usize, u: [f64; 2]) -> [f64; 2] {
+        if self.field_ego {
+            [u[0] - self.delta[i][0], u[1] - self.delta[i][1]]
+        } else {
+            u
+        }
+    }
 }

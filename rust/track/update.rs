@@ -61,7 +61,7 @@ fn observe_one(
     if s.has_filter[i] {
         kalman::update(&mut s.x[i], &mut s.p[i], z, r)?;
     } else {
-        let (x, p) = kalman::init_from_two(s.pos[i], z, u, r);
+        let (x, p) = kalman::init_from_two(s.pos[i], z, sc.ego_of(i, u), r);
         s.x[i] = x;
         s.p[i] = p;
         s.has_filter[i] = true;
@@ -70,7 +70,7 @@ fn observe_one(
     // background's (only differences within a run of consecutive frames are used)
     let bh = &mut s.bhist[i * f..(i + 1) * f];
     let last = bh[f - 1];
-    let bg = sc.background;
+    let bg = sc.background_of(i);
     bh.copy_within(1.., 0);
     bh[f - 1] = [
         last[0] + ((z[0] - s.pos[i][0]) - bg[0]),

@@ -20,6 +20,7 @@ BLOCK = 16
 LEVELS = 4
 SIM_ROUNDS = 2  # refits of the similarity consensus (rust: SIM_ROUNDS)
 MAX_SIM = 0.05  # largest |scale|, |rotation| of a pair's hypothesis (rust: MAX_SIM)
+PAIR_VOTES = 32  # pair hypotheses from the first this many votes (rust: PAIR_VOTES)
 REGIONS = 4
 EARLY_STOP = 0.5
 MIN_TEXTURE = 1.0
@@ -267,6 +268,9 @@ def _invalid(n_blocks: int = 0, n_inliers: int = 0, glob=None) -> dict[str, Any]
         "n_blocks": n_blocks,
         "n_inliers": n_inliers,
         "valid": False,
+        "scale": 0.0,
+        "rotation": 0.0,
+        "centre": (0.0, 0.0),
     }
 
 
@@ -388,8 +392,9 @@ class ReferenceEgoMotion:
                 best, best_n = i, c
         hyp = ((0.0, 0.0), votes[best], 0.0, 0.0)  # the mode, then each pair's similarity
         min_d2 = float(4 * BLOCK * BLOCK)
-        for i in range(n):
-            for j in range(i + 1, n):
+        n_pair = min(n, PAIR_VOTES)
+        for i in range(n_pair):
+            for j in range(i + 1, n_pair):
                 h = _similarity_through(votes, vpos, i, j, min_d2)
                 if h is None:
                     continue
@@ -409,12 +414,17 @@ class ReferenceEgoMotion:
             inl, k = new, k2
             fit = _similarity_fit(votes, vpos, inl, k)
         if exclude is not None:
-            q = (0.5 * (exclude[0] + exclude[2]) / s, 0.5 * (exclude[1] + exclude[3]) / s)
+            centre = (0.5 * (exclude[0] + exclude[2]), 0.5 * (exclude[1] + exclude[3]))
+            q = (centre[0] / s, centre[1] / s)
         else:
             q = (0.5 * p1.shape[1], 0.5 * p1.shape[0])
+            centre = (s * q[0], s * q[1])
         mx, my = _similarity_at(fit, q)
         return {
             "motion": (s * mx, s * my),
+            "scale": fit[2],
+            "rotation": fit[3],
+            "centre": centre,
             "global_motion": gm,
             "has_global": True,
             "confidence": k / n,

@@ -451,6 +451,10 @@ class ReferenceCore:
         self.h = np.zeros((2, 4))
         self.h_valid = False
         self.bg_d = np.zeros(2)  # this frame's background displacement (not persistent)
+        # this frame's motion field: each track's offset (id -> (2,)), and whether the
+        # background and the prediction use it (rust/track/mod.rs field_offsets)
+        self._delta: dict[int, np.ndarray] = {}
+        self._field_bg = self._field_ego = False
 
     # -- helpers
     def _clear_structure(self) -> None:
@@ -470,11 +474,11 @@ class ReferenceCore:
         if t.has_filter:
             t.x, t.p = kalman_update(t.x, t.p, z, r)
         else:
-            t.x, t.p = init_from_two(t.pos, z, u, r)
+            t.x, t.p = init_from_two(t.pos, z, self._ego_of(t, u), r)
             t.has_filter = True
         # position relative to the background: the run's own displacement minus the
         # background's (only differences within a run of consecutive frames are used)
-        b = t.bhist[-1] + ((z - t.pos) - self.bg_d)
+        b = t.bhist[-1] + ((z - t.pos) - self._background_of(t))
         t.bhist = np.vstack([t.bhist[1:], b[None]])
         t.bsum = np.zeros(2)
         t.pos = z.copy()
@@ -484,6 +488,31 @@ class ReferenceCore:
         t.missed = 0
         t.hist = np.vstack([t.hist[1:], z[None]])
         t.out = z.copy()
+
+    def _background_of(self, t: Track) -> np.ndarray:
+        """The track's background displacement this frame (Scratch::background_of)."""
+        if self._field_bg:
+            return self.bg_d + self._delta[id(t)]
+        return self.bg_d
+
+    def _ego_of(self, t: Track, u) -> tuple[float, float]:
+        """The track's camera displacement this frame (Scratch::ego_of)."""
+        if self._field_ego:
+            d = self._delta[id(t)]
+            return (u[0] - float(d[0]), u[1] - float(d[1]))
+        return u
+
+    def _field_offsets(self, field, field_ego: bool, measured: bool) -> None:
+        self._delta = {}
+        self._field_bg = self._field_ego = False
+        if field is None:
+            return
+        sc, rot, cx, cy = (float(v) for v in field)
+        for t in self.tracks:
+            dx, dy = float(t.pos[0]) - cx, float(t.pos[1]) - cy
+            self._delta[id(t)] = np.array([sc * dx - rot * dy, sc * dy + rot * dx])
+        self._field_bg = measured
+        self._field_ego = bool(field_ego)
 
     def _accumulate(self, t: Track, z: np.ndarray, h: np.ndarray) -> None:
         """Structure normal equations: info += B^T B / r, ivec += B^T (z - t) / r."""
@@ -656,7 +685,13 @@ class ReferenceCore:
 
     # -- the step
     def step(
-        self, frame: np.ndarray, corners: np.ndarray, ego_motion=(0.0, 0.0), background=None
+        self,
+        frame: np.ndarray,
+        corners: np.ndarray,
+        ego_motion=(0.0, 0.0),
+        background=None,
+        field=None,
+        field_ego: bool = False,
     ) -> dict:
         cfg = self.cfg
         half = cfg["patch_size"] // 2
@@ -684,14 +719,16 @@ class ReferenceCore:
                 dpatch[j] = pj
                 dvalid[j] = True
 
-        # 1. predict
+        # 1. predict (each track with its own camera displacement under a motion field)
+        self._field_offsets(field, field_ego, background is not None)
         preds = np.zeros((len(self.tracks), 2))
         for i, t in enumerate(self.tracks):
+            ut = self._ego_of(t, u)
             if t.has_filter:
-                t.x, t.p = kalman_predict(t.x, t.p, q, u)
+                t.x, t.p = kalman_predict(t.x, t.p, q, ut)
                 preds[i] = t.x[:2]
             else:
-                preds[i] = t.pos - np.array(u)
+                preds[i] = t.pos - np.array(ut)
             t.state = PREDICTED
             t.out = preds[i].copy()
 
@@ -754,7 +791,7 @@ class ReferenceCore:
         # both from this frame's Kalman matches
         self.bg_d = self._background(match, z_all, u, basis_set, background)
         for t in self.tracks:  # the background's motion since each track was last seen
-            t.bsum = t.bsum + self.bg_d
+            t.bsum = t.bsum + self._background_of(t)
         kalman_gaze = self._kalman_gaze(prev_gaze, match, z_all)
 
         # 5-8. affine structure
