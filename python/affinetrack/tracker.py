@@ -280,7 +280,7 @@ class Tracker:
         try:
             pts = self._corners(grey, corners)
             conf = math.nan
-            background = field = None
+            background = motion_field = None
             field_ego = False
             if self._ego is not None:
                 est = self._ego.estimate(grey, self._fovea)
@@ -291,15 +291,20 @@ class Tracker:
                     background = (float(est["motion"][0]), float(est["motion"][1]))
                     # the similarity about the fovea's centre: each track's own motion
                     c = est["centre"]
-                    field = (float(est["scale"]), float(est["rotation"]), float(c[0]), float(c[1]))
+                    motion_field = (
+                        float(est["scale"]),
+                        float(est["rotation"]),
+                        float(c[0]),
+                        float(c[1]),
+                    )
                 # the blocks' consensus, else the coarse global vector (0 on a first frame)
                 m = est["motion"] if est["valid"] else est["global_motion"]
                 if ego_motion is None and self.ego_motion == "auto":
                     # 0.0 - m, not -m: no "-0.000" in gaze.csv for a zero estimate
                     u = (0.0 - float(m[0]), 0.0 - float(m[1]))
-                    field_ego = field is not None
+                    field_ego = motion_field is not None
             pts64 = np.ascontiguousarray(pts, dtype=np.float64)
-            out = self._core.step(grey, pts64, u, background, field, field_ego)
+            out = self._core.step(grey, pts64, u, background, motion_field, field_ego)
         except BaseException:
             self._fovea = fovea_before
             if estimated:
