@@ -163,13 +163,17 @@ def test_gaze_fixity_fixed_point_vs_jitter(scene):
     assert truth.fixity(drift)[0] > 1.0
 
 
-def test_fixity_affine_recovers_a_fixed_affine_point():
-    rng = np.random.default_rng(2)
-    n_f, n_p = 10, 30
+def _affine_points(rng, n_f: int, n_p: int):
+    """n_p random points under n_f random affine cameras: (pts (n_f, n_p, 2), mats, trans)."""
     struct = rng.normal(size=(3, n_p))
     mats = rng.normal(size=(n_f, 2, 3)) * 20
     trans = rng.normal(size=(n_f, 2)) * 50 + 200
-    pts = np.einsum("fij,jp->fpi", mats, struct) + trans[:, None, :]
+    return np.einsum("fij,jp->fpi", mats, struct) + trans[:, None, :], mats, trans
+
+
+def test_fixity_affine_recovers_a_fixed_affine_point():
+    rng = np.random.default_rng(2)
+    pts, mats, trans = _affine_points(rng, 10, 30)
     x = np.array([0.3, -0.5, 0.2])
     gaze = mats @ x + trans
     fix, why, _ = fixity_affine(gaze, pts)
@@ -185,10 +189,7 @@ def test_fixity_floor_is_each_reference_points_own_fixity(tmp_path):
     # fewer than 5 complete points: empty.
     rng = np.random.default_rng(3)
     n_f, n_p = 8, 40
-    struct = rng.normal(size=(3, n_p))
-    mats = rng.normal(size=(n_f, 2, 3)) * 20
-    trans = rng.normal(size=(n_f, 2)) * 50 + 200
-    pts = np.einsum("fij,jp->fpi", mats, struct) + trans[:, None, :]
+    pts = _affine_points(rng, n_f, n_p)[0]
     pts[:, 5] += rng.normal(0.0, 1.0, (n_f, 2))
     rows = [(f, p, *pts[f, p]) for f in range(n_f) for p in range(n_p)]
     _write_csv(tmp_path / "ref.csv", rows)
