@@ -650,26 +650,24 @@ impl EgoMotion {
             scale: 0.0,
             rotation: 0.0,
         };
+        let (votes, vpos) = (&self.votes, &self.vpos);
+        // vote m agrees with similarity h: within the band of h's value at its block
+        let agrees = |h: &Similarity, m: usize| near(&votes[m], &h.at(vpos[m]));
         let min_d2 = (4 * BLOCK * BLOCK) as f64;
         let np = n.min(PAIR_VOTES);
         for i in 0..np {
             for j in i + 1..np {
-                let Some(h) = Similarity::through(&self.votes, &self.vpos, i, j, min_d2) else {
+                let Some(h) = Similarity::through(votes, vpos, i, j, min_d2) else {
                     continue;
                 };
-                let c = (0..n)
-                    .filter(|&m| near(&self.votes[m], &h.at(self.vpos[m])))
-                    .count();
+                let c = (0..n).filter(|&m| agrees(&h, m)).count();
                 if c > best_n {
                     (hyp, best_n) = (h, c);
                 }
             }
         }
         self.inl.clear();
-        for i in 0..n {
-            let on = near(&self.votes[i], &hyp.at(self.vpos[i]));
-            self.inl.push(on);
-        }
+        self.inl.extend((0..n).map(|m| agrees(&hyp, m)));
         let mut k = self.inl.iter().filter(|&&b| b).count();
         if k < self.params.min_inliers {
             return EgoEstimate {
@@ -678,19 +676,17 @@ impl EgoMotion {
                 ..fallback
             };
         }
-        let mut fit = Similarity::fit(&self.votes, &self.vpos, &self.inl, k);
+        let mut fit = Similarity::fit(votes, vpos, &self.inl, k);
         for _ in 0..SIM_ROUNDS {
-            let k2 = (0..n)
-                .filter(|&i| near(&self.votes[i], &fit.at(self.vpos[i])))
-                .count();
+            let k2 = (0..n).filter(|&m| agrees(&fit, m)).count();
             if k2 < self.params.min_inliers {
                 break;
             }
-            for i in 0..n {
-                self.inl[i] = near(&self.votes[i], &fit.at(self.vpos[i]));
+            for (m, on) in self.inl.iter_mut().enumerate() {
+                *on = agrees(&fit, m);
             }
             k = k2;
-            fit = Similarity::fit(&self.votes, &self.vpos, &self.inl, k);
+            fit = Similarity::fit(votes, vpos, &self.inl, k);
         }
         let (q, centre) = match exclude {
             Some(e) => {

@@ -68,14 +68,8 @@ impl MotionField {
     }
 
     fn check(&self) -> Result<(), TrackError> {
-        let ok = [self.scale, self.rotation]
-            .iter()
-            .all(|v| v.is_finite() && v.abs() <= MAX_FIELD)
-            && self
-                .centre
-                .iter()
-                .all(|v| v.is_finite() && v.abs() <= MAX_EGO_MOTION);
-        if ok {
+        if bounded(&[self.scale, self.rotation], MAX_FIELD) && bounded(&self.centre, MAX_EGO_MOTION)
+        {
             return Ok(());
         }
         Err(TrackError::InvalidInput(format!(
@@ -85,6 +79,11 @@ impl MotionField {
             self.scale, self.rotation, self.centre[0], self.centre[1]
         )))
     }
+}
+
+/// Whether every value is finite with |v| ≤ `limit`.
+fn bounded(values: &[f64], limit: f64) -> bool {
+    values.iter().all(|v| v.is_finite() && v.abs() <= limit)
 }
 
 /// Each track's motion-field offset at its last position (`Scratch::delta`), and whether
@@ -217,7 +216,7 @@ impl Tracker {
         self.check_frame(img)?;
         self.check_points(img.dim(), corners, u)?;
         if let Some(b) = background {
-            if !b.iter().all(|v| v.is_finite() && v.abs() <= MAX_EGO_MOTION) {
+            if !bounded(&b, MAX_EGO_MOTION) {
                 return Err(TrackError::InvalidInput(format!(
                     "background motion must be finite with |dx|, |dy| <= {MAX_EGO_MOTION:e} px; \
                      got ({}, {})",
@@ -393,7 +392,7 @@ impl Tracker {
         corners: &[[f64; 2]],
         u: [f64; 2],
     ) -> Result<(), TrackError> {
-        if !u.iter().all(|v| v.is_finite() && v.abs() <= MAX_EGO_MOTION) {
+        if !bounded(&u, MAX_EGO_MOTION) {
             return Err(TrackError::InvalidInput(format!(
                 "ego_motion must be finite with |dx|, |dy| <= {MAX_EGO_MOTION:e} px; got ({}, {})",
                 u[0], u[1]

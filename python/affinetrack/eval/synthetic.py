@@ -1179,20 +1179,23 @@ class Scene:
             min(int(rows[-1]) + 1 + pad, self.height),
         )
 
-    def _vertex_box(self, k: int, scale: int, pts: np.ndarray | None = None, margin: int = -1):
+    def _vertex_box(
+        self, k: int, scale: int, pts: np.ndarray | None = None, margin: int | None = None
+    ):
         """Integer sample box (x0, y0, x1, y1) on a grid `scale` times finer that contains
         the projections of `pts` (camera frame; default: all object vertices), or None.
-        margin >= 0: on the renderer's canvas, unrolled and `margin` px larger on each side
-        (the image itself when margin is 0 and the camera does not roll)."""
+        None margin: on the image; a margin: on the renderer's canvas, unrolled and `margin`
+        px larger on each side (the image itself when it is 0 and the camera does not
+        roll)."""
         if pts is None:
             rot, t = self._pose(k)
             pts = self._verts @ rot.T + t
-        m = max(margin, 0)
+        m = 0 if margin is None else margin
         x, y = self._to_image(
             k,
             self.focal * pts[:, 0] / pts[:, 2] + self.cx,
             self.focal * pts[:, 1] / pts[:, 2] + self.cy,
-            unrolled=margin >= 0,
+            unrolled=margin is not None,
         )
         x = (x + m + 0.5) * scale - 0.5
         y = (y + m + 0.5) * scale - 0.5

@@ -390,6 +390,10 @@ class ReferenceEgoMotion:
             c = sum(1 for w in votes if near(v, w))
             if c > best_n:
                 best, best_n = i, c
+
+        def agrees(h, m: int) -> bool:  # vote m within the band of h at its block
+            return near(votes[m], _similarity_at(h, vpos[m]))
+
         hyp = ((0.0, 0.0), votes[best], 0.0, 0.0)  # the mode, then each pair's similarity
         min_d2 = float(4 * BLOCK * BLOCK)
         n_pair = min(n, PAIR_VOTES)
@@ -398,16 +402,16 @@ class ReferenceEgoMotion:
                 h = _similarity_through(votes, vpos, i, j, min_d2)
                 if h is None:
                     continue
-                c = sum(1 for m in range(n) if near(votes[m], _similarity_at(h, vpos[m])))
+                c = sum(1 for m in range(n) if agrees(h, m))
                 if c > best_n:
                     hyp, best_n = h, c
-        inl = [near(votes[i], _similarity_at(hyp, vpos[i])) for i in range(n)]
+        inl = [agrees(hyp, m) for m in range(n)]
         k = sum(inl)
         if k < self.params["min_inliers"]:
             return _invalid(n, k, gm)
         fit = _similarity_fit(votes, vpos, inl, k)
         for _ in range(SIM_ROUNDS):
-            new = [near(votes[i], _similarity_at(fit, vpos[i])) for i in range(n)]
+            new = [agrees(fit, m) for m in range(n)]
             k2 = sum(new)
             if k2 < self.params["min_inliers"]:
                 break
