@@ -4,8 +4,9 @@
 
 Each tuned default (`harris_min_distance`, `history_frames`, `degenerate_ratio`,
 `harris_rel_threshold`, `basis_corners` = the corners nearest the fixation point taken at
-initialisation, `search_radius` and `search_correlation` of the direct search; 0 turns it
-off; `match_distance_weight`, the distance term of the matching score; `refine_window` and
+initialisation, `search_radius`, `search_correlation` and `search_correlation_object`
+(the object set's floor, 0.95 = off) of the direct search, radius 0 turning it off;
+`match_distance_weight`, the distance term of the matching score; `refine_window` and
 `refine_weight` of the sub-pixel refinement, window 0 = off) is varied one at a time, all
 others at their defaults, and the affine method is scored on every scene of the family
 (`affinetrack.synthetic.scene_family`) and on cmu_hotel (reference tracks: displacement
@@ -50,6 +51,7 @@ GRID = {
     "basis_corners": (25, 50, 100),
     "search_radius": (0, 1, 2, 3),
     "search_correlation": (0.85, 0.9, 0.95),
+    "search_correlation_object": (0.85, 0.9, 0.95),
     "match_distance_weight": (0.0, 0.02, 0.05, 0.1, 0.2),
     "refine_window": (0, 7, 9, 11, 15),
     "refine_weight": (0.5, 0.8, 0.9, 1.0),

@@ -45,6 +45,10 @@ pub struct Config {
     pub gaze_hull_px: f64,
     pub search_radius: usize,
     pub search_correlation: f64,
+    /// The floor of a track of the object set's threshold while the structure tests its
+    /// match (AFFINE mode): its last match's correlation less `CORRELATION_DROP`, within
+    /// [this, `search_correlation`] (`search.rs` `least_correlation`; equal = off).
+    pub search_correlation_object: f64,
     /// A candidate's score is its correlation minus this times its normalised distance
     /// from the prediction (d²/χ² inside a gate, |d|²/radius² without one; 0..1).
     pub match_distance_weight: f64,
@@ -90,6 +94,7 @@ impl Default for Config {
             gaze_hull_px: 20.0,
             search_radius: 2,
             search_correlation: 0.95,
+            search_correlation_object: 0.95,
             match_distance_weight: 0.1,
             max_tracks: 300,
             apply_structure: true,
@@ -152,6 +157,9 @@ impl Config {
         }
         if !(self.search_correlation > 0.0 && self.search_correlation < 1.0) {
             return bad("search_correlation", "must be in (0, 1)");
+        }
+        if !(self.search_correlation_object > 0.0 && self.search_correlation_object < 1.0) {
+            return bad("search_correlation_object", "must be in (0, 1)");
         }
         if !(self.match_distance_weight >= 0.0 && self.match_distance_weight <= 1.0) {
             return bad("match_distance_weight", "must be in [0, 1]");

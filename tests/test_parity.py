@@ -202,6 +202,23 @@ def test_parity_with_the_motion_coherence_test():
         assert "affine" in _compare_runs(hotel, coherence_px=2.0)
 
 
+def test_parity_with_the_object_sets_lower_search_threshold():
+    # search_correlation_object 0.85 (rust/track/search.rs least_correlation and its twin,
+    # each track's last correlation kept in the ncc column): cmu_hotel at JPEG q30, 20
+    # frames, where the lower threshold finds more of the object set's corners (the
+    # searched counts of both backends compared frame by frame), and the built-in scene's
+    # first 40 frames (the occluder crossing the object)
+    scene = synthetic.Scene(n_frames=40)
+    assert "affine" in _compare_runs(
+        list(scene.frames()), roi=scene.object_roi(0), search_correlation_object=0.85
+    )
+    if (DATA / "cmu_hotel").is_dir():
+        from affinetrack.eval import perturb
+
+        hotel = perturb.jpeg(list(frames(DATA / "cmu_hotel" / "images", max_frames=20)), quality=30)
+        assert "affine" in _compare_runs(hotel, search_correlation_object=0.85)
+
+
 @pytest.mark.parametrize(
     "mode, camera, given",
     [

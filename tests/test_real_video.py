@@ -163,3 +163,52 @@ def test_motion_coherence_drops_the_jumps_the_gate_lets_through():
         false[tau] = score(rec, truth)["false_rate"]
     assert false[2.0] <= 0.0080 + 0.0025, false
     assert false[2.0] < false[0.0], false
+
+
+def _hotel_local_motion(frames, **config):
+    """affinetrack affine (whole frame, 300 corners) over `frames`, scored against
+    cmu_hotel's reference tracks by the local-motion metric of docs/compare.md."""
+    from affinetrack.eval.metrics import (
+        ReferenceTracks,
+        RunRecord,
+        load_suspect_ids,
+        score_local_motion,
+    )
+
+    ref = DATA / "cmu_hotel" / "reference_tracks"
+    truth = ReferenceTracks(
+        ref / "reference_tracks.csv",
+        ignore=load_suspect_ids(ref / "reference_tracks_quality.csv"),
+    )
+    tr = Tracker("affine", max_corners=300, **config)
+    rec = RunRecord.from_results("affine", [tr.step(f) for f in frames], 1.0)
+    return score_local_motion(rec, truth, horizon=5)
+
+
+@need_data("cmu_hotel")
+def test_the_object_sets_corners_outlive_the_detector_under_compression():
+    # A corner of the object set that Harris no longer reports (compression noise, or not
+    # among the 300 strongest) is searched for with its template at its own last
+    # correlation less 0.03, down to search_correlation_object, the structure testing the
+    # match. Measured 2026-12-22, cmu_hotel at JPEG q30: local-motion correct/frame 270.8
+    # at 0.85, 264.4 at the default 0.95 (off); false 0.15 % both. Asserted: >= 267.5
+    # (margin 3.3), >= 4 more than off (measured 6.4), false <= 0.5 %.
+    frames = jpeg(_grey("cmu_hotel"), quality=30)
+    low = _hotel_local_motion(frames, search_correlation_object=0.85)
+    off = _hotel_local_motion(frames)
+    assert low["correct_per_frame"] >= 267.5, low["correct_per_frame"]
+    assert low["correct_per_frame"] - off["correct_per_frame"] >= 4.0
+    assert low["false_rate"] <= 0.005, low["false_rate"]
+
+
+@need_data("cmu_hotel", "hamburg_taxi")
+def test_the_lower_threshold_does_not_follow_a_corner_under_the_bar():
+    # The lower threshold follows each track's own correlation: a corner whose patch the
+    # bar's edge changes abruptly is not found. Measured 2026-12-22 at
+    # search_correlation_object 0.85: 0 scene-track rows on the bar (103 rows of the bar's
+    # own tracks); with a fixed 0.85 for the object set (no correlation history, a build
+    # of the same day) 7. Asserted: <= 3 (the margin of the test above).
+    frames, masks = _bar_over_hotel()
+    leaks, on_bar = _leaks(frames, masks, search_correlation_object=0.85)
+    assert on_bar > 50, "the bar's own corners should be tracked"
+    assert leaks <= 3, leaks

@@ -376,3 +376,44 @@ def test_a_state_saved_before_the_background_sum_loads_with_zeros(backend, scene
     bad["bsum"] = np.zeros((saved["bsum"].shape[0], 3))
     with pytest.raises(ValueError, match="bsum"):
         put(make(), bad)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_state_saved_before_the_correlation_history_loads_with_zeros(backend, scene, frames):
+    """A state without the `ncc` column (each track's last match correlation, added with
+    search_correlation_object) loads into either backend with zeros (no history: the
+    search needs search_correlation, as the build that saved it did); the saved values are
+    correlations in [-1, 1], 1 for a track born in the saved frame; a wrong shape is
+    refused, naming the key."""
+    cfg = TrackerConfig(search_correlation_object=0.85).core_dict()
+
+    def make():
+        return core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
+
+    def get(t):
+        return t.get_state() if backend == "rust" else reference_get_state(t)
+
+    def put(t, s):
+        return t.set_state(s) if backend == "rust" else reference_set_state(t, s)
+
+    from affinetrack.harris import detect_corners
+
+    corners = [detect_corners(f, max_corners=80) for f in frames]
+    half = make()
+    for f, c in zip(frames[:12], corners[:12]):
+        half.step(f, c)
+    saved = get(half)
+    ncc = saved["ncc"]
+    assert ncc.shape == saved["id"].shape
+    assert (np.abs(ncc) <= 1.0 + 1e-9).all() and (ncc < 1.0).any()
+    new = saved["state"] == 0
+    np.testing.assert_array_equal(ncc[new], 1.0)
+    old = copy.deepcopy(saved)
+    del old["ncc"]
+    resumed = make()
+    put(resumed, old)
+    np.testing.assert_array_equal(get(resumed)["ncc"], np.zeros_like(ncc))
+    bad = copy.deepcopy(saved)
+    bad["ncc"] = np.zeros((ncc.shape[0], 2))
+    with pytest.raises(ValueError, match="ncc"):
+        put(make(), bad)

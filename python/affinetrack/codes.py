@@ -56,6 +56,7 @@ TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "bad_run": ("count", ()),  # consecutive frames as a structure outlier
     "bhist": ("float64", ("history", 2)),  # positions relative to the background
     "bsum": ("float64", (2,)),  # background displacement since last observed
+    "ncc": ("float64", ()),  # correlation of the last match with the template (1 at birth)
     "member": ("uint8", ()),  # this frame's membership code
     "state": ("uint8", ()),  # this frame's state code
     "out": ("float64", (2,)),  # this frame's output position

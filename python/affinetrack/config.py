@@ -134,6 +134,16 @@ class TrackerConfig:
             offset within this many px of its prediction (0 turns the search off).
         search_correlation: the least correlation of such a searched match (it is then
             `matched`, refined to sub-pixel, tested by the structure like any match).
+        search_correlation_object: the floor of a lower threshold for a track of the
+            object set while the structure is applied (AFFINE mode), whose match the
+            structure tests: it needs its last match's correlation with its template less
+            0.03, between this and search_correlation, so a corner the detector no longer
+            reports keeps being followed while its appearance changes slowly (or under
+            compression noise), and an abrupt change (an occluder's edge) still ends the
+            match. The default 0.95 (= search_correlation) leaves it off: at 0.85 cmu_hotel
+            keeps 2-6 more correct matches per frame, but on the scene family the false rate
+            rises by up to 0.4 points and on one occluder crossing the gaze leaves the
+            object (docs/benchmarks.md, sensitivity; docs/algorithm.md, "Direct search").
         match_distance_weight: a candidate corner's score in Kalman and forced matching is
             its correlation minus this times its normalised distance from the prediction
             (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;
@@ -187,6 +197,7 @@ class TrackerConfig:
     gaze_hull_px: float = 20.0
     search_radius: int = 2
     search_correlation: float = 0.95
+    search_correlation_object: float = 0.95
     match_distance_weight: float = 0.1
     refine_window: int = 0
     refine_weight: float = 0.9
@@ -243,6 +254,14 @@ class TrackerConfig:
         _check_float(
             "search_correlation", self.search_correlation, 0.0, 1.0, open_lo=True, open_hi=True
         )
+        _check_float(
+            "search_correlation_object",
+            self.search_correlation_object,
+            0.0,
+            1.0,
+            open_lo=True,
+            open_hi=True,
+        )
         _check_float("match_distance_weight", self.match_distance_weight, 0.0, 1.0)
         _check_int("refine_window", self.refine_window, 0, 31)
         if self.refine_window != 0 and (self.refine_window < 3 or self.refine_window % 2 == 0):
@@ -278,6 +297,7 @@ class TrackerConfig:
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
+            "search_correlation_object",
             "match_distance_weight", "refine_window", "refine_weight",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}

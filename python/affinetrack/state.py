@@ -35,8 +35,9 @@ from affinetrack.reference import ReferenceCore, Track
 
 STATE_VERSION = 1
 #: Per-track columns added after the first release: absent from an older state, read as
-#: zeros (no refinement template yet; no background motion summed since last seen).
-ADDED_LATER = ("lk", "bsum")
+#: zeros (no refinement template yet; no background motion summed since last seen; no
+#: correlation history).
+ADDED_LATER = ("lk", "bsum", "ncc")
 
 
 def _bad(msg: str) -> ValueError:
@@ -100,6 +101,7 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
         "coherence_px",
         "background_keep_px",
         "robust_fit_residual",
+        "search_correlation_object",
     ):
         if key not in cfg:  # saved before the rank recheck / the coherence test / the
             # surround's matches kept: it

@@ -301,6 +301,7 @@ config_fields!(
     gaze_hull_px,
     search_radius,
     search_correlation,
+    search_correlation_object,
     match_distance_weight,
     max_tracks,
     apply_structure,

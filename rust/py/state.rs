@@ -10,7 +10,7 @@
 //! one array per store column (the `columns!` table of rust/track/store.rs), n rows first:
 //! id (n,) int64 · x (n, 4) · p (n, 4, 4) · pos (n, 2) · tmpl (n, side²) · hist (n, F, 2)
 //! lk (n, (refine_window + 2)²; absent in a state saved before it: zeros)
-//! bsum (n, 2; absent in a state saved before it: zeros)
+//! bsum (n, 2; absent in a state saved before it: zeros) · ncc (n,; absent: zeros)
 //! s (n, 3) · s_cov (n, 3, 3) · info (n, 3, 3) · ivec (n, 3) · out (n, 2) float64
 //! has_filter, s_known (n,) bool · hits, seen, missed, s_count (n,) int64 · state (n,) uint8
 //! ```
@@ -77,7 +77,7 @@ fn scalar<'py, T: FromPyObjectOwned<'py>>(d: &Bound<'py, PyDict>, key: &str) -> 
 }
 
 /// Columns a state saved by an earlier release may lack (read as zeros).
-const ADDED_LATER: [&str; 2] = ["lk", "bsum"];
+const ADDED_LATER: [&str; 3] = ["lk", "bsum", "ncc"];
 
 fn column(d: &Bound<'_, PyDict>, key: &str, kind: Kind, shape: &[usize]) -> PyResult<Values> {
     if ADDED_LATER.contains(&key) && !d.contains(key)? {
@@ -126,6 +126,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
         ("coherence_px", d0.coherence_px),
         ("background_keep_px", d0.background_keep_px),
         ("robust_fit_residual", d0.robust_fit_residual),
+        ("search_correlation_object", d0.search_correlation_object),
     ] {
         if !cfg_dict.contains(key)? {
             cfg_dict.set_item(key, v)?;

@@ -121,6 +121,9 @@ pub struct Scratch {
     /// searched ones (moved out for the step, so stages can borrow it beside `self`).
     pub n_real: usize,
     pub search_ncc: Vec<f64>,
+    /// `search.rs`: each searched track's peak correlation (`update.rs` keeps it as the
+    /// track's `ncc` when the searched corner is observed).
+    pub search_best: Vec<f64>,
     pub search_patch: Vec<f64>,
     pub ext: Vec<[f64; 2]>,
     /// `refine.rs`: the alignment's work arrays; `raw` the frame's detections before

@@ -5,7 +5,9 @@
 //! The peak, inside the Kalman gate and refined to sub-pixel by a parabola through its
 //! neighbours on each axis (unless flat: `FLAT_CURVATURE`),
 //! becomes a *searched* corner owned by the track when it correlates at least
-//! `search_correlation`. Searched corners are appended after the
+//! `search_correlation` (for a track of the object set while the structure tests its
+//! match, its last match's correlation less `CORRELATION_DROP`, down to
+//! `search_correlation_object`: `least_correlation`). Searched corners are appended after the
 //! detections (index ≥ the frame's corner count): the structure tests them like any match
 //! (outlier rejection), they never start a track, and they do not refresh the template
 //! (the last detection's patch stays: no drift from searching on searches). A searched
@@ -14,10 +16,11 @@
 
 use nalgebra::Vector2;
 
+use crate::config::Config;
 use crate::core::patch::{self, GreyView};
 use crate::track::gate::Gate;
 use crate::track::scratch::Scratch;
-use crate::track::state::TrackerState;
+use crate::track::state::{Mode, TrackerState};
 
 /// A searched corner closer than this (px) to a corner another track holds is dropped.
 pub const DUPLICATE_PX: f64 = 1.0;
@@ -27,6 +30,23 @@ pub const DUPLICATE_PX: f64 = 1.0;
 /// rounding) stays on its integer offset.
 pub const FLAT_CURVATURE: f64 = 1e-9;
 
+/// A track's last match correlated with its template at most this much less than the
+/// search's peak must: a drop beyond it is an abrupt change (an occluder's edge).
+pub const CORRELATION_DROP: f64 = 0.03;
+
+/// The least correlation a searched peak needs: `search_correlation`; for a track of the
+/// object set while the structure tests its match (`object`), its last match's
+/// correlation `last` less `CORRELATION_DROP`, between `search_correlation_object` and
+/// `search_correlation` (`last` ≤ 0: no history, as in a state saved before it).
+pub fn least_correlation(cfg: &Config, object: bool, last: f64) -> f64 {
+    if !object || last <= 0.0 {
+        return cfg.search_correlation;
+    }
+    (last - CORRELATION_DROP)
+        .min(cfg.search_correlation)
+        .max(cfg.search_correlation_object)
+}
+
 /// Append a searched corner to `ext` for every track found; `ext` holds the frame's
 /// corners on entry. Extends `sc.assign.owner` to match (the detections' patches, valid
 /// flags and grid stay those of the frame's corners).
@@ -35,6 +55,8 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     let rad = cfg.search_radius as i64;
     let n_real = ext.len();
     sc.n_real = n_real;
+    sc.search_best.clear();
+    sc.search_best.resize(st.store.len(), 0.0);
     if rad == 0 {
         return 0;
     }
@@ -46,6 +68,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     let (rows, cols) = img.dim();
     let (rows_max, cols_max) = (rows as f64 - 1.0, cols as f64 - 1.0);
     sc.search_patch.resize(side2, 0.0);
+    let structure_tests = cfg.apply_structure && st.mode == Mode::Affine;
     let mut found = 0;
     for i in 0..s.len() {
         if sc.assign.track[i] >= 0 || !s.has_filter[i] || s.missed[i] != 0 {
@@ -99,7 +122,9 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         }
         let d = Vector2::new(cx + bx as f64 - p[0], cy + by as f64 - p[1]);
         let best = sc.search_ncc[idx(bx, by)];
-        if g.excludes(&d, cfg.gate_chi2) || best < cfg.search_correlation {
+        let least = least_correlation(cfg, structure_tests && s.admitted[i], s.ncc[i]);
+        sc.search_best[i] = best;
+        if g.excludes(&d, cfg.gate_chi2) || best < least {
             continue;
         }
         // the climb evaluated the 3×3 around the peak: its neighbours are known

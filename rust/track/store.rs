@@ -399,6 +399,9 @@ columns! {
     /// The background's displacement summed over the frames since the track was last
     /// observed, this frame's included once it is known (zero when observed).
     bsum: [f64; 2] = One;
+    /// The correlation of the track's last match with its template (1 at birth; 0 in a
+    /// state saved before it: no history). The direct search's threshold follows it.
+    ncc: f64 = One;
     /// This frame's membership.
     member: Member = One;
     /// This frame's state of the track.

@@ -2,7 +2,7 @@
 //! or filter initialisation, template, counters, history), start a track from every corner
 //! no track took, and drop tracks unobserved for too long.
 
-use crate::core::kalman;
+use crate::core::{kalman, patch};
 use crate::error::TrackError;
 use crate::track::scratch::Scratch;
 use crate::track::state::{TrackState, TrackerState};
@@ -80,8 +80,11 @@ fn observe_one(
     s.bsum[i] = [0.0; 2];
     if j < sc.n_real {
         // a detection refreshes the template; a searched corner keeps it (no drift)
-        s.tmpl[i * side2..(i + 1) * side2]
-            .copy_from_slice(&sc.det.patch[j * side2..(j + 1) * side2]);
+        let new = &sc.det.patch[j * side2..(j + 1) * side2];
+        s.ncc[i] = patch::ncc(&s.tmpl[i * side2..(i + 1) * side2], new);
+        s.tmpl[i * side2..(i + 1) * side2].copy_from_slice(new);
+    } else {
+        s.ncc[i] = sc.search_best[i];
     }
     s.hits[i] += 1;
     s.seen[i] += 1;
@@ -128,6 +131,7 @@ pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize
         s.hist[(i + 1) * dims.history - 1] = z;
         s.state[i] = TrackState::New;
         s.out[i] = z;
+        s.ncc[i] = 1.0; // its own template
         n_new += 1;
     }
     n_new

@@ -417,6 +417,23 @@ def greedy_assign(pairs: list[tuple[float, int, int]]) -> dict[int, int]:
 
 
 # --------------------------------------------------------------------------- the tracker
+#: A track's last match correlated with its template at most this much less than a searched
+#: peak must (rust/track/search.rs CORRELATION_DROP).
+CORRELATION_DROP = 0.03
+
+
+def least_correlation(cfg, obj: bool, last: float) -> float:
+    """The least correlation of a searched peak (rust/track/search.rs least_correlation):
+    search_correlation; for a track of the object set while the structure tests it, its
+    last match's correlation less CORRELATION_DROP, within [search_correlation_object,
+    search_correlation] (last <= 0: no history)."""
+    if not obj or last <= 0.0:
+        return cfg["search_correlation"]
+    return max(
+        min(last - CORRELATION_DROP, cfg["search_correlation"]), cfg["search_correlation_object"]
+    )
+
+
 class Track:
     """One track of the twin: one attribute per `affinetrack.codes.TRACK_COLUMNS` entry,
     each starting at its zero (`column_zero`)."""
@@ -469,7 +486,10 @@ class ReferenceCore:
             t.ivec = np.zeros(3)
             t.s_count = 0
 
-    def _observe(self, t: Track, z: np.ndarray, tmpl: np.ndarray, u) -> None:
+    def _observe(self, t: Track, z: np.ndarray, tmpl: np.ndarray | None, u) -> None:
+        """Track t observed at z: a detection's patch `tmpl` refreshes its template (and
+        its correlation with the old one is the track's ncc); None = a searched corner (the
+        template stays; ncc = the search's peak, `self._best`)."""
         r = self.cfg["measurement_sigma"] ** 2
         if t.has_filter:
             t.x, t.p = kalman_update(t.x, t.p, z, r)
@@ -482,7 +502,11 @@ class ReferenceCore:
         t.bhist = np.vstack([t.bhist[1:], b[None]])
         t.bsum = np.zeros(2)
         t.pos = z.copy()
-        t.tmpl = tmpl
+        if tmpl is None:
+            t.ncc = self._best[id(t)]
+        else:
+            t.ncc = float(np.dot(t.tmpl, tmpl))
+            t.tmpl = tmpl
         t.hits += 1
         t.seen += 1
         t.missed = 0
@@ -851,7 +875,7 @@ class ReferenceCore:
         for i, j in match.items():
             t = self.tracks[i]
             # a detection refreshes the template; a searched corner keeps it (no drift)
-            self._observe(t, z_all[j], dpatch[j] if j < m else t.tmpl, u)
+            self._observe(t, z_all[j], dpatch[j] if j < m else None, u)
             t.state = MATCHED
         for i, j in forced.items():
             t = self.tracks[i]
@@ -884,6 +908,7 @@ class ReferenceCore:
             t.hist[-1] = z_all[j]
             t.state = NEW
             t.out = z_all[j].copy()
+            t.ncc = 1.0  # its own template
             self.tracks.append(t)
             n_new += 1
         # the surround's searched matches, while the budget has room (update.rs keep_deferred)
@@ -894,7 +919,7 @@ class ReferenceCore:
             if t.state != REJECTED:
                 continue
             t.hits = hits  # the rejection was counted as a miss
-            self._observe(t, z_all[j], t.tmpl, u)
+            self._observe(t, z_all[j], None, u)
             t.state = MATCHED
             observed += 1
             n_rejected -= 1
@@ -1103,13 +1128,16 @@ class ReferenceCore:
         hill-climbed from the prediction over integer offsets within search_radius (centres
         on the frame only), the peak inside the Kalman gate, refined by a parabola per axis
         unless flat; [(track, z)] for those
-        at least search_correlation, not within DUPLICATE_PX of a corner another track
+        at least search_correlation (search_correlation_object for a track of the object
+        set while the structure is applied), not within DUPLICATE_PX of a corner another track
         holds."""
         cfg = self.cfg
         rad = cfg["search_radius"]
         r = cfg["measurement_sigma"] ** 2
         half = cfg["patch_size"] // 2
         held = [z_all[j] for j in match.values()]
+        tests = cfg["apply_structure"] and self.mode == AFFINE  # the structure tests a match
+        self._best: dict[int, float] = {}
         found = []
         for i, t in enumerate(self.tracks):
             if i in match or not t.has_filter or t.missed != 0:
@@ -1138,7 +1166,9 @@ class ReferenceCore:
                 bx, by = nxt
             best = ncc[bx, by]
             d = np.array([cx + bx - p[0], cy + by - p[1]])
-            if mahalanobis2(d, s) > cfg["gate_chi2"] or best < cfg["search_correlation"]:
+            least = least_correlation(cfg, tests and t.admitted, t.ncc)
+            self._best[id(t)] = best
+            if mahalanobis2(d, s) > cfg["gate_chi2"] or best < least:
                 continue
 
             def sub(lo, c, hi):
