@@ -295,6 +295,27 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     assert off[1] >= 2.0 * on[1], (on, off)
 
 
+def test_weak_searched_matches_fit_no_basis():
+    """The same occluder crossing with the object set's lower search threshold
+    (search_correlation_object 0.85): the corners it finds below search_correlation are
+    tested by the structure but fit no basis and add nothing to their structure. Measured
+    (as above): fixity 0.81 px, largest distance 2.50 px; with those matches in the fits
+    (a build of 2026-12-22) 1.71 px and 5.56 px. Asserted: <= 1.2 px and <= 3.0 px, the
+    bounds of the default above."""
+    scene = Scene(seed=4, motion_seed=4)
+    truth = SceneTruth(scene)
+    tr = Tracker(roi=scene.object_roi(0), search_correlation_object=0.85)
+    res = [tr.step(scene.frame(k)) for k in range(46)]
+    assert sum(r.n_searched for r in res) > 0
+    g = np.array([r.gaze for r in res], float)
+    g[:20] = np.nan
+    fix, _, x = truth.fixity(g)
+    p = np.array([scene.project(k, x[None])[0][0] for k in range(46)])
+    far = float(np.nanmax(np.hypot(*(g - p).T)[36:]))
+    assert fix <= 1.2, (fix, far)
+    assert far <= 3.0, (fix, far)
+
+
 def test_the_object_set_is_matched_through_an_abrupt_reversal():
     """The sparse static scene of seed 4 reverses its motion between frames 60 and 61
     (-4.2 -> +4.2 px/frame, so every constant-velocity prediction is 8.4 px off). Measured

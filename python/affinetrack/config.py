@@ -140,10 +140,11 @@ class TrackerConfig:
             0.03, between this and search_correlation, so a corner the detector no longer
             reports keeps being followed while its appearance changes slowly (or under
             compression noise), and an abrupt change (an occluder's edge) still ends the
-            match. The default 0.95 (= search_correlation) leaves it off: at 0.85 cmu_hotel
-            keeps 2-6 more correct matches per frame, but on the scene family the false rate
-            rises by up to 0.4 points and on one occluder crossing the gaze leaves the
-            object (docs/benchmarks.md, sensitivity; docs/algorithm.md, "Direct search").
+            match; such a match fits no basis and adds nothing to the track's structure.
+            The default 0.95 (= search_correlation) leaves it off: lowered, cmu_hotel keeps
+            more correct matches per frame, but on one dense scene of the family the model
+            loses consensus at an occluder crossing and the gaze leaves the object
+            (docs/benchmarks.md, sensitivity; docs/algorithm.md, "Direct search").
         match_distance_weight: a candidate corner's score in Kalman and forced matching is
             its correlation minus this times its normalised distance from the prediction
             (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;

@@ -108,7 +108,9 @@ pub fn run(
 /// `basis_corners` admitted ones (the object set) with the longest structure history
 /// (ties: lower id). Run once per frame after matching and the search, before the
 /// background stage, which bounds the surround by the basis set (the object's core).
-pub fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64]) {
+/// A track flagged in `weak` (a searched match below `search_correlation`; shorter =
+/// none beyond) fits no basis.
+pub fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64], weak: &[bool]) {
     let s = &st.store;
     a.candidates.clear();
     for (i, &j) in assign.iter().enumerate() {
@@ -117,8 +119,12 @@ pub fn select(st: &TrackerState, a: &mut AffineScratch, assign: &[i64]) {
         }
     }
     a.basis.clear();
-    a.basis
-        .extend(a.candidates.iter().copied().filter(|&i| s.admitted[i]));
+    a.basis.extend(
+        a.candidates
+            .iter()
+            .copied()
+            .filter(|&i| s.admitted[i] && !weak.get(i).copied().unwrap_or(false)),
+    );
     a.basis
         .sort_by(|&x, &y| s.s_count[y].cmp(&s.s_count[x]).then(s.id[x].cmp(&s.id[y])));
     a.basis.truncate(st.cfg.basis_corners);

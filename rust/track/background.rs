@@ -189,12 +189,12 @@ mod tests {
         let assign: Vec<i64> = (0..corners.len() as i64).collect();
         let mut buf = Vec::new();
         let mut a = AffineScratch::default();
-        affine::select(&st, &mut a, &assign);
+        affine::select(&st, &mut a, &assign, &[]);
         let d = displacement(&st, &assign, &corners, [0.0; 2], None, &mut buf, &a.basis);
         assert_eq!(d, [-2.0, 1.0]);
         // with the core as large as the object set, the surround is swallowed: fallback −u
         st.cfg.basis_corners = 50;
-        affine::select(&st, &mut a, &assign);
+        affine::select(&st, &mut a, &assign, &[]);
         let d = displacement(&st, &assign, &corners, [0.5, 0.0], None, &mut buf, &a.basis);
         assert_eq!(d, [-0.5, 0.0]);
     }

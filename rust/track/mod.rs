@@ -250,7 +250,7 @@ impl Tracker {
         let n_refined = refine::run(st, sc, img, &mut ext);
         let corners = &ext[..];
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
-        affine::select(st, &mut sc.affine, &sc.assign.track); // candidates, basis set
+        affine::select(st, &mut sc.affine, &sc.assign.track, &sc.weak); // candidates, basis set
         sc.background = background::displacement(
             st,
             &sc.assign.track,
@@ -272,7 +272,7 @@ impl Tracker {
         let n_new = update::spawn(st, sc, corners); // new tracks
         let n_late = update::keep_deferred(st, sc, corners, u)?; // the surround's, if room
         refine::capture(st, img); // the refinement templates of the tracks seen
-        structure::run(st, fit); // 7. structure of every corner seen
+        structure::run(st, fit, &sc.weak); // 7. structure of every corner seen
         let gaze = gaze::fixate(st, fit, follow); // 9. gaze
         let mode = if st.cfg.apply_structure {
             st.mode

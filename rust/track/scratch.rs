@@ -124,6 +124,10 @@ pub struct Scratch {
     /// `search.rs`: each searched track's peak correlation (`update.rs` keeps it as the
     /// track's `ncc` when the searched corner is observed).
     pub search_best: Vec<f64>,
+    /// `search.rs`: tracks matched to a searched corner below `search_correlation` (the
+    /// object set's lower threshold): tested by the structure, but they fit no basis
+    /// (`affine.rs` `select`) and add nothing to their structure (`structure.rs`).
+    pub weak: Vec<bool>,
     pub search_patch: Vec<f64>,
     pub ext: Vec<[f64; 2]>,
     /// `refine.rs`: the alignment's work arrays; `raw` the frame's detections before

@@ -57,6 +57,8 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     sc.n_real = n_real;
     sc.search_best.clear();
     sc.search_best.resize(st.store.len(), 0.0);
+    sc.weak.clear();
+    sc.weak.resize(st.store.len(), false);
     if rad == 0 {
         return 0;
     }
@@ -160,6 +162,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         ext.push(z);
         sc.assign.owner.push(i as i64);
         sc.assign.track[i] = j as i64;
+        sc.weak[i] = best < cfg.search_correlation;
         found += 1;
     }
     found

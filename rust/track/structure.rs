@@ -190,7 +190,7 @@ fn reanchor(
 /// demoting the admitted tracks that were outliers `revoke_after` frames in a row; then
 /// re-anchor the affine origin on the gaze's anchors (`reanchor`); the basis becomes the
 /// tracker's `h`. Nothing without a fit.
-pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>) {
+pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>, weak: &[bool]) {
     let Some(fit) = fit else {
         return;
     };
@@ -203,7 +203,7 @@ pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>) {
         if st.store.admitted[i] && st.store.bad_run[i] >= st.cfg.revoke_after {
             demote(st, i);
         }
-        if !st.store.state[i].observed() {
+        if !st.store.state[i].observed() || weak.get(i).copied().unwrap_or(false) {
             continue;
         }
         let z = st.store.out[i];

@@ -774,6 +774,7 @@ class ReferenceCore:
         # tracks the detector missed, searched for directly (rust/track/search.rs); the
         # searched corners are appended after the frame's m corners
         n_searched = 0
+        self._weak: set[int] = set()  # searched below search_correlation (search.rs weak)
         if cfg["search_radius"] > 0:
             found = self._search(frame, preds, match, z_all)
             if found:
@@ -808,7 +809,8 @@ class ReferenceCore:
         # the structure's candidates and the basis set (rust/track/affine.rs select): the
         # basis_corners admitted with the longest structure history, the object's core
         cand = [i for i in kalman_matched if self.tracks[i].s_known]
-        admitted = [i for i in cand if self.tracks[i].admitted]
+        # a weak searched match (below search_correlation) fits no basis (affine.rs select)
+        admitted = [i for i in cand if self.tracks[i].admitted and i not in self._weak]
         basis_set = sorted(admitted, key=lambda i: (-self.tracks[i].s_count, self.tracks[i].id))
         basis_set = basis_set[: cfg["basis_corners"]]
         # background motion (used by the observations below) and the KALMAN-mode gaze,
@@ -934,10 +936,11 @@ class ReferenceCore:
         # 7. structure of every corner seen this frame
         if structure_ok:
             anchors = self._gaze_anchors()
-            for t in self.tracks:
+            for i, t in enumerate(self.tracks):
                 if t.admitted and t.bad_run >= cfg["revoke_after"]:
                     self._demote(t)
-                if t.state in (MATCHED, FORCED, NEW):
+                # a weak searched match adds nothing to its structure (structure.rs)
+                if t.state in (MATCHED, FORCED, NEW) and i not in self._weak:
                     self._accumulate(t, t.out, h_frame)
             if anchors is not None:
                 h_frame = self._reanchor(anchors, h_frame)
@@ -1184,6 +1187,8 @@ class ReferenceCore:
                 continue
             held.append(z)
             found.append((i, z))
+            if best < cfg["search_correlation"]:
+                self._weak.add(i)
         return found
 
     def _rematch_still(self, match, z_all, dpatch, dvalid) -> dict[int, int]:
