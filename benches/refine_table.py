@@ -1,11 +1,11 @@
 """The sub-pixel refinement side by side: docs/refine.md's tables from two compare.py runs.
 
     python benches/compare.py --docs                        # docs/compare.md (defaults)
-    python benches/compare.py --config refine_window=11 --out compare-out/refine11
-    cp compare-out/refine11/compare.md docs/refine_compare.md
+    python benches/compare.py --config refine_window=0 --out compare-out/refine0
+    cp compare-out/refine0/compare.md docs/refine_compare.md
     python benches/refine_table.py                          # docs/refine.md's tables
 
-Reads the rows of affinetrack affine (refinement off, the default; and refine_window 11)
+Reads the rows of affinetrack affine (the default refine_window 11; and 0, off)
 and the fair KLT from the two generated files and writes, between the `<!-- BEGIN refine:...
 -->` markers of docs/refine.md, the real sequences scored by the local-motion metric
 (cmu_hotel and its perturbations), the track smoothness of those without reference tracks,
@@ -59,15 +59,15 @@ def main() -> int:
         if not seq.startswith("cmu_hotel") or trk not in (AFFINE, KLT):
             continue
         if trk == AFFINE:
-            off = " | ".join(cells[6:9])
-            lines.append(f"| {seq} | affine, refinement off (default) | {off} | {cells[4]} |")
-            on = real1[seq, AFFINE]
-            lines.append(f"| {seq} | affine, refine_window 11 | {' | '.join(on[6:9])} | {on[4]} |")
+            dflt = " | ".join(cells[6:9])
+            lines.append(f"| {seq} | affine, refine_window 11 (default) | {dflt} | {cells[4]} |")
+            off = real1[seq, AFFINE]
+            lines.append(f"| {seq} | affine, refinement off | {' | '.join(off[6:9])} | {off[4]} |")
         else:
             lines.append(f"| {seq} | {KLT} | {' | '.join(cells[6:9])} | {cells[4]} |")
     real = "\n".join(lines)
     lines = [source]
-    lines += ["| sequence | affine, refinement off (default) | affine, refine_window 11 | KLT |"]
+    lines += ["| sequence | affine, refine_window 11 (default) | affine, refinement off | KLT |"]
     lines += ["|---|---|---|---|"]
     for (seq, trk), cells in real0.items():
         if trk != AFFINE or seq.startswith(("cmu_hotel", "middlebury", "oxford")):
@@ -84,11 +84,11 @@ def main() -> int:
     for (level, trk), cells in fam0.items():
         if trk != AFFINE:
             continue
-        on = fam1[level, AFFINE]
+        off = fam1[level, AFFINE]
         lines.append(
-            f"| {level} | refinement off (default) | {cells[3]} | {cells[5]} | {cells[6]} |"
+            f"| {level} | refine_window 11 (default) | {cells[3]} | {cells[5]} | {cells[6]} |"
         )
-        lines.append(f"| {level} | refine_window 11 | {on[3]} | {on[5]} | {on[6]} |")
+        lines.append(f"| {level} | refinement off | {off[3]} | {off[5]} | {off[6]} |")
     family = "\n".join(lines)
     doc = REPO / "docs" / "refine.md"
     text = doc.read_text()

@@ -54,8 +54,8 @@ pub struct Config {
     pub match_distance_weight: f64,
     pub max_tracks: usize,
     pub apply_structure: bool,
-    /// Side of the sub-pixel refinement window (odd, px; 0 = no refinement, the default;
-    /// `refine.rs`).
+    /// Side of the sub-pixel refinement window of the reported positions (odd, px; 0 = no
+    /// refinement; `refine.rs`).
     pub refine_window: usize,
     /// Weight of the aligned position against the match's (0..1).
     pub refine_weight: f64,
@@ -98,7 +98,7 @@ impl Default for Config {
             match_distance_weight: 0.1,
             max_tracks: 300,
             apply_structure: true,
-            refine_window: 0,
+            refine_window: 11,
             refine_weight: 0.9,
         }
     }

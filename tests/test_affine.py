@@ -674,7 +674,9 @@ def scene_run():
 
 def _run_core(frames, corners, config=None):
     """CoreTracker over the frames; per frame (state before the step, output, corners)."""
-    tracker = core.CoreTracker(config or CFG.core_dict())
+    # the detections themselves reported (refinement off), so that a matched row can be
+    # compared with its corner
+    tracker = core.CoreTracker(config or TrackerConfig(refine_window=0).core_dict())
     log = []
     for frame, c in zip(frames, corners):
         pre = tracker.get_state()

@@ -1,6 +1,7 @@
-"""Sub-pixel positions (issue "Real video", item 2; rust/track/refine.rs): every match is
-aligned to its track's own template by translation Lucas-Kanade and blended with the
-detection (`refine_window`, `refine_weight`)."""
+"""Sub-pixel positions (issue "Real video", item 2; rust/track/refine.rs): every match the
+structure keeps is reported aligned to its track's own template by translation
+Lucas-Kanade and blended with the detection (`refine_window`, `refine_weight`); only the
+reported positions change."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from affinetrack.state import reference_set_state
 from .conftest import DATA, need_data
 
 HOTEL = DATA / "cmu_hotel"
-W = 11  # the window docs/refine.md measures (the default is 0, off)
+W = 11  # the default window (docs/refine.md); 0 = off
 
 
 def _record(frames, **kw) -> RunRecord:
@@ -49,8 +50,9 @@ def hotel():
 def test_refinement_brings_cmu_hotel_to_sub_pixel(hotel):
     """On cmu_hotel's first 25 frames (local-motion metric, 5 frames, every track): the
     median error with the refinement (refine_window 11, weight 0.9) against without it
-    (the default). Measured: plain 0.252 -> 0.199 px, JPEG q30 0.552 -> 0.293 px; correct/frame
-    281.4 -> 282.7 and 233.7 -> 263.6. Required: plain <= 0.215 px (0.016 margin) and
+    (refine_window 0). Measured (2026-12-22, the refinement reporting only): plain 0.252 ->
+    0.199 px, JPEG q30 0.550 -> 0.293 px; correct/frame 281.5 -> 282.8 and 259.6 -> 263.6.
+    Required: plain <= 0.215 px (0.016 margin) and
     >= 0.03 px better; JPEG >= 0.15 px better; correct/frame not lower by more than 2."""
     frames, truth = hotel
     frames = frames[:25]
@@ -68,18 +70,50 @@ def test_refinement_brings_cmu_hotel_to_sub_pixel(hotel):
 
 def test_refinement_on_the_built_in_scene():
     """Scene(n_frames=120) with its object roi, against the exact truth, without and with
-    the refinement (refine_window 11). Measured: median error 0.385 -> 0.325 px (object
-    tracks 0.504 -> 0.414), correct/frame 210.5 -> 214.0, false rate 4.28 -> 4.55 %. Required:
-    object median >= 0.06 px lower, all-track median lower, false rate at most 0.5 points
-    higher."""
+    the refinement (refine_window 11). Measured (2026-12-22, the refinement reporting only):
+    median error 0.345 -> 0.340 px (object tracks 0.504 -> 0.463), correct/frame 239.7 ->
+    239.6, false rate 4.16 -> 4.14 %. Required: object median >= 0.025 px lower (measured
+    0.041), all-track median lower, false rate at most 0.2 points higher."""
     sc = Scene(n_frames=120)
     frames = [sc.frame(k) for k in range(sc.n_frames)]
     truth = SceneTruth(sc)
     res = {w: score(_record(frames, roi=sc.object_roi(0), refine_window=w), truth) for w in (0, W)}
     obj = {w: res[w]["groups"]["object"]["median_error"] for w in res}
-    assert obj[0] - obj[W] >= 0.06, obj
+    assert obj[0] - obj[W] >= 0.025, obj
     assert res[W]["median_error"] < res[0]["median_error"]
-    assert res[W]["false_rate"] <= res[0]["false_rate"] + 0.005
+    assert res[W]["false_rate"] <= res[0]["false_rate"] + 0.002
+
+
+@pytest.mark.parametrize("where", ["scene", "cmu_hotel"])
+def test_the_refinement_changes_only_the_reported_positions(where):
+    """With and without the refinement every frame has the same ids, states, memberships,
+    mode, gaze and counts; the positions differ only on matched rows, by at most
+    refine_weight x REFINE_GATE_PX, and many of them differ (the built-in scene's first 40
+    frames with its roi; cmu_hotel's first 20, whole frame)."""
+    if where == "scene":
+        sc = Scene(n_frames=40)
+        frames, roi = [sc.frame(k) for k in range(40)], sc.object_roi(0)
+    else:
+        if not HOTEL.is_dir():
+            pytest.skip(f"cmu_hotel not found under {DATA}")
+        frames, roi = list(read_frames(HOTEL / "images", max_frames=20)), None
+    on, off = Tracker(roi=roi, refine_window=W), Tracker(roi=roi, refine_window=0)
+    moved = 0
+    for k, f in enumerate(frames):
+        a, b = on.step(f), off.step(f)
+        where_k = f"frame {k}"
+        np.testing.assert_array_equal(a.ids, b.ids, err_msg=where_k)
+        np.testing.assert_array_equal(a.state, b.state, err_msg=where_k)
+        np.testing.assert_array_equal(a.member, b.member, err_msg=where_k)
+        assert a.mode == b.mode and a.fovea == b.fovea, where_k
+        np.testing.assert_array_equal(a.gaze, b.gaze, err_msg=where_k)
+        for c in ("n_matched", "n_rejected", "n_forced", "n_new", "n_searched"):
+            assert getattr(a, c) == getattr(b, c), (where_k, c)
+        d = np.hypot(*(a.xy - b.xy).T)
+        assert (d[a.state != 1] == 0).all(), where_k
+        assert d.max(initial=0.0) <= 0.9 * REFINE_GATE_PX + 1e-9, where_k
+        moved += int((d > 1e-6).sum())
+    assert moved > 10 * len(frames), moved
 
 
 def test_refined_rows_stay_within_the_gate_and_off_turns_it_off():

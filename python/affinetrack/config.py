@@ -149,13 +149,15 @@ class TrackerConfig:
             its correlation minus this times its normalised distance from the prediction
             (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;
             0..1), so that among near-equal correlations the nearer corner wins; in [0, 1].
-        refine_window: every match a track takes (a detection or a searched corner) is
-            aligned to sub-pixel against the track's own template, the window of this side
-            (odd, px) around its last observed position, by translation Lucas-Kanade with
-            gain and offset removed; 0 (the default) turns the refinement off (positions
-            are then the detections'). 11 is the window measured best on real video, but on
-            the dense levels of the scene family it lets the gaze slide (docs/refine.md), so
-            it is not yet the default. docs/algorithm.md, "Sub-pixel positions".
+        refine_window: every match a track keeps (a detection or a searched corner the
+            structure did not reject) is reported aligned to sub-pixel against the track's
+            own template, the window of this side (odd, px) around its last reported
+            position, by translation Lucas-Kanade with gain and offset removed. Only the
+            reported position changes: the filters, the structure, the gaze and the
+            matching use the detection, so the gaze and every track's state are those
+            without refinement. 0 turns it off (positions are then the detections'). The
+            default 11 is the window measured best on real video (docs/refine.md).
+            docs/algorithm.md, "Sub-pixel positions".
         refine_weight: the reported position is refine_weight x the aligned one plus
             (1 - refine_weight) x the detection, so that the alignment's error decays
             instead of accumulating from frame to frame (in [0, 1]; 1 = the aligned
@@ -200,7 +202,7 @@ class TrackerConfig:
     search_correlation: float = 0.95
     search_correlation_object: float = 0.95
     match_distance_weight: float = 0.1
-    refine_window: int = 0
+    refine_window: int = 11
     refine_weight: float = 0.9
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5

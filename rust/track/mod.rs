@@ -246,8 +246,8 @@ impl Tracker {
         // a match of a track without structure that moves unlike its neighbours (opt-in); a
         // dropped searched match no longer counts
         n_searched -= coherence::run(st, sc, &ext);
-        // every match to sub-pixel against the track's template
-        let n_refined = refine::run(st, sc, img, &mut ext);
+        // every match to sub-pixel against the track's template: reported at the end only
+        let n_refined = refine::run(st, sc, img, &ext);
         let corners = &ext[..];
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
         affine::select(st, &mut sc.affine, &sc.assign.track, &sc.weak); // candidates, basis set
@@ -264,14 +264,10 @@ impl Tracker {
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners, n_detected); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();
-        // a rejected match is reported, forced or spawned as detected
-        refine::unrefine_rejected(sc, &mut ext);
-        let corners = &ext[..];
         let n_forced = forced::run(st, sc, fit, corners); // 8. forced matches
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
         let n_new = update::spawn(st, sc, corners); // new tracks
         let n_late = update::keep_deferred(st, sc, corners, u)?; // the surround's, if room
-        refine::capture(st, img); // the refinement templates of the tracks seen
         structure::run(st, fit, &sc.weak); // 7. structure of every corner seen
         let gaze = gaze::fixate(st, fit, follow); // 9. gaze
         let mode = if st.cfg.apply_structure {
@@ -284,6 +280,8 @@ impl Tracker {
         } else {
             init::recheck_rank(st, &mut sc.init, affine.basis_residual); // a planar model that misfits
         }
+        refine::report(st, sc); // the refined positions: reported, used by nothing above
+        refine::capture(st, img); // the refinement templates of the tracks seen
         update::drop_stale(st, &mut sc.keep);
         background::classify(st); // membership of every track
         sc.ext = ext;

@@ -195,16 +195,17 @@ pub fn align(
     (ncc >= REFINE_MIN_NCC).then_some(p)
 }
 
-/// Refine every match of this frame in `ext` (in place; one-to-one, so a corner is refined
-/// for the one track that took it), keeping the detections in `sc.raw` for
-/// [`unrefine_rejected`]. Returns how many were refined.
-pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut [[f64; 2]]) -> usize {
-    sc.raw.clear();
+/// Refine every match of this frame (one-to-one, so a corner is refined for the one track
+/// that took it) into `sc.refined` (by corner; NaN = not refined); `ext` is left as it is,
+/// so every stage after this one sees the detections, and [`report`] puts the refined
+/// positions in the output at the end of the frame. Returns how many were refined.
+pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &[[f64; 2]]) -> usize {
+    sc.refined.clear();
     let w = st.cfg.refine_window;
     if w == 0 {
         return 0;
     }
-    sc.raw.extend_from_slice(&ext[..sc.n_real]);
+    sc.refined.resize(ext.len(), [f64::NAN; 2]);
     let lam = st.cfg.refine_weight;
     let m2 = st.dims().refine;
     let s = &st.store;
@@ -218,20 +219,27 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut [[f64;
         let z = ext[j];
         let ring = &s.lk[i * m2..(i + 1) * m2];
         if let Some(p) = align(img, ring, w, z, &mut sc.refine_buf) {
-            ext[j] = [z[0] + lam * (p[0] - z[0]), z[1] + lam * (p[1] - z[1])];
+            sc.refined[j] = [z[0] + lam * (p[0] - z[0]), z[1] + lam * (p[1] - z[1])];
             n += 1;
         }
     }
     n
 }
 
-/// Put every detection the structure rejected (`sc.affine.rejected`) back where it was
-/// detected (a searched corner the structure rejected keeps its position: it is reported
-/// and nothing else uses it). Nothing to do without refinement.
-pub fn unrefine_rejected(sc: &Scratch, ext: &mut [[f64; 2]]) {
-    for &j in &sc.affine.rejected {
-        if let Some(&z) = usize::try_from(j).ok().and_then(|j| sc.raw.get(j)) {
-            ext[j as usize] = z;
+/// Report every track still matched at the end of the frame (the structure kept its
+/// match) at its refined position (`sc.refined`): the output only — the filters, the
+/// structure, the gaze and the next frame's matching all used the detection. A rejected,
+/// forced or new track is reported where it was detected.
+pub fn report(st: &mut TrackerState, sc: &Scratch) {
+    let s = &mut st.store;
+    for (i, &j) in sc.assign.track.iter().enumerate() {
+        if j < 0 || s.state[i] != TrackState::Matched {
+            continue;
+        }
+        if let Some(&p) = sc.refined.get(j as usize) {
+            if p[0].is_finite() {
+                s.out[i] = p;
+            }
         }
     }
 }

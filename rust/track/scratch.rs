@@ -130,10 +130,10 @@ pub struct Scratch {
     pub weak: Vec<bool>,
     pub search_patch: Vec<f64>,
     pub ext: Vec<[f64; 2]>,
-    /// `refine.rs`: the alignment's work arrays; `raw` the frame's detections before
-    /// refinement (empty without it).
+    /// `refine.rs`: the alignment's work arrays; `refined` each corner's refined position
+    /// (NaN = none; empty without refinement), reported at the end of the frame.
     pub refine_buf: Vec<f64>,
-    pub raw: Vec<[f64; 2]>,
+    pub refined: Vec<[f64; 2]>,
     pub coherence: CoherenceScratch,
 }
 

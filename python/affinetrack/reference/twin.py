@@ -791,18 +791,17 @@ class ReferenceCore:
         # rust/track/coherence.rs)
         if cfg["coherence_px"] > 0:  # a dropped searched match no longer counts
             n_searched -= self._coherence(match, z_all, m)
-        # every match to sub-pixel against its track's template (rust/track/refine.rs); the
-        # raw detections are kept for matches the structure rejects
+        # every match to sub-pixel against its track's template (rust/track/refine.rs), by
+        # corner; reported at the end of the frame only (every stage below uses z_all)
         w_ref = cfg.get("refine_window", 0)  # absent in a config from before the refinement
-        z_raw = z_all[:m].copy() if w_ref else z_all[:0]
-        n_refined = 0
+        refined: dict[int, np.ndarray] = {}
         if w_ref:
             lam = cfg["refine_weight"]
             for i, j in match.items():
                 p_al = align(frame, self.tracks[i].lk, w_ref, z_all[j])
                 if p_al is not None:
-                    z_all[j] = z_all[j] + lam * (p_al - z_all[j])
-                    n_refined += 1
+                    refined[j] = z_all[j] + lam * (p_al - z_all[j])
+        n_refined = len(refined)
         kalman_matched = sorted(match)
         if kalman_matched:
             self.com = np.mean([z_all[match[i]] for i in kalman_matched], axis=0)
@@ -864,9 +863,6 @@ class ReferenceCore:
                     for i in sorted(bad):
                         rejected[i] = match.pop(i)
                     n_rejected = len(rejected)
-                    for j in rejected.values():  # a rejected match is reported as detected
-                        if j < len(z_raw):
-                            z_all[j] = z_raw[j]
                     forced = self._force(fit2, match, z_all, dpatch, dvalid)
                     n_forced = len(forced)
 
@@ -926,13 +922,6 @@ class ReferenceCore:
             observed += 1
             n_rejected -= 1
 
-        # the refinement templates of the tracks seen (zeros where the window leaves the frame)
-        if w_ref:
-            for t in self.tracks:
-                if t.state in (MATCHED, FORCED, NEW):
-                    win = sample_window(frame, float(t.out[0]), float(t.out[1]), w_ref // 2 + 1)
-                    t.lk = np.zeros((w_ref + 2) ** 2) if win is None else win.ravel()
-
         # 7. structure of every corner seen this frame
         if structure_ok:
             anchors = self._gaze_anchors()
@@ -967,6 +956,18 @@ class ReferenceCore:
             # a planar model that misfits its basis set: the rank decided again
             # (rust/track/init.rs recheck_rank)
             self._try_initialise(ratio=1.0, recheck=True)
+
+        # the refined positions of the matches the structure kept, reported only
+        # (refine.rs report), and the refinement templates of the tracks seen at their
+        # reported positions (zeros where the window leaves the frame)
+        if w_ref:
+            for i, j in match.items():
+                if self.tracks[i].state == MATCHED and j in refined:
+                    self.tracks[i].out = refined[j].copy()
+            for t in self.tracks:
+                if t.state in (MATCHED, FORCED, NEW):
+                    win = sample_window(frame, float(t.out[0]), float(t.out[1]), w_ref // 2 + 1)
+                    t.lk = np.zeros((w_ref + 2) ** 2) if win is None else win.ravel()
 
         # drop stale tracks
         keep = []
