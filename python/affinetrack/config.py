@@ -155,7 +155,8 @@ class TrackerConfig:
             position, by translation Lucas-Kanade with gain and offset removed. Only the
             reported position changes: the filters, the structure, the gaze and the
             matching use the detection, so the gaze and every track's state are those
-            without refinement. 0 turns it off (positions are then the detections'). The
+            without refinement (but with object_fovea=True, whose fovea follows the
+            reported positions). 0 turns it off (positions are then the detections'). The
             default 11 is the window measured best on real video (docs/refine.md).
             docs/algorithm.md, "Sub-pixel positions".
         refine_weight: the reported position is refine_weight x the aligned one plus
