@@ -188,18 +188,22 @@ def test_parity_when_the_rank_is_decided_again():
     assert 2 in ranks[6:] and ranks[-1] == 3, ranks
 
 
-def test_parity_with_the_motion_coherence_test():
-    # coherence_px 2 (rust/track/coherence.rs and its twin): the built-in scene's first 25
-    # frames (KALMAN, then AFFINE from frame 6) and cmu_hotel at JPEG q30 (12 frames)
-    scene = synthetic.Scene(n_frames=25)
-    assert "affine" in _compare_runs(
-        list(scene.frames()), roi=scene.object_roi(0), coherence_px=2.0
-    )
+def _scene_and_jpeg_hotel(scene_frames, hotel_frames, **config):
+    """Parity on the built-in scene's first `scene_frames` frames (its roi) and, when the
+    data is there, on cmu_hotel's first `hotel_frames` at JPEG q30; both reach AFFINE."""
+    scene = synthetic.Scene(n_frames=scene_frames)
+    assert "affine" in _compare_runs(list(scene.frames()), roi=scene.object_roi(0), **config)
     if (DATA / "cmu_hotel").is_dir():
         from affinetrack.eval import perturb
 
-        hotel = perturb.jpeg(list(frames(DATA / "cmu_hotel" / "images", max_frames=12)), quality=30)
-        assert "affine" in _compare_runs(hotel, coherence_px=2.0)
+        hotel = list(frames(DATA / "cmu_hotel" / "images", max_frames=hotel_frames))
+        assert "affine" in _compare_runs(perturb.jpeg(hotel, quality=30), **config)
+
+
+def test_parity_with_the_motion_coherence_test():
+    # coherence_px 2 (rust/track/coherence.rs and its twin): the built-in scene's first 25
+    # frames (KALMAN, then AFFINE from frame 6) and cmu_hotel at JPEG q30 (12 frames)
+    _scene_and_jpeg_hotel(25, 12, coherence_px=2.0)
 
 
 def test_parity_with_the_object_sets_lower_search_threshold():
@@ -208,15 +212,7 @@ def test_parity_with_the_object_sets_lower_search_threshold():
     # frames, where the lower threshold finds more of the object set's corners (the
     # searched counts of both backends compared frame by frame), and the built-in scene's
     # first 40 frames (the occluder crossing the object)
-    scene = synthetic.Scene(n_frames=40)
-    assert "affine" in _compare_runs(
-        list(scene.frames()), roi=scene.object_roi(0), search_correlation_object=0.85
-    )
-    if (DATA / "cmu_hotel").is_dir():
-        from affinetrack.eval import perturb
-
-        hotel = perturb.jpeg(list(frames(DATA / "cmu_hotel" / "images", max_frames=20)), quality=30)
-        assert "affine" in _compare_runs(hotel, search_correlation_object=0.85)
+    _scene_and_jpeg_hotel(40, 20, search_correlation_object=0.85)
 
 
 @pytest.mark.parametrize(

@@ -340,13 +340,8 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
         check_state(old, other)
 
 
-@pytest.mark.parametrize("backend", BACKENDS)
-def test_a_state_saved_before_the_background_sum_loads_with_zeros(backend, scene, frames):
-    """A state without the `bsum` column (the background's displacement since each track
-    was last seen, added after the first release) loads into either backend with zeros
-    there (what the tracks seen in the saved frame carry anyway); a wrong shape is refused,
-    naming the key."""
-    cfg = TrackerConfig().core_dict()
+def _backend(backend, cfg):
+    """make() a core of `backend` at `cfg`, get(t) its state dict, put(t, s) a state in."""
 
     def make():
         return core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
@@ -357,13 +352,28 @@ def test_a_state_saved_before_the_background_sum_loads_with_zeros(backend, scene
     def put(t, s):
         return t.set_state(s) if backend == "rust" else reference_set_state(t, s)
 
+    return make, get, put
+
+
+def _saved_after(tracker, get, frames, n):
+    """The state of `tracker` after its first `n` frames (80 Harris corners each)."""
     from affinetrack.harris import detect_corners
 
-    corners = [detect_corners(f, max_corners=80) for f in frames]
-    half = make()
-    for f, c in zip(frames[:12], corners[:12]):
-        half.step(f, c)
-    saved = get(half)
+    for f in frames[:n]:
+        tracker.step(f, detect_corners(f, max_corners=80))
+    return get(tracker)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_state_saved_before_the_background_sum_loads_with_zeros(backend, scene, frames):
+    """A state without the `bsum` column (the background's displacement since each track
+    was last seen, added after the first release) loads into either backend with zeros
+    there (what the tracks seen in the saved frame carry anyway); a wrong shape is refused,
+    naming the key."""
+    cfg = TrackerConfig().core_dict()
+
+    make, get, put = _backend(backend, cfg)
+    saved = _saved_after(make(), get, frames, 12)
     seen = saved["missed"] == 0
     assert seen.any() and not seen.all()  # both kinds of track are in the state
     old = copy.deepcopy(saved)
@@ -387,22 +397,8 @@ def test_a_state_saved_before_the_correlation_history_loads_with_zeros(backend, 
     refused, naming the key."""
     cfg = TrackerConfig(search_correlation_object=0.85).core_dict()
 
-    def make():
-        return core.CoreTracker(cfg) if backend == "rust" else ReferenceCore(cfg)
-
-    def get(t):
-        return t.get_state() if backend == "rust" else reference_get_state(t)
-
-    def put(t, s):
-        return t.set_state(s) if backend == "rust" else reference_set_state(t, s)
-
-    from affinetrack.harris import detect_corners
-
-    corners = [detect_corners(f, max_corners=80) for f in frames]
-    half = make()
-    for f, c in zip(frames[:12], corners[:12]):
-        half.step(f, c)
-    saved = get(half)
+    make, get, put = _backend(backend, cfg)
+    saved = _saved_after(make(), get, frames, 12)
     ncc = saved["ncc"]
     assert ncc.shape == saved["id"].shape
     assert (np.abs(ncc) <= 1.0 + 1e-9).all() and (ncc < 1.0).any()
