@@ -17,7 +17,7 @@ pub const GAZE_ANCHORS: usize = 12;
 
 use crate::core::lstsq::{self, BasisFit};
 use crate::track::background;
-use crate::track::state::TrackerState;
+use crate::track::state::{TrackState, TrackerState};
 
 /// The 2 × 3 linear part B of a basis (γ column zeroed for a rank-2 structure).
 pub fn linear_part(h: &[[f64; 4]; 2], rank: usize) -> Matrix2x3<f64> {
@@ -203,7 +203,11 @@ pub fn run(st: &mut TrackerState, fit: Option<&BasisFit>, weak: &[bool]) {
         if st.store.admitted[i] && st.store.bad_run[i] >= st.cfg.revoke_after {
             demote(st, i);
         }
-        if !st.store.state[i].observed() || weak.get(i).copied().unwrap_or(false) {
+        // a weak searched match (still the track's observation: `matched`; a track forced
+        // onto a detection after its weak match was rejected is not weak)
+        let weak_match =
+            st.store.state[i] == TrackState::Matched && weak.get(i).copied().unwrap_or(false);
+        if !st.store.state[i].observed() || weak_match {
             continue;
         }
         let z = st.store.out[i];

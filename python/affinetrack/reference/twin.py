@@ -928,8 +928,10 @@ class ReferenceCore:
             for i, t in enumerate(self.tracks):
                 if t.admitted and t.bad_run >= cfg["revoke_after"]:
                     self._demote(t)
-                # a weak searched match adds nothing to its structure (structure.rs)
-                if t.state in (MATCHED, FORCED, NEW) and i not in self._weak:
+                # a weak searched match (still the track's observation: MATCHED) adds nothing
+                # to its structure (structure.rs)
+                weak_match = t.state == MATCHED and i in self._weak
+                if t.state in (MATCHED, FORCED, NEW) and not weak_match:
                     self._accumulate(t, t.out, h_frame)
             if anchors is not None:
                 h_frame = self._reanchor(anchors, h_frame)
@@ -1132,9 +1134,9 @@ class ReferenceCore:
         hill-climbed from the prediction over integer offsets within search_radius (centres
         on the frame only), the peak inside the Kalman gate, refined by a parabola per axis
         unless flat; [(track, z)] for those
-        at least search_correlation (search_correlation_object for a track of the object
-        set while the structure is applied), not within DUPLICATE_PX of a corner another track
-        holds."""
+        at least `least_correlation` (search_correlation; for a track of the object set
+        while the structure is applied, its own last correlation less CORRELATION_DROP),
+        not within DUPLICATE_PX of a corner another track holds."""
         cfg = self.cfg
         rad = cfg["search_radius"]
         r = cfg["measurement_sigma"] ** 2
