@@ -68,7 +68,10 @@ def run_affine(frames: list[np.ndarray], config: dict) -> tuple[RunRecord, dict[
             results.append(r)
             corners = seen.get("corners", np.empty((0, 2)))
             obs = np.asarray(r.observed, dtype=bool)
-            held = r.xy[obs]
+            # the positions the observed tracks hold: their matches (a detection or a
+            # searched corner), not the reported ones, which the sub-pixel refinement moves
+            core = tracker.save_state()["core"]
+            held = np.asarray(core["pos"])[obs]
             for tid, xy, o in zip(r.ids.tolist(), r.xy, obs.tolist()):
                 if o or tid not in prev:
                     continue
