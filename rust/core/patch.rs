@@ -143,6 +143,20 @@ pub fn extract_normalised(img: &GreyView, x: f64, y: f64, half: usize, out: &mut
         GreyView::U8(a) => gather(a, cx, cy, h, out),
         GreyView::F32(a) => gather(a, cx, cy, h, out),
     };
+    normalise_with_sum(out, sum)
+}
+
+/// Make the samples in `out` a normalised patch in place: mean removed, unit norm, as
+/// [`extract_normalised`] does with its pixels (`false` and zeros when flat, or empty).
+pub fn normalise(out: &mut [f64]) -> bool {
+    let sum = out.iter().sum();
+    normalise_with_sum(out, sum)
+}
+
+fn normalise_with_sum(out: &mut [f64], sum: f64) -> bool {
+    if out.is_empty() {
+        return false;
+    }
     // μ = Σ pᵢ / n
     let n = out.len() as f64;
     let mean = sum / n;
@@ -160,6 +174,73 @@ pub fn extract_normalised(img: &GreyView, x: f64, y: f64, half: usize, out: &mut
     let norm = ss.sqrt();
     for v in out.iter_mut() {
         *v /= norm;
+    }
+    true
+}
+
+/// Bilinear samples of the (2k+1)² window around (x, y), row-major, into `out`; `false` if
+/// any sample needs a pixel outside the frame (or x, y are not finite).
+pub fn sample_window(img: &GreyView, x: f64, y: f64, k: usize, out: &mut [f64]) -> bool {
+    match img {
+        GreyView::U8(a) => sample_impl(a, x, y, k, out),
+        GreyView::F32(a) => sample_impl(a, x, y, k, out),
+    }
+}
+
+fn sample_impl<T: Copy + Into<f64>>(
+    a: &ndarray::ArrayView2<T>,
+    x: f64,
+    y: f64,
+    k: usize,
+    out: &mut [f64],
+) -> bool {
+    let (rows, cols) = a.dim();
+    if !(x.is_finite() && y.is_finite()) {
+        return false;
+    }
+    let (fx, fy) = (x.floor(), y.floor());
+    let (ax, ay) = (x - fx, y - fy);
+    let k = k as f64;
+    // every sample reads columns fx − k ..= fx + k + 1 and rows fy − k ..= fy + k + 1
+    if fx - k < 0.0
+        || fy - k < 0.0
+        || fx + k + 1.0 > cols as f64 - 1.0
+        || fy + k + 1.0 > rows as f64 - 1.0
+    {
+        return false;
+    }
+    let (x0, y0) = ((fx - k) as usize, (fy - k) as usize);
+    let side = 2 * k as usize + 1;
+    if out.len() != side * side {
+        return false;
+    }
+    let (w00, w01, w10, w11) = (
+        (1.0 - ay) * (1.0 - ax),
+        (1.0 - ay) * ax,
+        ay * (1.0 - ax),
+        ay * ax,
+    );
+    for (r, dst) in out.chunks_exact_mut(side).enumerate() {
+        let (top, bot) = (a.row(y0 + r), a.row(y0 + r + 1));
+        match (top.as_slice(), bot.as_slice()) {
+            // contiguous rows (the usual C-order frame): slices of side + 1 pixels
+            (Some(t), Some(b)) => {
+                let (t, b) = (&t[x0..x0 + side + 1], &b[x0..x0 + side + 1]);
+                for (c, d) in dst.iter_mut().enumerate() {
+                    let (p00, p01): (f64, f64) = (t[c].into(), t[c + 1].into());
+                    let (p10, p11): (f64, f64) = (b[c].into(), b[c + 1].into());
+                    *d = w00 * p00 + w01 * p01 + w10 * p10 + w11 * p11;
+                }
+            }
+            _ => {
+                for (c, d) in dst.iter_mut().enumerate() {
+                    let p = |row: &ndarray::ArrayView1<T>, dx: usize| -> f64 {
+                        row[x0 + c + dx].into()
+                    };
+                    *d = w00 * p(&top, 0) + w01 * p(&top, 1) + w10 * p(&bot, 0) + w11 * p(&bot, 1);
+                }
+            }
+        }
     }
     true
 }
@@ -307,6 +388,27 @@ mod tests {
             &mut b
         ));
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn bilinear_samples_on_the_grid_normalise_to_the_extracted_patch() {
+        // at an integer position the bilinear window is the pixels themselves, so its
+        // normalised samples are the extracted patch; flat or empty samples are refused
+        let img = Array2::from_shape_fn((12, 12), |(r, c)| ((r * 7 + c * 3) % 11) as u8);
+        let v = GreyView::U8(img.view());
+        let (mut a, mut b) = (vec![0.0; 25], vec![0.0; 25]);
+        assert!(extract_normalised(&v, 5.0, 6.0, 2, &mut a));
+        assert!(sample_window(&v, 5.0, 6.0, 2, &mut b) && normalise(&mut b));
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-12, "{x} {y}");
+        }
+        let mut flat = vec![3.0; 25];
+        assert!(!normalise(&mut flat) && flat.iter().all(|&x| x == 0.0));
+        assert!(!normalise(&mut []));
+        // half a pixel right: the mean of two neighbouring columns
+        assert!(sample_window(&v, 5.5, 6.0, 0, &mut b[..1]));
+        let want = 0.5 * (f64::from(img[(6, 5)]) + f64::from(img[(6, 6)]));
+        assert!((b[0] - want).abs() < 1e-12);
     }
 
     #[test]

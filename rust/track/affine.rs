@@ -19,6 +19,11 @@ use crate::track::state::{Mode, TrackerState};
 /// Corners in each local group of `regain_consensus` (at least `min_basis_corners`).
 pub const LOCAL_FIT_CORNERS: usize = 8;
 
+/// A first fit under which fewer than this share of the basis set lie inside the structure
+/// gate has lost consensus too, whatever its median (`regain_consensus`): a basis set is
+/// the object's longest-tracked corners, nearly all inliers while the model holds.
+pub const CONSENSUS_SHARE: f64 = 0.9;
+
 /// What the affine stage found this frame.
 #[derive(Debug, Default)]
 pub struct AffineOutcome {
@@ -156,14 +161,18 @@ fn fit(
 }
 
 /// Model health acted on: a first fit whose basis set's median normalised residual
-/// (`median_residual`) exceeds `robust_fit_residual` (0 = never) has lost consensus — a
+/// (`median_residual`) exceeds `robust_fit_residual` (0 = never), or under which fewer than
+/// `CONSENSUS_SHARE` of the basis set lie inside the structure gate, has lost consensus — a
 /// least-squares fit dragged by the matches that are not the object's, e.g. an occluder's
 /// corners matched in place of the ones it covers, which then hides the wrong ones among
 /// the outliers. Every basis-set corner, with its `LOCAL_FIT_CORNERS` − 1 nearest (this
 /// frame's match positions, ties: the earlier in the basis set), is fitted alone, and the
-/// fit with the least median over the whole basis set replaces the first (if that median
-/// is lower): those groups away from the intruders fit the object. Returns the fit and its
-/// median; the structure and the ids are untouched.
+/// fit with the least median over the whole basis set replaces the first if that median
+/// is lower and at least as many of the basis set lie inside the gate under it as under
+/// the first (the same normalised residuals, `consensus`): those groups away from the
+/// intruders fit the object, and a group that fits its neighbours tightly but the rest of
+/// the object badly (a low median over a split basis set) does not win. Returns the fit
+/// and its median; the structure and the ids are untouched.
 fn regain_consensus(
     st: &TrackerState,
     a: &mut AffineScratch,
@@ -173,10 +182,20 @@ fn regain_consensus(
     res1: f64,
 ) -> (BasisFit, f64) {
     let limit = st.cfg.robust_fit_residual;
-    if !(limit > 0.0 && res1 > limit) {
+    let (on, high) = (limit > 0.0, res1 > limit);
+    if !on {
         return (fit1, res1);
     }
     let nb = a.basis.len();
+    if !high {
+        // the share inside the gate under the fit's own variance, as `basis_inliers`
+        outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
+        let n_in = a.basis_outlier.iter().filter(|&&o| !o).count();
+        if n_in as f64 >= CONSENSUS_SHARE * nb as f64 {
+            return (fit1, res1);
+        }
+    }
+    let (n1, _) = consensus(st, &fit1, a, assign, corners);
     let m = LOCAL_FIT_CORNERS.max(st.cfg.min_basis_corners).min(nb);
     let mut best = (fit1, res1);
     for seed in 0..nb {
@@ -199,12 +218,26 @@ fn regain_consensus(
         let Ok(f) = a.solver.fit(&a.fit_s, &a.fit_xy, st.rank) else {
             continue;
         };
-        let r = median_residual(st, &f, a, assign, corners);
-        if r < best.1 {
+        let (n, r) = consensus(st, &f, a, assign, corners);
+        if n >= n1 && r < best.1 {
             best = (f, r);
         }
     }
     best
+}
+
+/// How many of the basis set lie inside the structure gate under `fit` (the normalised
+/// residuals of `median_residual`: dᵀ C⁻¹ d ≤ structure_gate_chi2), and their median.
+fn consensus(
+    st: &TrackerState,
+    fit: &BasisFit,
+    a: &mut AffineScratch,
+    assign: &[i64],
+    corners: &[[f64; 2]],
+) -> (usize, f64) {
+    let median = median_residual(st, fit, a, assign, corners);
+    let gate = st.cfg.structure_gate_chi2;
+    (a.q.iter().filter(|&&q| q <= gate).count(), median)
 }
 
 /// The basis set's median normalised residual under `fit`: the median over the basis set

@@ -47,27 +47,29 @@ pub fn run(st: &mut TrackerState, sc: &mut InitScratch) {
 /// non-zero (degenerate ratio 1). Nothing changes when that factorisation fails or is
 /// still rank 2. Only when the structure is applied (method affine): the Kalman-only
 /// method's unapplied model is left as it was.
-pub fn recheck_rank(st: &mut TrackerState, sc: &mut InitScratch, basis_residual: f64) {
+/// Returns whether the model was re-seeded (the frame's gaze is then the new model's
+/// translation: the gaze itself, or the object set's corners nearest it when the gaze had
+/// left them, as at any initialisation).
+pub fn recheck_rank(st: &mut TrackerState, sc: &mut InitScratch, basis_residual: f64) -> bool {
     let limit = st.cfg.rank_recheck_residual;
     let misfit = st.rank == 2 && limit > 0.0 && basis_residual > limit;
-    if st.cfg.apply_structure && st.mode == Mode::Affine && misfit {
-        attempt(st, sc, 1.0, true);
-    }
+    st.cfg.apply_structure && st.mode == Mode::Affine && misfit && attempt(st, sc, 1.0, true)
 }
 
 /// `run` with the rank decided at `ratio`; with `recheck`, from the object set only and
-/// seeding only a rank-3 factorisation.
-fn attempt(st: &mut TrackerState, sc: &mut InitScratch, ratio: f64, recheck: bool) {
+/// seeding only a rank-3 factorisation. Whether it seeded.
+fn attempt(st: &mut TrackerState, sc: &mut InitScratch, ratio: f64, recheck: bool) -> bool {
     if !select(st, sc, recheck) {
-        return;
+        return false;
     }
     let Some(fac) = factorise(st, sc, ratio) else {
-        return;
+        return false;
     };
     if fac.residual_rms > st.cfg.max_affine_residual || (recheck && fac.rank != 3) {
-        return;
+        return false;
     }
     seed(st, sc, &fac);
+    true
 }
 
 /// The tracks matched in each of the last F frames, the `basis_corners` nearest the

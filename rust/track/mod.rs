@@ -269,7 +269,7 @@ impl Tracker {
         let n_new = update::spawn(st, sc, corners); // new tracks
         let n_late = update::keep_deferred(st, sc, corners, u)?; // the surround's, if room
         structure::run(st, fit, &sc.weak); // 7. structure of every corner seen
-        let gaze = gaze::fixate(st, fit, follow); // 9. gaze
+        let mut gaze = gaze::fixate(st, fit, follow); // 9. gaze
         let mode = if st.cfg.apply_structure {
             st.mode
         } else {
@@ -278,7 +278,11 @@ impl Tracker {
         if st.mode == Mode::Kalman {
             init::run(st, &mut sc.init); // 3–4. initialise
         } else {
-            init::recheck_rank(st, &mut sc.init, affine.basis_residual); // a planar model that misfits
+            // a planar model that misfits, re-seeded: the frame's gaze is the new model's
+            if init::recheck_rank(st, &mut sc.init, affine.basis_residual) {
+                gaze = [st.h[0][3], st.h[1][3]];
+                st.gaze = Some(gaze);
+            }
         }
         refine::report(st, sc); // the refined positions: reported, used by nothing above
         refine::capture(st, img); // the refinement templates of the tracks seen

@@ -22,7 +22,7 @@
 //! Δ = H⁻¹ Σ [gx e, gy e], p ← p − Δ; stop when |Δ|² < `REFINE_STOP2`; accepted when the
 //! last iteration's 1 − Σe² / (2 ‖T − mean T‖²) ≥ `REFINE_MIN_NCC`.
 
-use crate::core::patch::GreyView;
+use crate::core::patch::{sample_window, GreyView};
 use crate::track::scratch::Scratch;
 use crate::track::state::{TrackState, TrackerState};
 
@@ -39,73 +39,6 @@ pub const MIN_CONDITION: f64 = 1e-4;
 /// iteration (1 − Σe² / (2 ‖T − mean T‖²), the NCC there): a window an occluder's edge
 /// has entered is left at its detection.
 pub const REFINE_MIN_NCC: f64 = 0.9;
-
-/// Bilinear samples of the (2k+1)² window around (x, y), row-major, into `out`; `false` if
-/// any sample needs a pixel outside the frame (or x, y are not finite).
-pub fn sample_window(img: &GreyView, x: f64, y: f64, k: usize, out: &mut [f64]) -> bool {
-    match img {
-        GreyView::U8(a) => sample_impl(a, x, y, k, out),
-        GreyView::F32(a) => sample_impl(a, x, y, k, out),
-    }
-}
-
-fn sample_impl<T: Copy + Into<f64>>(
-    a: &ndarray::ArrayView2<T>,
-    x: f64,
-    y: f64,
-    k: usize,
-    out: &mut [f64],
-) -> bool {
-    let (rows, cols) = a.dim();
-    if !(x.is_finite() && y.is_finite()) {
-        return false;
-    }
-    let (fx, fy) = (x.floor(), y.floor());
-    let (ax, ay) = (x - fx, y - fy);
-    let k = k as f64;
-    // every sample reads columns fx − k ..= fx + k + 1 and rows fy − k ..= fy + k + 1
-    if fx - k < 0.0
-        || fy - k < 0.0
-        || fx + k + 1.0 > cols as f64 - 1.0
-        || fy + k + 1.0 > rows as f64 - 1.0
-    {
-        return false;
-    }
-    let (x0, y0) = ((fx - k) as usize, (fy - k) as usize);
-    let side = 2 * k as usize + 1;
-    if out.len() != side * side {
-        return false;
-    }
-    let (w00, w01, w10, w11) = (
-        (1.0 - ay) * (1.0 - ax),
-        (1.0 - ay) * ax,
-        ay * (1.0 - ax),
-        ay * ax,
-    );
-    for (r, dst) in out.chunks_exact_mut(side).enumerate() {
-        let (top, bot) = (a.row(y0 + r), a.row(y0 + r + 1));
-        match (top.as_slice(), bot.as_slice()) {
-            // contiguous rows (the usual C-order frame): slices of side + 1 pixels
-            (Some(t), Some(b)) => {
-                let (t, b) = (&t[x0..x0 + side + 1], &b[x0..x0 + side + 1]);
-                for (c, d) in dst.iter_mut().enumerate() {
-                    let (p00, p01): (f64, f64) = (t[c].into(), t[c + 1].into());
-                    let (p10, p11): (f64, f64) = (b[c].into(), b[c + 1].into());
-                    *d = w00 * p00 + w01 * p01 + w10 * p10 + w11 * p11;
-                }
-            }
-            _ => {
-                for (c, d) in dst.iter_mut().enumerate() {
-                    let p = |row: &ndarray::ArrayView1<T>, dx: usize| -> f64 {
-                        row[x0 + c + dx].into()
-                    };
-                    *d = w00 * p(&top, 0) + w01 * p(&top, 1) + w10 * p(&bot, 0) + w11 * p(&bot, 1);
-                }
-            }
-        }
-    }
-    true
-}
 
 /// Align `ring` (the (w+2)² template) in `img` starting at `z`; the aligned position, or
 /// `None` (see the module docs). `buf` holds four w² work arrays.

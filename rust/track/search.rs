@@ -126,7 +126,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         let best = sc.search_ncc[idx(bx, by)];
         let least = least_correlation(cfg, structure_tests && s.admitted[i], s.ncc[i]);
         sc.search_best[i] = best;
-        if g.excludes(&d, cfg.gate_chi2) || best < least {
+        if g.excludes(&d, cfg.gate_chi2) {
             continue;
         }
         // the climb evaluated the 3×3 around the peak: its neighbours are known
@@ -142,6 +142,21 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         let ox = sub(at(bx - 1, by), best, at(bx + 1, by));
         let oy = sub(at(bx, by - 1), best, at(bx, by + 1));
         let z = [cx + bx as f64 + ox, cy + by as f64 + oy];
+        let mut best = best;
+        if best < least {
+            // a peak below the threshold on the pixel grid is judged again at its
+            // sub-pixel position (a corner between two pixels correlates less on either):
+            // the template against the bilinear patch centred there
+            if patch::sample_window(img, z[0], z[1], half, &mut sc.search_patch)
+                && patch::normalise(&mut sc.search_patch)
+            {
+                best = best.max(patch::ncc(tmpl, &sc.search_patch));
+                sc.search_best[i] = best;
+            }
+            if best < least {
+                continue;
+            }
+        }
         // not onto a corner another track holds (a detection, or a searched one)
         let mut taken = false;
         sc.det

@@ -5,6 +5,7 @@
 use crate::core::{kalman, patch};
 use crate::error::TrackError;
 use crate::track::scratch::Scratch;
+use crate::track::search::DUPLICATE_PX;
 use crate::track::state::{TrackState, TrackerState};
 
 /// Mark rejected tracks, update matched and forced ones, count misses.
@@ -96,8 +97,9 @@ fn observe_one(
     Ok(())
 }
 
-/// A new track from every corner no track took, while fewer than `max_tracks` tracks are
-/// observed this frame (matched, forced or new); returns how many.
+/// A new track from every corner no track took and no searched corner lies on, while
+/// fewer than `max_tracks` tracks are observed this frame (matched, forced or new);
+/// returns how many.
 pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize {
     let dims = st.dims();
     let mut n_new = 0;
@@ -111,7 +113,7 @@ pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize
         .filter(|&&c| c == TrackState::Matched || c == TrackState::Forced)
         .count();
     for (j, &z) in corners.iter().enumerate().take(sc.n_real) {
-        if sc.assign.owner[j] >= 0 {
+        if sc.assign.owner[j] >= 0 || at_searched(st, sc, corners, z) {
             continue;
         }
         if observed >= st.cfg.max_tracks {
@@ -135,6 +137,20 @@ pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize
         n_new += 1;
     }
     n_new
+}
+
+/// Whether corner z lies within `DUPLICATE_PX` of a searched corner a track was observed at
+/// this frame (a track found there already: a new track would be its duplicate, the two
+/// then taking the corner in turns).
+fn at_searched(st: &TrackerState, sc: &Scratch, corners: &[[f64; 2]], z: [f64; 2]) -> bool {
+    corners[sc.n_real..].iter().enumerate().any(|(k, c)| {
+        let j = sc.n_real + k;
+        let i = sc.assign.owner[j];
+        i >= 0
+            && sc.assign.track[i as usize] == j as i64
+            && st.store.state[i as usize] == TrackState::Matched
+            && (c[0] - z[0]).hypot(c[1] - z[1]) < DUPLICATE_PX
+    })
 }
 
 /// The surround's searched matches the affine stage deferred (`sc.affine.deferred`): each

@@ -45,6 +45,9 @@ CONSENSUS_NEIGHBOURS = 7
 CONSENSUS_REFITS = 3
 # corners in each local group of the basis fit that regains consensus (rust/track/affine.rs)
 LOCAL_FIT_CORNERS = 8
+#: rust/track/affine.rs CONSENSUS_SHARE: a first fit with fewer of the basis set inside the
+#: gate has lost consensus too.
+CONSENSUS_SHARE = 0.9
 #: Motion coherence (rust/track/coherence.rs): neighbours compared, their radius (px), and
 #: how many must move like a match for it to be kept.
 COHERENCE_NEIGHBOURS, COHERENCE_RADIUS, COHERENCE_AGREE = 8, 40.0, 2
@@ -150,6 +153,18 @@ def sample_window(img: np.ndarray, x: float, y: float, k: int) -> np.ndarray | N
     a = np.ascontiguousarray(img[fy - k : fy + k + 2, fx - k : fx + k + 2], dtype=np.float64)
     w00, w01, w10, w11 = (1 - ay) * (1 - ax), (1 - ay) * ax, ay * (1 - ax), ay * ax
     return w00 * a[:-1, :-1] + w01 * a[:-1, 1:] + w10 * a[1:, :-1] + w11 * a[1:, 1:]
+
+
+def normalised(p: np.ndarray | None) -> np.ndarray | None:
+    """Samples as a normalised patch (mean removed, unit norm; rust/core/patch.rs
+    normalise), flattened; None for None or a flat patch."""
+    if p is None:
+        return None
+    p = p.ravel() - p.mean()
+    ss = float(p @ p)
+    if ss <= 1e-12 * p.size:
+        return None
+    return p / math.sqrt(ss)
 
 
 def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarray | None:
@@ -887,10 +902,14 @@ class ReferenceCore:
         # new tracks from every corner no track took
         taken = set(match.values()) | set(forced.values())
         n_new = 0
-        # the frame's own corners only, while fewer than max_tracks tracks are observed
+        # the frame's own corners only, none a searched corner lies on (update.rs
+        # at_searched), while fewer than max_tracks tracks are observed
+        searched = [z_all[j] for j in match.values() if j >= m]
         observed = sum(t.state in (MATCHED, FORCED) for t in self.tracks)
         for j in range(m):
-            if j in taken:
+            if j in taken or any(
+                math.hypot(c[0] - z_all[j, 0], c[1] - z_all[j, 1]) < DUPLICATE_PX for c in searched
+            ):
                 continue
             if observed >= cfg["max_tracks"]:
                 break
@@ -956,8 +975,10 @@ class ReferenceCore:
             and 0 < cfg["rank_recheck_residual"] < basis_residual
         ):
             # a planar model that misfits its basis set: the rank decided again
-            # (rust/track/init.rs recheck_rank)
-            self._try_initialise(ratio=1.0, recheck=True)
+            # (rust/track/init.rs recheck_rank); if re-seeded, the frame's gaze is the new
+            # model's translation
+            if self._try_initialise(ratio=1.0, recheck=True):
+                self.gaze = self.h[:, 3].copy()
 
         # the refined positions of the matches the structure kept, reported only
         # (refine.rs report), and the refinement templates of the tracks seen at their
@@ -1034,14 +1055,21 @@ class ReferenceCore:
         return _median(self._distances(dict(fit, sigma2=0.0), idx, match, z_all))
 
     def _regain_consensus(self, fit1, res1, basis_set, match, z_all):
-        """A first fit whose median exceeds robust_fit_residual (0 = never) is replaced by
-        the least-median fit of a local group: each basis corner with its
-        LOCAL_FIT_CORNERS - 1 nearest (match positions; ties: earlier in the basis set),
-        if that median is lower (rust/track/affine.rs regain_consensus)."""
+        """A first fit whose median exceeds robust_fit_residual (0 = never), or under which
+        fewer than CONSENSUS_SHARE of the basis set lie inside the gate, is replaced by the
+        least-median fit of a local group (each basis corner with its LOCAL_FIT_CORNERS - 1
+        nearest, match positions; ties: earlier in the basis set) if that median is lower
+        and no fewer of the basis set lie inside the gate under it (_consensus;
+        rust/track/affine.rs regain_consensus)."""
         limit = self.cfg["robust_fit_residual"]
-        if not (limit > 0 and res1 > limit):
+        if not limit > 0:
             return fit1, res1
         nb = len(basis_set)
+        if not res1 > limit:
+            n_in = nb - len(self._outliers(fit1, basis_set, match, z_all))
+            if n_in >= CONSENSUS_SHARE * nb:
+                return fit1, res1
+        n1 = self._consensus(fit1, basis_set, match, z_all)[0]
         m = min(max(LOCAL_FIT_CORNERS, self.cfg["min_basis_corners"]), nb)
         z = np.array([z_all[match[i]] for i in basis_set])
         best = (fit1, res1)
@@ -1051,10 +1079,16 @@ class ReferenceCore:
             f = self._fit(group, match, z_all)
             if f is None:
                 continue
-            r = self._median_residual(f, basis_set, match, z_all)
-            if r < best[1]:
+            n, r = self._consensus(f, basis_set, match, z_all)
+            if n >= n1 and r < best[1]:
                 best = (f, r)
         return best
+
+    def _consensus(self, fit, idx, match, z_all) -> tuple[int, float]:
+        """(how many of idx lie inside the structure gate under fit, their median), the
+        normalised residuals of _median_residual (rust/track/affine.rs consensus)."""
+        q = self._distances(dict(fit, sigma2=0.0), idx, match, z_all)
+        return int(np.sum(q <= self.cfg["structure_gate_chi2"])), _median(q)
 
     def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
         """The structure outliers outside the object set whose displacement since last
@@ -1174,7 +1208,7 @@ class ReferenceCore:
             d = np.array([cx + bx - p[0], cy + by - p[1]])
             least = least_correlation(cfg, tests and t.admitted, t.ncc)
             self._best[id(t)] = best
-            if mahalanobis2(d, s) > cfg["gate_chi2"] or best < least:
+            if mahalanobis2(d, s) > cfg["gate_chi2"]:
                 continue
 
             def sub(lo, c, hi):
@@ -1186,6 +1220,14 @@ class ReferenceCore:
             ox = sub(ncc[bx - 1, by], best, ncc[bx + 1, by])
             oy = sub(ncc[bx, by - 1], best, ncc[bx, by + 1])
             z = np.array([cx + bx + ox, cy + by + oy], dtype=np.float64)
+            if best < least:
+                # judged again at the sub-pixel peak: the bilinear patch centred there
+                pz = normalised(sample_window(frame, float(z[0]), float(z[1]), half))
+                if pz is not None:
+                    best = max(best, float(t.tmpl @ pz))
+                    self._best[id(t)] = best
+                if best < least:
+                    continue
             if any(math.hypot(c[0] - z[0], c[1] - z[1]) < DUPLICATE_PX for c in held):
                 continue
             held.append(z)
@@ -1299,10 +1341,10 @@ class ReferenceCore:
             pass
         return s0
 
-    def _try_initialise(self, ratio: float | None = None, recheck: bool = False) -> None:
+    def _try_initialise(self, ratio: float | None = None, recheck: bool = False) -> bool:
         """Tomasi-Kanade initialisation; with `recheck` (the rank decided again,
         rust/track/init.rs recheck_rank) from the object set's corners only, without the
-        background test, and only a rank-3 result is taken."""
+        background test, and only a rank-3 result is taken. Whether the model was seeded."""
         cfg = self.cfg
         if ratio is None:
             ratio = cfg["degenerate_ratio"]
@@ -1311,7 +1353,7 @@ class ReferenceCore:
         if recheck:
             elig = [t for t in elig if t.admitted]
         if len(elig) < cfg["min_affine_corners"]:
-            return
+            return False
         # corners that moved with the background over the F frames are not the object
         # (unless too few others are left: then nothing tells them apart)
         if not recheck:
@@ -1334,15 +1376,15 @@ class ReferenceCore:
             mask = consensus(w, resid <= cfg["max_affine_residual"], cfg, ratio)
             inl = [c for c in range(len(elig)) if mask[c]]
             if len(inl) < cfg["min_affine_corners"]:
-                return
+                return False
             if len(inl) < len(elig):
                 elig = [elig[c] for c in inl]
                 w = w[:, inl]
                 fac = factorize(w, ratio)
         except (ValueError, np.linalg.LinAlgError):
-            return
+            return False
         if fac["residual_rms"] > cfg["max_affine_residual"] or (recheck and fac["rank"] != 3):
-            return
+            return False
         self._clear_structure()
         rank = fac["rank"]
         r = cfg["measurement_sigma"] ** 2
@@ -1374,3 +1416,4 @@ class ReferenceCore:
         self.h = h
         self.h_valid = True
         self.mode = AFFINE
+        return True

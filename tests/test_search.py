@@ -1,0 +1,87 @@
+"""The direct search for tracks the detector missed (rust/track/search.rs) and the births
+beside it (rust/track/update.rs spawn)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from affinetrack import Tracker
+from affinetrack.config import TrackerConfig
+from affinetrack.reference import twin
+
+from .conftest import DATA, need_data
+
+
+def _blobs(c, size=96):
+    """A sharp, asymmetric pattern of four Gaussian blobs (sigma 0.6-0.9 px) around c."""
+    y, x = np.mgrid[0:size, 0:size].astype(float)
+    img = np.full((size, size), 40.0)
+    for dx, dy, a, s in [
+        (0, 0, 180, 0.8),
+        (2.5, -1.5, 120, 0.7),
+        (-2, 2.5, 90, 0.9),
+        (1.5, 2, -60, 0.6),
+    ]:
+        img += a * np.exp(-((x - c[0] - dx) ** 2 + (y - c[1] - dy) ** 2) / (2 * s * s))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _half_pixel_run(backend):
+    """The pattern at 44 and 46 px (both axes, given as the corners), then at 47.5 px with no
+    corner: the track (template taken on the pixel grid at 46) must be searched for, its
+    corner half a pixel between two grid positions on each axis."""
+    tr = Tracker(method="kalman", backend=backend)
+    for c in (44.0, 46.0):
+        tr.step(_blobs((c, c)), corners=np.array([[c, c]]))
+    return tr, tr.step(_blobs((47.5, 47.5)), corners=np.empty((0, 2)))
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_a_searched_peak_between_pixels_is_judged_at_its_sub_pixel_position(backend, monkeypatch):
+    """On the pixel grid the template correlates 0.826 at best with the shifted pattern
+    (measured: the twin's best grid value with the sub-pixel judgement disabled), under the
+    0.95 of search_correlation, and the track was lost; judged again at the parabola's peak
+    (the bilinear patch centred there) it correlates above it and the track continues,
+    matched there. Measured: reported at (47.512, 47.487) px. Asserted: found and within
+    0.1 px of 47.5 on each axis; with the judgement disabled (the twin's bilinear patch
+    never available) predicted, its grid peak below 0.95."""
+    _, r = _half_pixel_run(backend)
+    assert r.state_names == ["matched"] and r.n_searched == 1, (r.state_names, r.n_searched)
+    np.testing.assert_allclose(r.xy[0], [47.5, 47.5], atol=0.1)
+    monkeypatch.setattr(twin, "normalised", lambda p: None)
+    tr, off = _half_pixel_run("reference")
+    assert off.state_names == ["predicted"] and off.n_searched == 0
+    (best,) = tr._core._best.values()
+    print(f"\ngrid peak with the judgement disabled: {best:.3f}")
+    assert best < TrackerConfig().search_correlation, best
+
+
+@need_data("cmu_hotel")
+def test_no_second_track_starts_on_a_searched_corner():
+    """A detection within 1 px of a searched corner a track was observed at starts no new
+    track: it is that track's corner (the matching missed it: its patch, on the other side
+    of a pixel boundary, correlated below min_correlation). On cmu_hotel (51 frames, whole
+    frame, defaults) pairs of tracks whose last observed positions lie within 1 px of each
+    other, at least one of them observed or new that frame: 1.04 a frame before
+    (2026-12-22, main at 5485321: one track found by the search, a new one born on its
+    detection, the two then taking the corner in turns), 0.27 now. Asserted: at most 0.6 a
+    frame (measured + ~0.3), and no new track within 1 px of a matched track's position."""
+    from scipy.spatial import cKDTree
+
+    from affinetrack.codes import FORCED, MATCHED, NEW
+    from affinetrack.frames import frames
+
+    tr = Tracker(roi=None)
+    pairs, n = 0, 0
+    for frame in frames(DATA / "cmu_hotel" / "images"):
+        tr.step(frame)
+        st = tr._core.get_state()
+        pos, state = st["pos"], st["state"]
+        for i, j in cKDTree(pos).query_pairs(1.0):
+            if state[i] <= FORCED or state[j] <= FORCED:
+                pairs += 1
+            assert not {int(state[i]), int(state[j])} == {NEW, MATCHED}, (i, j, pos[i], pos[j])
+        n += 1
+    print(f"\npairs of tracks within 1 px: {pairs / n:.2f} a frame")
+    assert pairs / n <= 0.6, pairs / n
