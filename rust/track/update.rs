@@ -113,11 +113,14 @@ pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize
         .filter(|&&c| c == TrackState::Matched || c == TrackState::Forced)
         .count();
     for (j, &z) in corners.iter().enumerate().take(sc.n_real) {
-        if sc.assign.owner[j] >= 0 || at_searched(st, sc, corners, z) {
+        if sc.assign.owner[j] >= 0 {
             continue;
         }
         if observed >= st.cfg.max_tracks {
             break;
+        }
+        if at_searched(st, sc, corners, z) {
+            continue;
         }
         observed += 1;
         // every other column starts at zero / false (`Cell::zero`)

@@ -907,12 +907,14 @@ class ReferenceCore:
         searched = [z_all[j] for j in match.values() if j >= m]
         observed = sum(t.state in (MATCHED, FORCED) for t in self.tracks)
         for j in range(m):
-            if j in taken or any(
-                math.hypot(c[0] - z_all[j, 0], c[1] - z_all[j, 1]) < DUPLICATE_PX for c in searched
-            ):
+            if j in taken:
                 continue
             if observed >= cfg["max_tracks"]:
                 break
+            if any(
+                math.hypot(c[0] - z_all[j, 0], c[1] - z_all[j, 1]) < DUPLICATE_PX for c in searched
+            ):
+                continue
             observed += 1
             # every other column starts at its zero (codes.column_zero)
             t = Track(cfg["patch_size"], cfg["history_frames"], w_ref)
