@@ -104,10 +104,12 @@ class TrackerConfig:
             the corner budget has room after the new tracks. 0 rejects every outlier (the paper).
             docs/algorithm.md, "3–6"; what each value does: docs/benchmarks.md.
         robust_fit_residual: when the basis set's median normalised residual under the
-            first basis fit exceeds this (the model has lost consensus: e.g. an occluder's
-            corners matched in place of the object's), the first fit is replaced by the
-            best of fits to local groups of the basis set (the one with the least median)
-            before the outliers are dropped; 0 turns it off. The expected median at the
+            first basis fit exceeds this, or fewer than 90 % of the basis set lie inside
+            its gate (the model has lost consensus: e.g. an occluder's corners matched in
+            place of the object's), the first fit is replaced by the best of fits to local
+            groups of the basis set (the least median among those with no fewer of the
+            basis set inside the gate) before the outliers are dropped; 0 turns it off
+            (both triggers). The expected median at the
             assumed measurement_sigma is 1.39; a healthy model stays far below it.
             docs/algorithm.md, "5–6"; what each value does: docs/benchmarks.md.
         max_affine_residual: RMS (px) of the rank-r fit above which the affine model fails.
@@ -133,7 +135,9 @@ class TrackerConfig:
             searched for directly: its template correlated with the frame at every integer
             offset within this many px of its prediction (0 turns the search off).
         search_correlation: the least correlation of such a searched match (it is then
-            `matched`, refined to sub-pixel, tested by the structure like any match).
+            `matched`, refined to sub-pixel, tested by the structure like any match); a
+            peak below it on the pixel grid is judged again at its sub-pixel position (the
+            bilinear patch there). No new track starts within 1 px of a searched match.
         search_correlation_object: the floor of a lower threshold for a track of the
             object set while the structure is applied (AFFINE mode), whose match the
             structure tests: it needs its last match's correlation with its template less
