@@ -107,7 +107,8 @@ def test_a_planar_model_that_misfits_has_its_rank_decided_again():
     # cmu_hotel at JPEG quality 30: the first factorisation calls the turning house planar
     # (rank 2); as it turns, that model misfits and, before rust/track/init.rs
     # recheck_rank, its gate rejected 46.2 matches per frame (measured 2026-12-15; kalman-only
-    # 0). Measured with the recheck: rank 3 from frame 13, 1.7 rejected per frame;
+    # 0). Measured with the recheck: rank 3 from frame 15 (13 before 2026-12-22), 1.7
+    # rejected per frame at the time;
     # margin: at most 5 per frame.
     frames = jpeg(_grey("cmu_hotel"), quality=30)
     tr = Tracker("affine", max_corners=300)
@@ -124,7 +125,7 @@ def test_a_planar_model_that_misfits_has_its_rank_decided_again():
 @pytest.mark.parametrize("name", ["cmu_hotel", "hamburg_taxi"])
 def test_the_gaze_is_continuous_when_the_rank_is_decided_again(name):
     # At JPEG quality 30 both start a rank-2 model that is rechecked to rank 3 (cmu_hotel
-    # at frame 13, hamburg_taxi at frame 8). The re-initialisation keeps the object (its
+    # at frame 15, hamburg_taxi at frame 8). The re-initialisation keeps the object (its
     # own admitted corners) and puts the origin under the gaze: measured 2026-12-15 gaze
     # steps of 0.0 and 0.7 px in the frame after (the object moves about 0.5 px/frame);
     # re-selecting against the background instead moved hamburg_taxi's gaze 43 px onto a

@@ -146,8 +146,8 @@ class TrackerConfig:
             compression noise), and an abrupt change (an occluder's edge) still ends the
             match; such a match fits no basis and adds nothing to the track's structure.
             The default 0.95 (= search_correlation) leaves it off: lowered, cmu_hotel keeps
-            more correct matches per frame, but on one dense scene of the family the model
-            loses consensus at an occluder crossing and the gaze leaves the object
+            more correct matches per frame, but the gaze is less steady over the family and
+            on the sparse scene's seed-4 occluder crossing the model is lost
             (docs/benchmarks.md, sensitivity; docs/algorithm.md, "Direct search").
         match_distance_weight: a candidate corner's score in Kalman and forced matching is
             its correlation minus this times its normalised distance from the prediction
