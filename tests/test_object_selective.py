@@ -304,7 +304,7 @@ def _least_median_regain(core):
     only a median above robust_fit_residual triggers it."""
     from affinetrack.reference import twin
 
-    def regain(fit1, res1, basis_set, match, z_all):
+    def regain(fit1, res1, basis_set, match, z_all, out1):
         limit = core.cfg["robust_fit_residual"]
         if not (limit > 0 and res1 > limit):
             return fit1, res1

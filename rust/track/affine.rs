@@ -71,9 +71,12 @@ pub fn run(
             // the model's health; a model that has lost consensus gets a local first fit;
             // drop the basis set's outliers under fit1, re-fit
             let res1 = median_residual(st, &fit1, a, assign, corners);
-            let (fit1, res1) = regain_consensus(st, a, assign, corners, fit1, res1);
-            out.basis_residual = res1;
             outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
+            let (fit1, res1, replaced) = regain_consensus(st, a, assign, corners, fit1, res1);
+            out.basis_residual = res1;
+            if replaced {
+                outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
+            }
             let nb = a.basis.len();
             let n_in = a.basis_outlier.iter().filter(|&&o| !o).count();
             out.basis_inliers = n_in as f64 / nb as f64;
@@ -171,8 +174,9 @@ fn fit(
 /// is lower and at least as many of the basis set lie inside the gate under it as under
 /// the first (the same normalised residuals, `consensus`): those groups away from the
 /// intruders fit the object, and a group that fits its neighbours tightly but the rest of
-/// the object badly (a low median over a split basis set) does not win. Returns the fit
-/// and its median; the structure and the ids are untouched.
+/// the object badly (a low median over a split basis set) does not win. `a.basis_outlier`
+/// holds the basis set's outliers under the first fit on entry. Returns the fit, its
+/// median and whether it replaced the first; the structure and the ids are untouched.
 fn regain_consensus(
     st: &TrackerState,
     a: &mut AffineScratch,
@@ -180,24 +184,21 @@ fn regain_consensus(
     corners: &[[f64; 2]],
     fit1: BasisFit,
     res1: f64,
-) -> (BasisFit, f64) {
+) -> (BasisFit, f64, bool) {
     let limit = st.cfg.robust_fit_residual;
     let (on, high) = (limit > 0.0, res1 > limit);
     if !on {
-        return (fit1, res1);
+        return (fit1, res1, false);
     }
     let nb = a.basis.len();
-    if !high {
-        // the share inside the gate under the fit's own variance, as `basis_inliers`
-        outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
-        let n_in = a.basis_outlier.iter().filter(|&&o| !o).count();
-        if n_in as f64 >= CONSENSUS_SHARE * nb as f64 {
-            return (fit1, res1);
-        }
+    // the share inside the gate under the fit's own variance, as `basis_inliers`
+    let n_in = a.basis_outlier.iter().filter(|&&o| !o).count();
+    if !high && n_in as f64 >= CONSENSUS_SHARE * nb as f64 {
+        return (fit1, res1, false);
     }
     let (n1, _) = consensus(st, &fit1, a, assign, corners);
     let m = LOCAL_FIT_CORNERS.max(st.cfg.min_basis_corners).min(nb);
-    let mut best = (fit1, res1);
+    let mut best = (fit1, res1, false);
     for seed in 0..nb {
         let at = |k: usize| corners[assign[a.basis[k]] as usize];
         let zs = at(seed);
@@ -220,7 +221,7 @@ fn regain_consensus(
         };
         let (n, r) = consensus(st, &f, a, assign, corners);
         if n >= n1 && r < best.1 {
-            best = (f, r);
+            best = (f, r, true);
         }
     }
     best

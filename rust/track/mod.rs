@@ -280,8 +280,7 @@ impl Tracker {
         } else {
             // a planar model that misfits, re-seeded: the frame's gaze is the new model's
             if init::recheck_rank(st, &mut sc.init, affine.basis_residual) {
-                gaze = [st.h[0][3], st.h[1][3]];
-                st.gaze = Some(gaze);
+                gaze = gaze::fixate(st, fit, follow);
             }
         }
         refine::report(st, sc); // the refined positions: reported, used by nothing above

@@ -851,10 +851,13 @@ class ReferenceCore:
                 # own variance: rust/track/affine.rs median_residual); a model that has
                 # lost consensus gets the best local first fit; the share inside the gate
                 basis_residual = self._median_residual(fit1, basis_set, match, z_all)
-                fit1, basis_residual = self._regain_consensus(
-                    fit1, basis_residual, basis_set, match, z_all
-                )
                 out1 = self._outliers(fit1, basis_set, match, z_all)
+                first = fit1
+                fit1, basis_residual = self._regain_consensus(
+                    fit1, basis_residual, basis_set, match, z_all, out1
+                )
+                if fit1 is not first:
+                    out1 = self._outliers(fit1, basis_set, match, z_all)
                 basis_inliers = (len(basis_set) - len(out1)) / len(basis_set)
                 fit2 = self._fit([i for i in basis_set if i not in out1], match, z_all)
             if fit2 is None:
@@ -1056,21 +1059,19 @@ class ReferenceCore:
     def _median_residual(self, fit, idx, match, z_all) -> float:
         return _median(self._distances(dict(fit, sigma2=0.0), idx, match, z_all))
 
-    def _regain_consensus(self, fit1, res1, basis_set, match, z_all):
+    def _regain_consensus(self, fit1, res1, basis_set, match, z_all, out1):
         """A first fit whose median exceeds robust_fit_residual (0 = never), or under which
         fewer than CONSENSUS_SHARE of the basis set lie inside the gate, is replaced by the
         least-median fit of a local group (each basis corner with its LOCAL_FIT_CORNERS - 1
         nearest, match positions; ties: earlier in the basis set) if that median is lower
         and no fewer of the basis set lie inside the gate under it (_consensus;
-        rust/track/affine.rs regain_consensus)."""
+        rust/track/affine.rs regain_consensus); out1: the basis set's outliers under fit1."""
         limit = self.cfg["robust_fit_residual"]
         if not limit > 0:
             return fit1, res1
         nb = len(basis_set)
-        if not res1 > limit:
-            n_in = nb - len(self._outliers(fit1, basis_set, match, z_all))
-            if n_in >= CONSENSUS_SHARE * nb:
-                return fit1, res1
+        if not res1 > limit and nb - len(out1) >= CONSENSUS_SHARE * nb:
+            return fit1, res1
         n1 = self._consensus(fit1, basis_set, match, z_all)[0]
         m = min(max(LOCAL_FIT_CORNERS, self.cfg["min_basis_corners"]), nb)
         z = np.array([z_all[match[i]] for i in basis_set])
