@@ -298,43 +298,20 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     assert off[1] >= 2.0 * on[1], (on, off)
 
 
-def _least_median_regain(core):
-    """The twin's regain of consensus as it was before the inlier guard (2026-12-22): the
-    local fit with the least median replaces the first whenever that median is lower, and
-    only a median above robust_fit_residual triggers it."""
-    from affinetrack.reference import twin
-
-    def regain(fit1, res1, basis_set, match, z_all, out1):
-        limit = core.cfg["robust_fit_residual"]
-        if not (limit > 0 and res1 > limit):
-            return fit1, res1
-        nb = len(basis_set)
-        m = min(max(twin.LOCAL_FIT_CORNERS, core.cfg["min_basis_corners"]), nb)
-        z = np.array([z_all[match[i]] for i in basis_set])
-        best = (fit1, res1)
-        for seed in range(nb):
-            d2 = (z[:, 0] - z[seed, 0]) ** 2 + (z[:, 1] - z[seed, 1]) ** 2
-            group = [basis_set[k] for k in np.argsort(d2, kind="stable")[:m]]
-            f = core._fit(group, match, z_all)
-            if f is not None:
-                r = core._median_residual(f, basis_set, match, z_all)
-                if r < best[1]:
-                    best = (f, r)
-        return best
-
-    core._regain_consensus = regain
-
-
 def test_a_local_fit_that_splits_the_basis_set_does_not_replace_the_first():
-    """The old/pan family scene with a second object, seed 1: at frame 38 the first fit
-    over the basis set (50 corners, 5 of them the occluder's) has a median of 3.63 with 92 %
-    of the basis set inside the gate; the least-median local fit (median 0.45) leaves only
-    54 % inside, and taking it made the gaze jump 18.6 px that frame (and the run's gaze
-    fixity 15.1 px). A local fit now replaces the first only if no fewer of the basis set
-    lie inside the gate under it. Measured (2026-12-22): fixity over the 120 frames 1.00 px,
-    basis_inliers >= 0.88 over frames 30-49; the twin with the least-median rule, frames
-    0-39: basis_inliers 0.54 at frame 38, the gaze moving 18.6 px. Asserted: fixity <= 1.5
-    px (+0.5), inliers >= 0.78 (-0.1); the old rule below 0.7 inliers and above 10 px."""
+    """The old/pan family scene with a second object, seed 1: at frame 38 (main at
+    027f1c4) the first fit over the basis set (50 corners, 5 of them the occluder's) had a
+    median of 3.63 with 92 % of the basis set inside the gate; the least-median local fit
+    (median 0.45) left only 54 % inside, and taking it made the gaze jump 18.6 px that frame
+    (the run's gaze fixity 15.1 px). A local fit now replaces the first only if no fewer of
+    the basis set lie inside the gate under it. Measured then: fixity over the 120 frames
+    1.00 px, basis_inliers >= 0.88 over frames 30-49, and the twin with the least-median
+    rule 0.54 inliers at frame 38. Since the template refresh of the direct search
+    (2026-12-24) the track sets of this run differ and the least-median rule no longer
+    splits the basis set here (the twin with it: fixity 1.10 px, least inliers 0.88, largest
+    gaze step 5.2 px), so that counterfactual is no longer asserted. Measured now: fixity
+    1.10 px, least basis_inliers 0.88. Asserted: fixity <= 1.5 px (+0.4), inliers >= 0.78
+    (-0.1)."""
     from affinetrack.eval.synthetic import scene_family
 
     ((_, scene),) = [
@@ -346,18 +323,9 @@ def test_a_local_fit_that_splits_the_basis_set_does_not_replace_the_first():
     res = [tr.step(scene.frame(k)) for k in range(scene.n_frames)]
     fix = SceneTruth(scene).fixity(np.array([r.gaze for r in res]))[0]
     inl = min(r.basis_inliers for r in res[30:50])
-    old = Tracker(roi=scene.object_roi(0), backend="reference")
-    _least_median_regain(old._core)
-    before = [old.step(scene.frame(k)) for k in range(40)]
-    print(
-        f"\nfixity {fix:.2f} px, least basis_inliers {inl:.2f}; least-median rule: "
-        f"{min(r.basis_inliers for r in before[30:]):.2f}, "
-        f"gaze step {max(r.gaze_speed for r in before[30:]):.1f} px"
-    )
+    print(f"\nfixity {fix:.2f} px, least basis_inliers {inl:.2f}")
     assert fix <= 1.5, fix
     assert inl >= 0.78, inl
-    assert min(r.basis_inliers for r in before[30:]) < 0.7
-    assert max(r.gaze_speed for r in before[30:]) > 10.0
 
 
 def test_weak_searched_matches_fit_no_basis():

@@ -13,17 +13,20 @@ from affinetrack.reference import twin
 from .conftest import DATA, need_data
 
 
-def _blobs(c, size=96):
-    """A sharp, asymmetric pattern of four Gaussian blobs (sigma 0.6-0.9 px) around c."""
+def _blobs(c, size=96, turn=0.0):
+    """A sharp, asymmetric pattern of four Gaussian blobs (sigma 0.6-0.9 px) around c,
+    turned by `turn` radians about it."""
     y, x = np.mgrid[0:size, 0:size].astype(float)
     img = np.full((size, size), 40.0)
+    ct, st = np.cos(turn), np.sin(turn)
     for dx, dy, a, s in [
         (0, 0, 180, 0.8),
         (2.5, -1.5, 120, 0.7),
         (-2, 2.5, 90, 0.9),
         (1.5, 2, -60, 0.6),
     ]:
-        img += a * np.exp(-((x - c[0] - dx) ** 2 + (y - c[1] - dy) ** 2) / (2 * s * s))
+        bx, by = c[0] + ct * dx - st * dy, c[1] + st * dx + ct * dy
+        img += a * np.exp(-((x - bx) ** 2 + (y - by) ** 2) / (2 * s * s))
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -85,3 +88,48 @@ def test_no_second_track_starts_on_a_searched_corner():
         n += 1
     print(f"\npairs of tracks within 1 px: {pairs / n:.2f} a frame")
     assert pairs / n <= 0.6, pairs / n
+
+
+def _moving_run(backend, n, detected, turn=0.0):
+    """The pattern moving 1 px a frame along the diagonal from (30, 30) and turning `turn`
+    radians a frame, given as the corner in the first `detected` frames only; each frame's
+    (state names, n_searched, the track's template)."""
+    tr = Tracker(method="kalman", backend=backend)
+    out = []
+    for k in range(n):
+        c = 30.0 + k
+        corners = np.array([[c, c]]) if k < detected else np.empty((0, 2))
+        r = tr.step(_blobs((c, c), turn=k * turn), corners=corners)
+        tmpl = tr.save_state()["core"]["tmpl"]
+        out.append((r.state_names, r.n_searched, tmpl[0].copy() if len(tmpl) else None))
+    return out
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_a_searched_template_is_refreshed_when_its_appearance_has_changed(backend, monkeypatch):
+    """A track found only by the search while its pattern turns 1 degree a frame: its
+    template (the frame-1 detection's patch) correlates less each frame; once a searched
+    peak lies in [search_correlation, search_correlation + REFRESH_MARGIN) the template
+    becomes the frame's patch at the grid peak, while that patch still correlates
+    REFRESH_BIRTH with the birth template. Measured (2026-12-24, both backends): refreshed
+    at frame 10, matched in frames 1-19, predicted from frame 20 (about 20 degrees from
+    birth); the twin without the refresh (REFRESH_MARGIN = 0, as before) predicted from
+    frame 11; without the birth test (REFRESH_BIRTH = -1) matched in all 30 frames.
+    Asserted: matched in frames 1-19, the template unchanged in frames 2-8 and changed by
+    frame 19; not matched at frame 29 (the birth test); the twin without the refresh not
+    matched at frame 13, without the birth test matched at frame 29."""
+    turn = np.radians(1.0)
+    run = _moving_run(backend, 30, detected=2, turn=turn)
+    for k, (names, _, _) in enumerate(run[1:20], start=1):
+        assert names == ["matched"], (k, names)
+    for k in range(2, 9):
+        np.testing.assert_array_equal(run[k][2], run[1][2], err_msg=f"frame {k}")
+    assert not np.array_equal(run[19][2], run[1][2])
+    assert run[29][0] != ["matched"]
+    with monkeypatch.context() as m:
+        m.setattr(twin, "REFRESH_MARGIN", 0.0)
+        kept = _moving_run("reference", 14, detected=2, turn=turn)
+    assert kept[13][0] != ["matched"], [names for names, _, _ in kept]
+    monkeypatch.setattr(twin, "REFRESH_BIRTH", -1.0)
+    free = _moving_run("reference", 30, detected=2, turn=turn)
+    assert free[29][0] == ["matched"], [names for names, _, _ in free]

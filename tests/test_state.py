@@ -413,3 +413,28 @@ def test_a_state_saved_before_the_correlation_history_loads_with_zeros(backend, 
     bad["ncc"] = np.zeros((ncc.shape[0], 2))
     with pytest.raises(ValueError, match="ncc"):
         put(make(), bad)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_a_state_saved_before_the_birth_template_loads_with_the_template(backend, scene, frames):
+    """A state without the `tmpl0` column (each track's first detection's patch, added
+    with the search's template refresh) loads into either backend with a copy of `tmpl`
+    there (the template then stands for the birth's); the saved birth templates are the
+    templates of the tracks born in the saved frame; a wrong shape is refused, naming the
+    key."""
+    cfg = TrackerConfig().core_dict()
+
+    make, get, put = _backend(backend, cfg)
+    saved = _saved_after(make(), get, frames, 12)
+    new = saved["state"] == 0
+    assert new.any()
+    np.testing.assert_array_equal(saved["tmpl0"][new], saved["tmpl"][new])
+    old = copy.deepcopy(saved)
+    del old["tmpl0"]
+    resumed = make()
+    put(resumed, old)
+    np.testing.assert_array_equal(get(resumed)["tmpl0"], saved["tmpl"])
+    bad = copy.deepcopy(saved)
+    bad["tmpl0"] = bad["tmpl0"][:, :-1]
+    with pytest.raises(ValueError, match="tmpl0"):
+        put(make(), bad)

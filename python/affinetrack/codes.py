@@ -40,6 +40,7 @@ TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "has_filter": ("bool", ()),
     "pos": ("float64", (2,)),  # last observed position
     "tmpl": ("float64", ("patch",)),  # normalised template patch
+    "tmpl0": ("float64", ("patch",)),  # the first detection's template (refresh test)
     "lk": ("float64", ("refine",)),  # sub-pixel refinement template (zeros = none)
     "hits": ("count", ()),  # consecutive frames observed
     "seen": ("count", ()),  # frames observed in all

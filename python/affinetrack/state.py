@@ -9,7 +9,8 @@ into either. Layout (n tracks), version 1:
     gaze (2,), com (2,), h (2, 4) float64; frame_shape (rows, cols) or None;
     one (n, *cell) array per per-track column of `affinetrack.codes.TRACK_COLUMNS`, in the
     dtype the table gives (counts as int64); the columns of `ADDED_LATER`, which a state
-    saved by an earlier release lacks, are then read as zeros.
+    saved by an earlier release lacks, are then read as zeros, and a missing `tmpl0` (the
+    birth template) as a copy of `tmpl`.
 
 `check_state` validates a state from outside (ValueError naming the key) the way the Rust
 `TrackerState::validate` does, so a restored reference core cannot fail later on it.
@@ -128,6 +129,9 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
         cell = column_shape(key, side, frames, refine)
         if key in ADDED_LATER and key not in state:  # saved before the column existed
             out[key] = np.zeros((n, *cell))
+            continue
+        if key == "tmpl0" and key not in state:  # before the birth template: the template
+            out[key] = _array(state, "tmpl", column_dtype(key), (n, *cell)).copy()
             continue
         out[key] = _array(state, key, column_dtype(key), (n, *cell))
         if kind == "count" and ((out[key] < 0) | (out[key] >= 2**32)).any():

@@ -9,6 +9,7 @@
 //! frame_shape (rows, cols) or None
 //! one array per store column (the `columns!` table of rust/track/store.rs), n rows first:
 //! id (n,) int64 · x (n, 4) · p (n, 4, 4) · pos (n, 2) · tmpl (n, side²) · hist (n, F, 2)
+//! tmpl0 (n, side²; absent in a state saved before it: tmpl)
 //! lk (n, (refine_window + 2)²; absent in a state saved before it: zeros)
 //! bsum (n, 2; absent in a state saved before it: zeros) · ncc (n,; absent: zeros)
 //! s (n, 3) · s_cov (n, 3, 3) · info (n, 3, 3) · ivec (n, 3) · out (n, 2) float64
@@ -80,6 +81,10 @@ fn scalar<'py, T: FromPyObjectOwned<'py>>(d: &Bound<'py, PyDict>, key: &str) -> 
 const ADDED_LATER: [&str; 3] = ["lk", "bsum", "ncc"];
 
 fn column(d: &Bound<'_, PyDict>, key: &str, kind: Kind, shape: &[usize]) -> PyResult<Values> {
+    if key == "tmpl0" && !d.contains(key)? {
+        // saved before the birth template existed: the current template stands for it
+        return values_from_py(&item(d, "tmpl")?, "tmpl", kind, shape).map_err(bad);
+    }
     if ADDED_LATER.contains(&key) && !d.contains(key)? {
         // saved before the column existed: zeros (no refinement template taken yet; no
         // background motion summed since the track was last seen)

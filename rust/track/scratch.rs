@@ -129,6 +129,11 @@ pub struct Scratch {
     /// (`affine.rs` `select`) and add nothing to their structure (`structure.rs`).
     pub weak: Vec<bool>,
     pub search_patch: Vec<f64>,
+    /// `search.rs`: per searched corner (k = corner − `n_real`), whether its track's
+    /// template is refreshed from the frame (`REFRESH_MARGIN`), and that patch in
+    /// `search_tmpl[k · side² ..]` (unused rows zero).
+    pub search_refresh: Vec<bool>,
+    pub search_tmpl: Vec<f64>,
     pub ext: Vec<[f64; 2]>,
     /// `refine.rs`: the alignment's work arrays; `refined` each corner's refined position
     /// (NaN = none; empty without refinement), reported at the end of the frame.

@@ -9,10 +9,14 @@
 //! match, its last match's correlation less `CORRELATION_DROP`, down to
 //! `search_correlation_object`: `least_correlation`). Searched corners are appended after the
 //! detections (index ≥ the frame's corner count): the structure tests them like any match
-//! (outlier rejection), they never start a track, and they do not refresh the template
-//! (the last detection's patch stays: no drift from searching on searches). A searched
-//! corner within `DUPLICATE_PX` of a corner another track holds is dropped (no two tracks
-//! on one point).
+//! (outlier rejection) and they never start a track. The template stays the last
+//! detection's patch (no drift from searching on searches) until the appearance has
+//! changed while the match is still certain: a searched peak correlating at least
+//! `search_correlation` but less than `REFRESH_MARGIN` above it refreshes the template
+//! from the frame's patch at its grid peak, as a detection there would, when that patch
+//! still correlates at least `REFRESH_BIRTH` with the track's first detection's patch
+//! (once the track is observed: a match the structure rejects refreshes nothing). A searched corner within
+//! `DUPLICATE_PX` of a corner another track holds is dropped (no two tracks on one point).
 
 use nalgebra::Vector2;
 
@@ -29,6 +33,21 @@ pub const DUPLICATE_PX: f64 = 1.0;
 /// correlation) is below −this: a flatter peak (equal neighbours, whose difference is
 /// rounding) stays on its integer offset.
 pub const FLAT_CURVATURE: f64 = 1e-9;
+
+/// A searched peak that correlates with its track's template at least
+/// `search_correlation` and less than this above it refreshes the template (module doc):
+/// a template kept since its last detection while the track was found by search alone
+/// falls slowly below the threshold as the view changes (on cmu_hotel most first misses of
+/// a structured track were such templates, ≥ 10 frames old, peaking at 0.90–0.95).
+pub const REFRESH_MARGIN: f64 = 0.01;
+
+/// A refreshing patch must correlate at least this with the track's birth template
+/// (`tmpl0`, its first detection's patch): the refreshes may follow a view that changes,
+/// not walk away from the corner the track was born on. Measured on the scene family
+/// (benches/compare.py's, seeds 1–5, all tracks): refreshing without this test raised the
+/// false rate at every level (e.g. old/static 4.5 → 4.9 %, sparse/pan 3.9 → 4.5 %);
+/// with 0.9 the levels lie within −0.1…+0.3 points of the search without refreshes.
+pub const REFRESH_BIRTH: f64 = 0.9;
 
 /// A track's last match correlated with its template at most this much less than the
 /// search's peak must: a drop beyond it is an abrupt change (an occluder's edge).
@@ -59,6 +78,8 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     sc.search_best.resize(st.store.len(), 0.0);
     sc.weak.clear();
     sc.weak.resize(st.store.len(), false);
+    sc.search_refresh.clear();
+    sc.search_tmpl.clear();
     if rad == 0 {
         return 0;
     }
@@ -171,9 +192,23 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         if taken {
             continue;
         }
-        // the searched corner, owned by track i (no patch: a searched corner refreshes no
-        // template, starts no track and is never a candidate of another track)
+        // the searched corner, owned by track i (no detection patch: a searched corner
+        // starts no track and is never a candidate of another track)
         let j = ext.len();
+        // the appearance has changed, the match is certain: the patch at the grid peak
+        // becomes the template once the track is observed (`update.rs`)
+        let k0 = sc.search_tmpl.len();
+        sc.search_tmpl.resize(k0 + side2, 0.0);
+        let refresh = best >= cfg.search_correlation
+            && best < cfg.search_correlation + REFRESH_MARGIN
+            && patch::extract_normalised(
+                img,
+                cx + bx as f64,
+                cy + by as f64,
+                half,
+                &mut sc.search_tmpl[k0..],
+            );
+        sc.search_refresh.push(refresh);
         ext.push(z);
         sc.assign.owner.push(i as i64);
         sc.assign.track[i] = j as i64;

@@ -367,6 +367,9 @@ columns! {
     pos: [f64; 2] = One;
     /// patch_size² normalised template per track, contiguous.
     tmpl: f64 = Patch;
+    /// patch_size² normalised template of the track's first detection (`search.rs`
+    /// `REFRESH_BIRTH`).
+    tmpl0: f64 = Patch;
     /// (refine_window + 2)² refinement template per track (`refine.rs`; zeros = none).
     lk: f64 = Refine;
     /// Consecutive frames observed.

@@ -5,7 +5,7 @@
 use crate::core::{kalman, patch};
 use crate::error::TrackError;
 use crate::track::scratch::Scratch;
-use crate::track::search::DUPLICATE_PX;
+use crate::track::search::{self, DUPLICATE_PX};
 use crate::track::state::{TrackState, TrackerState};
 
 /// Mark rejected tracks, update matched and forced ones, count misses.
@@ -80,12 +80,22 @@ fn observe_one(
     s.pos[i] = z;
     s.bsum[i] = [0.0; 2];
     if j < sc.n_real {
-        // a detection refreshes the template; a searched corner keeps it (no drift)
+        // a detection refreshes the template
         let new = &sc.det.patch[j * side2..(j + 1) * side2];
         s.ncc[i] = patch::ncc(&s.tmpl[i * side2..(i + 1) * side2], new);
         s.tmpl[i * side2..(i + 1) * side2].copy_from_slice(new);
     } else {
+        // a searched corner keeps it (no drift), unless its appearance has changed and
+        // the new patch is still the birth's corner (`search::REFRESH_MARGIN`,
+        // `REFRESH_BIRTH`)
         s.ncc[i] = sc.search_best[i];
+        let k = j - sc.n_real;
+        let new = &sc.search_tmpl[k * side2..(k + 1) * side2];
+        if sc.search_refresh[k]
+            && patch::ncc(&s.tmpl0[i * side2..(i + 1) * side2], new) >= search::REFRESH_BIRTH
+        {
+            s.tmpl[i * side2..(i + 1) * side2].copy_from_slice(new);
+        }
     }
     s.hits[i] += 1;
     s.seen[i] += 1;
@@ -130,6 +140,8 @@ pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize
         st.next_id += 1;
         s.pos[i] = z;
         s.tmpl[i * dims.patch..(i + 1) * dims.patch]
+            .copy_from_slice(&sc.det.patch[j * dims.patch..(j + 1) * dims.patch]);
+        s.tmpl0[i * dims.patch..(i + 1) * dims.patch]
             .copy_from_slice(&sc.det.patch[j * dims.patch..(j + 1) * dims.patch]);
         s.hits[i] = 1;
         s.seen[i] = 1;

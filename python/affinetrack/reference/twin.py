@@ -435,6 +435,12 @@ def greedy_assign(pairs: list[tuple[float, int, int]]) -> dict[int, int]:
 #: A track's last match correlated with its template at most this much less than a searched
 #: peak must (rust/track/search.rs CORRELATION_DROP).
 CORRELATION_DROP = 0.03
+#: A searched peak in [search_correlation, search_correlation + this) refreshes its track's
+#: template from the frame's patch at the grid peak (rust/track/search.rs REFRESH_MARGIN).
+REFRESH_MARGIN = 0.01
+#: ... and only when that patch correlates at least this with the track's birth template
+#: (rust/track/search.rs REFRESH_BIRTH).
+REFRESH_BIRTH = 0.9
 
 
 def least_correlation(cfg, obj: bool, last: float) -> float:
@@ -501,10 +507,12 @@ class ReferenceCore:
             t.ivec = np.zeros(3)
             t.s_count = 0
 
-    def _observe(self, t: Track, z: np.ndarray, tmpl: np.ndarray | None, u) -> None:
+    def _observe(self, t: Track, z: np.ndarray, tmpl: np.ndarray | None, u, refresh=None) -> None:
         """Track t observed at z: a detection's patch `tmpl` refreshes its template (and
         its correlation with the old one is the track's ncc); None = a searched corner (the
-        template stays; ncc = the search's peak, `self._best`)."""
+        template stays unless the search gave a `refresh` patch (REFRESH_MARGIN) that
+        still correlates REFRESH_BIRTH with the birth template `tmpl0`; ncc = the search's
+        peak, `self._best`)."""
         r = self.cfg["measurement_sigma"] ** 2
         if t.has_filter:
             t.x, t.p = kalman_update(t.x, t.p, z, r)
@@ -519,6 +527,8 @@ class ReferenceCore:
         t.pos = z.copy()
         if tmpl is None:
             t.ncc = self._best[id(t)]
+            if refresh is not None and float(t.tmpl0 @ refresh) >= REFRESH_BIRTH:
+                t.tmpl = refresh
         else:
             t.ncc = float(np.dot(t.tmpl, tmpl))
             t.tmpl = tmpl
@@ -790,16 +800,19 @@ class ReferenceCore:
         # searched corners are appended after the frame's m corners
         n_searched = 0
         self._weak: set[int] = set()  # searched below search_correlation (search.rs weak)
+        refresh: dict[int, np.ndarray] = {}  # searched corner -> its refreshing patch
         if cfg["search_radius"] > 0:
             found = self._search(frame, preds, match, z_all)
             if found:
                 n_searched = len(found)
-                for k, (i, _) in enumerate(found):
+                for k, (i, _, patch) in enumerate(found):
                     match[i] = m + k
-                # no patches: a searched corner refreshes no template, starts no track and
-                # is never a candidate of another track (rows only to keep the shapes; not
-                # dvalid, so never forced)
-                z_all = np.vstack([z_all] + [z[None] for _, z in found])
+                    if patch is not None:
+                        refresh[m + k] = patch
+                # no patches: a searched corner starts no track and is never a candidate
+                # of another track (rows only to keep the shapes; not dvalid, so never
+                # forced)
+                z_all = np.vstack([z_all] + [z[None] for _, z, _ in found])
                 dpatch = np.vstack([dpatch, np.zeros((len(found), side2))])
                 dvalid = np.concatenate([dvalid, np.zeros(len(found), dtype=bool)])
         # a match of a track without structure that moves unlike its neighbours (opt-in;
@@ -891,7 +904,8 @@ class ReferenceCore:
         for i, j in match.items():
             t = self.tracks[i]
             # a detection refreshes the template; a searched corner keeps it (no drift)
-            self._observe(t, z_all[j], dpatch[j] if j < m else None, u)
+            # unless its appearance has changed (REFRESH_MARGIN)
+            self._observe(t, z_all[j], dpatch[j] if j < m else None, u, refresh.get(j))
             t.state = MATCHED
         for i, j in forced.items():
             t = self.tracks[i]
@@ -925,6 +939,7 @@ class ReferenceCore:
             self.next_id += 1
             t.pos = z_all[j].copy()
             t.tmpl = dpatch[j]
+            t.tmpl0 = dpatch[j]
             t.hits = 1
             t.seen = 1
             t.hist[-1] = z_all[j]
@@ -941,7 +956,7 @@ class ReferenceCore:
             if t.state != REJECTED:
                 continue
             t.hits = hits  # the rejection was counted as a miss
-            self._observe(t, z_all[j], None, u)
+            self._observe(t, z_all[j], None, u, refresh.get(j))
             t.state = MATCHED
             observed += 1
             n_rejected -= 1
@@ -1170,10 +1185,12 @@ class ReferenceCore:
         """Tracks seen in the previous frame that took no corner: the template correlation
         hill-climbed from the prediction over integer offsets within search_radius (centres
         on the frame only), the peak inside the Kalman gate, refined by a parabola per axis
-        unless flat; [(track, z)] for those
-        at least `least_correlation` (search_correlation; for a track of the object set
-        while the structure is applied, its own last correlation less CORRELATION_DROP),
-        not within DUPLICATE_PX of a corner another track holds."""
+        unless flat;
+        [(track, z, patch)] for those at least `least_correlation` (search_correlation; for
+        a track of the object set while the structure is applied, its own last correlation
+        less CORRELATION_DROP), not within DUPLICATE_PX of a corner another track holds;
+        patch: the frame's patch at the grid peak when the peak is below
+        search_correlation + REFRESH_MARGIN (and at least search_correlation), else None."""
         cfg = self.cfg
         rad = cfg["search_radius"]
         r = cfg["measurement_sigma"] ** 2
@@ -1234,7 +1251,11 @@ class ReferenceCore:
             if any(math.hypot(c[0] - z[0], c[1] - z[1]) < DUPLICATE_PX for c in held):
                 continue
             held.append(z)
-            found.append((i, z))
+            sc = cfg["search_correlation"]
+            fresh = None
+            if sc <= best < sc + REFRESH_MARGIN:
+                fresh = extract_patch(frame, float(cx + bx), float(cy + by), half)
+            found.append((i, z, fresh))
             if best < cfg["search_correlation"]:
                 self._weak.add(i)
         return found
