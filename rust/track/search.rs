@@ -15,8 +15,9 @@
 //! `search_correlation` but less than `REFRESH_MARGIN` above it refreshes the template
 //! from the frame's patch at its grid peak, as a detection there would, when that patch
 //! still correlates at least `REFRESH_BIRTH` with the track's first detection's patch
-//! (once the track is observed: a match the structure rejects refreshes nothing). A searched corner within
-//! `DUPLICATE_PX` of a corner another track holds is dropped (no two tracks on one point).
+//! (once the track is observed: a match the structure rejects refreshes nothing). A
+//! searched corner within `DUPLICATE_PX` of a corner another track holds is dropped (no two
+//! tracks on one point).
 
 use nalgebra::Vector2;
 
@@ -44,9 +45,10 @@ pub const REFRESH_MARGIN: f64 = 0.01;
 /// A refreshing patch must correlate at least this with the track's birth template
 /// (`tmpl0`, its first detection's patch): the refreshes may follow a view that changes,
 /// not walk away from the corner the track was born on. Measured on the scene family
-/// (benches/compare.py's, seeds 1–5, all tracks): refreshing without this test raised the
-/// false rate at every level (e.g. old/static 4.5 → 4.9 %, sparse/pan 3.9 → 4.5 %);
-/// with 0.9 the levels lie within −0.1…+0.3 points of the search without refreshes.
+/// (benches/compare.py's, seeds 1–5, all tracks, 2026-12-24): refreshing without this test
+/// raised the false rate at seven of its eight levels (e.g. old/static 4.51 → 4.86 %,
+/// dense/pan 4.21 → 4.53 %); with 0.9 every level lies within −0.17…+0.11 points of the
+/// search without refreshes (old/static 4.62 %, dense/pan 4.25 %).
 pub const REFRESH_BIRTH: f64 = 0.9;
 
 /// A track's last match correlated with its template at most this much less than the
