@@ -130,7 +130,8 @@ pub struct Scratch {
     pub weak: Vec<bool>,
     pub search_patch: Vec<f64>,
     /// `search.rs`: per searched corner (k = corner − `n_real`), whether its track's
-    /// template is refreshed from the frame (`REFRESH_MARGIN`), and that patch in
+    /// template is refreshed from the frame (`REFRESH_MARGIN`, `REFRESH_BIRTH`), and that
+    /// patch in
     /// `search_tmpl[k · side² ..]` (unused rows zero).
     pub search_refresh: Vec<bool>,
     pub search_tmpl: Vec<f64>,

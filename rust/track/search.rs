@@ -197,8 +197,9 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         // the searched corner, owned by track i (no detection patch: a searched corner
         // starts no track and is never a candidate of another track)
         let j = ext.len();
-        // the appearance has changed, the match is certain: the patch at the grid peak
-        // becomes the template once the track is observed (`update.rs`)
+        // the appearance has changed, the match is certain and the patch at the grid peak
+        // is still the birth's corner: it becomes the template once the track is observed
+        // (`update.rs`)
         let k0 = sc.search_tmpl.len();
         sc.search_tmpl.resize(k0 + side2, 0.0);
         let refresh = best >= cfg.search_correlation
@@ -209,7 +210,9 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
                 cy + by as f64,
                 half,
                 &mut sc.search_tmpl[k0..],
-            );
+            )
+            && patch::ncc(&s.tmpl0[i * side2..(i + 1) * side2], &sc.search_tmpl[k0..])
+                >= REFRESH_BIRTH;
         sc.search_refresh.push(refresh);
         ext.push(z);
         sc.assign.owner.push(i as i64);

@@ -5,7 +5,7 @@
 use crate::core::{kalman, patch};
 use crate::error::TrackError;
 use crate::track::scratch::Scratch;
-use crate::track::search::{self, DUPLICATE_PX};
+use crate::track::search::DUPLICATE_PX;
 use crate::track::state::{TrackState, TrackerState};
 
 /// Mark rejected tracks, update matched and forced ones, count misses.
@@ -90,11 +90,9 @@ fn observe_one(
         // `REFRESH_BIRTH`)
         s.ncc[i] = sc.search_best[i];
         let k = j - sc.n_real;
-        let new = &sc.search_tmpl[k * side2..(k + 1) * side2];
-        if sc.search_refresh[k]
-            && patch::ncc(&s.tmpl0[i * side2..(i + 1) * side2], new) >= search::REFRESH_BIRTH
-        {
-            s.tmpl[i * side2..(i + 1) * side2].copy_from_slice(new);
+        if sc.search_refresh[k] {
+            s.tmpl[i * side2..(i + 1) * side2]
+                .copy_from_slice(&sc.search_tmpl[k * side2..(k + 1) * side2]);
         }
     }
     s.hits[i] += 1;

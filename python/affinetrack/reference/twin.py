@@ -510,9 +510,8 @@ class ReferenceCore:
     def _observe(self, t: Track, z: np.ndarray, tmpl: np.ndarray | None, u, refresh=None) -> None:
         """Track t observed at z: a detection's patch `tmpl` refreshes its template (and
         its correlation with the old one is the track's ncc); None = a searched corner (the
-        template stays unless the search gave a `refresh` patch (REFRESH_MARGIN) that
-        still correlates REFRESH_BIRTH with the birth template `tmpl0`; ncc = the search's
-        peak, `self._best`)."""
+        template stays unless the search gave a `refresh` patch (`_search`); ncc = the
+        search's peak, `self._best`)."""
         r = self.cfg["measurement_sigma"] ** 2
         if t.has_filter:
             t.x, t.p = kalman_update(t.x, t.p, z, r)
@@ -527,7 +526,7 @@ class ReferenceCore:
         t.pos = z.copy()
         if tmpl is None:
             t.ncc = self._best[id(t)]
-            if refresh is not None and float(t.tmpl0 @ refresh) >= REFRESH_BIRTH:
+            if refresh is not None:
                 t.tmpl = refresh
         else:
             t.ncc = float(np.dot(t.tmpl, tmpl))
@@ -1190,7 +1189,8 @@ class ReferenceCore:
         a track of the object set while the structure is applied, its own last correlation
         less CORRELATION_DROP), not within DUPLICATE_PX of a corner another track holds;
         patch: the frame's patch at the grid peak when the peak is below
-        search_correlation + REFRESH_MARGIN (and at least search_correlation), else None."""
+        search_correlation + REFRESH_MARGIN (and at least search_correlation) and that patch
+        correlates at least REFRESH_BIRTH with the birth template `tmpl0`, else None."""
         cfg = self.cfg
         rad = cfg["search_radius"]
         r = cfg["measurement_sigma"] ** 2
@@ -1251,10 +1251,12 @@ class ReferenceCore:
             if any(math.hypot(c[0] - z[0], c[1] - z[1]) < DUPLICATE_PX for c in held):
                 continue
             held.append(z)
-            sc = cfg["search_correlation"]
+            floor = cfg["search_correlation"]
             fresh = None
-            if sc <= best < sc + REFRESH_MARGIN:
+            if floor <= best < floor + REFRESH_MARGIN:
                 fresh = extract_patch(frame, float(cx + bx), float(cy + by), half)
+                if fresh is not None and float(t.tmpl0 @ fresh) < REFRESH_BIRTH:
+                    fresh = None
             found.append((i, z, fresh))
             if best < cfg["search_correlation"]:
                 self._weak.add(i)
