@@ -274,11 +274,16 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     seed 4 the occluder crosses the object in frames 39-44 and its corners are matched in
     place of the object corners it covers; the least-squares basis fit over the basis set,
     dragged by them, had a median normalised residual of 6-51 and the gaze left the object
-    by up to 11.6 px. The least-median fit of a local group of the basis set replaces it.
-    Measured (frames 0-45, the gaze's fixity over frames 20-45 and its largest distance
-    from that object point in frames 36-45): 0.68 px and 1.62 px at the default, 3.53 px and
-    9.54 px with 0 (off). Asserted: fixity <= 1.2 px and distance <= 3.0 px (measured + ~0.5
-    and + ~1.4), and off at least twice as far (the test can fail both ways)."""
+    by up to 11.6 px. The least-median fit of a local group of the basis set replaces it,
+    and the basis set's outliers under that local fit are judged without the fit's own
+    variance (as it was chosen): with it, the local group's extrapolated covariance put
+    all 50 inside the gate at frame 39 and the re-fit took the intruders back. Measured
+    (frames 0-45, the gaze's fixity over frames 20-45 and its largest distance from that
+    object point in frames 36-45; 2026-12-24): 0.52 px and 1.55 px at the default, 4.92 px
+    and 14.20 px with 0 (off), 1.20 px and 2.96 px with the local fit's own variance in the
+    outlier gate (main at 284fe7d). Asserted: fixity <= 0.9 px and distance <= 2.3 px
+    (measured + ~0.4 and + ~0.75; the variance in the gate fails both), and off at least
+    twice as far (the test can fail both ways)."""
     scene = Scene(seed=4, motion_seed=4)
     truth = SceneTruth(scene)
 
@@ -293,8 +298,8 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     on, off = run(), run(robust_fit_residual=0.0)
     print(f"\nfixity, largest distance: default {on[0]:.2f} / {on[1]:.2f} px,", end=" ")
     print(f"off {off[0]:.2f} / {off[1]:.2f} px")
-    assert on[0] <= 1.2, on
-    assert on[1] <= 3.0, on
+    assert on[0] <= 0.9, on
+    assert on[1] <= 2.3, on
     assert off[1] >= 2.0 * on[1], (on, off)
 
 

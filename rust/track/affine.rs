@@ -33,7 +33,8 @@ pub struct AffineOutcome {
     pub rms_error: f64,
     pub n_rejected: usize,
     /// Model health: the share of the basis set inside the structure gate under the first
-    /// fit (the corners the re-fit keeps); NaN without a first fit.
+    /// fit (the corners the re-fit keeps; under a local fit that replaced it, judged
+    /// without the fit's own variance, as `consensus`); NaN without a first fit.
     pub basis_inliers: f64,
     /// Model health: the basis set's median normalised residual under the first fit
     /// (`median_residual`; the local fit's when `regain_consensus` replaced it); NaN
@@ -75,7 +76,11 @@ pub fn run(
             let (fit1, res1, replaced) = regain_consensus(st, a, assign, corners, fit1, res1);
             out.basis_residual = res1;
             if replaced {
-                outliers(st, &fit1, &a.basis, assign, corners, &mut a.basis_outlier);
+                // the gate that chose it: a local group's own variance, extrapolated over
+                // the basis set, would admit every corner far from the group
+                let mut f0 = fit1;
+                f0.sigma2 = 0.0;
+                outliers(st, &f0, &a.basis, assign, corners, &mut a.basis_outlier);
             }
             let nb = a.basis.len();
             let n_in = a.basis_outlier.iter().filter(|&&o| !o).count();

@@ -869,7 +869,9 @@ class ReferenceCore:
                     fit1, basis_residual, basis_set, match, z_all, out1
                 )
                 if fit1 is not first:
-                    out1 = self._outliers(fit1, basis_set, match, z_all)
+                    # the gate that chose it (sigma2 0): a local group's own variance,
+                    # extrapolated over the basis set, admits every corner far from it
+                    out1 = self._outliers(dict(fit1, sigma2=0.0), basis_set, match, z_all)
                 basis_inliers = (len(basis_set) - len(out1)) / len(basis_set)
                 fit2 = self._fit([i for i in basis_set if i not in out1], match, z_all)
             if fit2 is None:
