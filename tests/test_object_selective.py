@@ -344,9 +344,12 @@ def test_weak_searched_matches_fit_no_basis():
     What this crossing does to the opt-in's gaze is not asserted: with those matches kept
     out of the fits it measured fixity 0.81 px (largest distance 2.50 px; 1.71 / 5.56 with
     them in), but since the sub-pixel judgement of searched peaks and the births kept off
-    searched corners (2026-12-22) the opt-in loses the model here, 5.76 / 21.6 px, against
-    0.62 / 1.68 at the default: `python benches/sensitivity.py --docs` has the opt-in's
-    row over the scene family; it stays off by default."""
+    searched corners (2026-12-22) the opt-in lost the model here, 5.76 / 21.6 px, against
+    0.62 / 1.68 at the default; since a replacing local fit judges the basis set's outliers
+    without its own variance (2026-12-24) it measures 1.14 / 4.92 px against 0.52 / 1.55
+    (fixity over frames 20-45 / largest distance in 36-45, as the test above):
+    `python benches/sensitivity.py --docs` has the opt-in's row over the scene family; it
+    stays off by default."""
     scene = Scene(seed=4, motion_seed=4)
     tr = Tracker(roi=scene.object_roi(0), search_correlation_object=0.85, backend="reference")
     core = tr._core

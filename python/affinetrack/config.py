@@ -147,8 +147,8 @@ class TrackerConfig:
             match; such a match fits no basis and adds nothing to the track's structure.
             The default 0.95 (= search_correlation) leaves it off: lowered, cmu_hotel keeps
             more correct matches per frame, but the gaze is less steady over the family and
-            on the sparse scene's seed-4 occluder crossing the model is lost
-            (docs/benchmarks.md, sensitivity; docs/algorithm.md, "Direct search").
+            at the sparse scene's seed-4 occluder crossing (docs/benchmarks.md,
+            sensitivity; docs/algorithm.md, "Direct search").
         match_distance_weight: a candidate corner's score in Kalman and forced matching is
             its correlation minus this times its normalised distance from the prediction
             (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;
