@@ -131,8 +131,7 @@ pub struct Scratch {
     pub search_patch: Vec<f64>,
     /// `search.rs`: per searched corner (k = corner − `n_real`), whether its track's
     /// template is refreshed from the frame (`REFRESH_MARGIN`, `REFRESH_BIRTH`), and that
-    /// patch in
-    /// `search_tmpl[k · side² ..]` (unused rows zero).
+    /// patch in `search_tmpl[k · side² ..]` (unused rows zero).
     pub search_refresh: Vec<bool>,
     pub search_tmpl: Vec<f64>,
     pub ext: Vec<[f64; 2]>,

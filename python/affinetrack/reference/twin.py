@@ -1186,13 +1186,12 @@ class ReferenceCore:
         """Tracks seen in the previous frame that took no corner: the template correlation
         hill-climbed from the prediction over integer offsets within search_radius (centres
         on the frame only), the peak inside the Kalman gate, refined by a parabola per axis
-        unless flat;
-        [(track, z, patch)] for those at least `least_correlation` (search_correlation; for
-        a track of the object set while the structure is applied, its own last correlation
-        less CORRELATION_DROP), not within DUPLICATE_PX of a corner another track holds;
-        patch: the frame's patch at the grid peak when the peak is below
-        search_correlation + REFRESH_MARGIN (and at least search_correlation) and that patch
-        correlates at least REFRESH_BIRTH with the birth template `tmpl0`, else None."""
+        unless flat; [(track, z, patch)] for those at least `least_correlation`
+        (search_correlation; for a track of the object set while the structure is applied,
+        its own last correlation less CORRELATION_DROP), not within DUPLICATE_PX of a corner
+        another track holds; patch: the frame's patch at the grid peak when the peak is
+        below search_correlation + REFRESH_MARGIN (and at least search_correlation) and that
+        patch correlates at least REFRESH_BIRTH with the birth template `tmpl0`, else None."""
         cfg = self.cfg
         rad = cfg["search_radius"]
         r = cfg["measurement_sigma"] ** 2
@@ -1260,7 +1259,7 @@ class ReferenceCore:
                 if fresh is not None and float(t.tmpl0 @ fresh) < REFRESH_BIRTH:
                     fresh = None
             found.append((i, z, fresh))
-            if best < cfg["search_correlation"]:
+            if best < floor:
                 self._weak.add(i)
         return found
 
