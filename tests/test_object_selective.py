@@ -223,14 +223,13 @@ def test_the_surrounds_correct_matches_are_kept():
     """A structure outlier outside the object set whose displacement is the background's
     keeps its match (background_keep_px, default 1 px): the object's structure cannot test
     a corner of the surround, and rejecting it threw a correct correspondence away every
-    frame. Measured on the built-in scene (120 frames, 2026-12-22, with the regain's inlier
-    guard): correct background matches rejected per frame 27.3 with background_keep_px=0
-    (every outlier rejected) and 2.9 at the default; correct/frame (all tracks) 211.6 ->
-    239.4; false rate 4.24 % -> 4.49 % (before the guard 4.28 % -> 4.16 %: the guard
-    replaces one first fit, frame 23, by a local fit with 46 of the 50 basis corners inside
-    the gate against 44, and the later track sets differ). Asserted: at most 5.8 rejected
-    per frame (the default's measured value + ~3) and at least 15 fewer than with 0
-    (measured 24.4); correct/frame at least 20 higher (measured 27.8); false rate at most
+    frame. Measured on the built-in scene (120 frames, 2026-12-24, a deferred searched match
+    the budget has no room for reported predicted, not rejected): correct background
+    matches rejected per frame 27.2 with background_keep_px=0 (every outlier rejected) and
+    1.8 at the default (2.9 when the deferred ones were reported rejected); correct/frame
+    (all tracks) 212.5 -> 239.8; false rate 4.17 % -> 4.42 %. Asserted: at most 4.8
+    rejected per frame (the default's measured value + 3) and at least 15 fewer than with 0
+    (measured 25.4); correct/frame at least 20 higher (measured 27.3); false rate at most
     0.5 percentage points above (measured 0.25)."""
     scene = Scene()
     off, s_off = _surround_rejections(scene, background_keep_px=0.0)
@@ -240,7 +239,7 @@ def test_the_surrounds_correct_matches_are_kept():
         f" correct/frame {s_off['correct_per_frame']:.1f} -> {s_on['correct_per_frame']:.1f};"
         f" false {100 * s_off['false_rate']:.2f} % -> {100 * s_on['false_rate']:.2f} %"
     )
-    assert on <= 5.8, on
+    assert on <= 4.8, on
     assert off - on >= 15.0, (off, on)
     assert s_on["correct_per_frame"] >= s_off["correct_per_frame"] + 20.0
     assert s_on["false_rate"] <= s_off["false_rate"] + 0.005
@@ -252,21 +251,22 @@ def test_the_surround_is_kept_through_a_shaking_camera():
     with this frame's times their number: under a shaking camera the background jumps by a
     different vector every frame. Measured on Scene(seed=1, motion_seed=1, clutter=1.0,
     camera="shake"), 120 frames, the true ego-motion given (2026-12-22): correct background
-    matches rejected per frame 43.5 with (missed + 1) x this frame's, 15.8 with the sum (the
-    rest are matches of the direct search deferred behind the births, 0.3 with
-    search_radius=0); correct/frame (all tracks) 213.5 -> 247.8 (the same scene with
-    camera="still": 254.4); false rate 4.95 % -> 4.78 %. Asserted: at most 18.8 rejected per
-    frame (measured + 3), correct/frame at least 240 (measured - ~8) and false rate at most
-    5.8 % (+ 1 point)."""
+    matches rejected per frame 43.5 with (missed + 1) x this frame's, 15.8 with the sum, most
+    of them matches of the direct search deferred behind the births that the budget had no
+    room for (0.3 with search_radius=0); correct/frame (all tracks) 213.5 -> 247.8 (the same
+    scene with camera="still": 254.4); false rate 4.95 % -> 4.78 %. Since those are reported
+    predicted, not rejected (2026-12-24): 0.8 rejected per frame, correct/frame 249.9, false
+    rate 4.56 %. Asserted: at most 3.8 rejected per frame (measured + 3), correct/frame at
+    least 242 (measured - ~8) and false rate at most 5.6 % (+ 1 point)."""
     scene = Scene(seed=1, motion_seed=1, clutter=1.0, camera="shake")
     rej, s = _surround_rejections(scene, ego=True)
     print(
         f"\ncorrect background matches rejected per frame {rej:.1f}; correct/frame "
         f"{s['correct_per_frame']:.1f}; false {100 * s['false_rate']:.2f} %"
     )
-    assert rej <= 18.8, rej
-    assert s["correct_per_frame"] >= 240.0, s["correct_per_frame"]
-    assert s["false_rate"] <= 0.058, s["false_rate"]
+    assert rej <= 3.8, rej
+    assert s["correct_per_frame"] >= 242.0, s["correct_per_frame"]
+    assert s["false_rate"] <= 0.056, s["false_rate"]
 
 
 def test_an_occluders_matches_do_not_drag_the_basis_fit():

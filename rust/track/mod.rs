@@ -267,7 +267,7 @@ impl Tracker {
         let n_forced = forced::run(st, sc, fit, corners); // 8. forced matches
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
         let n_new = update::spawn(st, sc, corners); // new tracks
-        let n_late = update::keep_deferred(st, sc, corners, u)?; // the surround's, if room
+        let n_late = update::keep_deferred(st, sc, corners, u)?; // the surround's: kept if room, else predicted
         structure::run(st, fit, &sc.weak); // 7. structure of every corner seen
         let mut gaze = gaze::fixate(st, fit, follow); // 9. gaze
         let mode = if st.cfg.apply_structure {

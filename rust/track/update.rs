@@ -169,7 +169,9 @@ fn at_searched(st: &TrackerState, sc: &Scratch, corners: &[[f64; 2]], z: [f64; 2
 /// The surround's searched matches the affine stage deferred (`sc.affine.deferred`): each
 /// is observed after all, while the frame's observed tracks (matched, forced, new) are
 /// fewer than `max_tracks`, so that it never takes a birth's place in the corner budget;
-/// returns how many (they were counted as rejected).
+/// one the budget has no room for is `predicted` (it took no corner; observe() counted the
+/// miss), not `rejected` — the structure did not refuse it. Returns how many deferred
+/// matches were not rejections after all (they were counted as rejected).
 pub fn keep_deferred(
     st: &mut TrackerState,
     sc: &Scratch,
@@ -192,17 +194,19 @@ pub fn keep_deferred(
         .count();
     let mut n = 0;
     for &(i, j, hits) in &sc.affine.deferred {
-        if observed >= st.cfg.max_tracks {
-            break;
-        }
         if st.store.state[i] != TrackState::Rejected {
+            continue; // forced elsewhere
+        }
+        n += 1;
+        if observed >= st.cfg.max_tracks {
+            st.store.state[i] = TrackState::Predicted;
+            st.store.out[i] = sc.pred[i];
             continue;
         }
         st.store.hits[i] = hits; // observe() counted the rejection as a miss
         observe_one(st, sc, i, j, corners[j], u)?;
         st.store.state[i] = TrackState::Matched;
         observed += 1;
-        n += 1;
     }
     Ok(n)
 }

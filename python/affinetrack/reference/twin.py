@@ -949,18 +949,21 @@ class ReferenceCore:
             t.ncc = 1.0  # its own template
             self.tracks.append(t)
             n_new += 1
-        # the surround's searched matches, while the budget has room (update.rs keep_deferred)
+        # the surround's searched matches, while the budget has room, else predicted: not
+        # a rejection either way (update.rs keep_deferred)
         for i, j, hits in deferred:
-            if observed >= cfg["max_tracks"]:
-                break
             t = self.tracks[i]
             if t.state != REJECTED:
+                continue  # forced elsewhere
+            n_rejected -= 1
+            if observed >= cfg["max_tracks"]:
+                t.state = PREDICTED  # took no corner; the miss is counted
+                t.out = preds[i].copy()
                 continue
             t.hits = hits  # the rejection was counted as a miss
             self._observe(t, z_all[j], None, u, refresh.get(j))
             t.state = MATCHED
             observed += 1
-            n_rejected -= 1
 
         # 7. structure of every corner seen this frame
         if structure_ok:
@@ -1115,7 +1118,7 @@ class ReferenceCore:
         correct matches on the surround (rust/track/affine.rs keep_background). Returns
         those matched to a detected corner (index < n_real), kept, and [(track, corner,
         hits)] of the searched ones, in track order, observed only if the corner budget
-        has room after the births."""
+        has room after the births (else predicted)."""
         tol = self.cfg["background_keep_px"]
         keep: set[int] = set()
         deferred: list = []
