@@ -72,13 +72,18 @@ def test_object_fovea_finds_more_of_the_object(scene_runs):
     off, on = figs[False], figs[True]
     obj_off = off["groups"]["object"]["correct_per_frame"]
     obj_on = on["groups"]["object"]["correct_per_frame"]
-    # measured: object correct/frame 105.1 -> 156.9 (1.49x); margin 0.19
+    # measured (2026-12-24, predicted tracks searched): object correct/frame 103.0 -> 158.1
+    # (1.53x); margin 0.23
     assert obj_on >= 1.3 * obj_off
-    # measured: object false rate 0.95 % -> 1.30 %; all tracks 1.88 % -> 3.52 % (the box's
-    # background corners next to the object); gaze fixity 0.45 -> 0.42 px
-    assert on["groups"]["object"]["false_rate"] <= 0.018
+    # measured: object false rate 1.32 % -> 1.88 %; all tracks 2.78 % -> 4.00 % (the box's
+    # background corners next to the object); gaze fixity 0.33 -> 0.27 px. With only the
+    # tracks seen the frame before searched, 1.39 % object false with the fovea: the 0.5
+    # point is mostly one track forced at frame 63 onto an object corner 11 px from its own
+    # and followed there to the end (55 of the 263 false rows), which the object's
+    # structure cannot tell apart. Margins 0.5 points, 0.5 points, 0.2 px.
+    assert on["groups"]["object"]["false_rate"] <= 0.024
     assert on["false_rate"] <= 0.045
-    assert on["gaze_fixity"] <= 0.45 + 0.2
+    assert on["gaze_fixity"] <= 0.27 + 0.2
 
 
 def test_object_fovea_widens_when_the_object_set_loses_corners():

@@ -224,13 +224,18 @@ def test_the_surrounds_correct_matches_are_kept():
     keeps its match (background_keep_px, default 1 px): the object's structure cannot test
     a corner of the surround, and rejecting it threw a correct correspondence away every
     frame. Measured on the built-in scene (120 frames, 2026-12-24, a deferred searched match
-    the budget has no room for reported predicted, not rejected): correct background
-    matches rejected per frame 27.2 with background_keep_px=0 (every outlier rejected) and
-    1.8 at the default (2.9 when the deferred ones were reported rejected); correct/frame
-    (all tracks) 212.5 -> 239.8; false rate 4.17 % -> 4.42 %. Asserted: at most 4.8
-    rejected per frame (the default's measured value + 3) and at least 15 fewer than with 0
-    (measured 25.4); correct/frame at least 20 higher (measured 27.3); false rate at most
-    0.5 percentage points above (measured 0.25)."""
+    the budget has no room for reported predicted, not rejected; predicted tracks searched):
+    correct background matches rejected per frame 50.6 with background_keep_px=0 (every
+    outlier rejected) and 5.9 at the default; correct/frame (all tracks) 213.3 -> 241.5;
+    false rate 4.28 % -> 4.21 %. Of the 5.9, 3.9 are 22 background tracks lost at frames
+    12-15 and found by the search every frame after, each 1.6-1.8 px from its last position
+    plus the background's motion summed since (on a static surround that sum is -1.64 px:
+    the background motion of those early frames is the median over a surround the object's
+    not yet admitted corners outnumber), so they fail the 1 px test; before predicted
+    tracks were searched they were predicted (1.8 a frame rejected), the same tracks lost.
+    Asserted: at most 8.9 rejected per frame (the default's measured value + 3) and at
+    least 15 fewer than with 0 (measured 44.7); correct/frame at least 20 higher (measured
+    28.2); false rate at most 0.5 percentage points above (measured -0.07)."""
     scene = Scene()
     off, s_off = _surround_rejections(scene, background_keep_px=0.0)
     on, s_on = _surround_rejections(scene)
@@ -239,7 +244,7 @@ def test_the_surrounds_correct_matches_are_kept():
         f" correct/frame {s_off['correct_per_frame']:.1f} -> {s_on['correct_per_frame']:.1f};"
         f" false {100 * s_off['false_rate']:.2f} % -> {100 * s_on['false_rate']:.2f} %"
     )
-    assert on <= 4.8, on
+    assert on <= 8.9, on
     assert off - on >= 15.0, (off, on)
     assert s_on["correct_per_frame"] >= s_off["correct_per_frame"] + 20.0
     assert s_on["false_rate"] <= s_off["false_rate"] + 0.005
@@ -255,18 +260,19 @@ def test_the_surround_is_kept_through_a_shaking_camera():
     of them matches of the direct search deferred behind the births that the budget had no
     room for (0.3 with search_radius=0); correct/frame (all tracks) 213.5 -> 247.8 (the same
     scene with camera="still": 254.4); false rate 4.95 % -> 4.78 %. Since those are reported
-    predicted, not rejected (2026-12-24): 0.8 rejected per frame, correct/frame 249.9, false
-    rate 4.56 %. Asserted: at most 3.8 rejected per frame (measured + 3), correct/frame at
-    least 242 (measured - ~8) and false rate at most 5.6 % (+ 1 point)."""
+    predicted, not rejected, and predicted tracks are searched too (2026-12-24): 1.1
+    rejected per frame, correct/frame 250.8, false rate 4.53 %. Asserted: at most 4.1
+    rejected per frame (measured + 3), correct/frame at least 243 (measured - ~8) and false
+    rate at most 5.5 % (+ 1 point)."""
     scene = Scene(seed=1, motion_seed=1, clutter=1.0, camera="shake")
     rej, s = _surround_rejections(scene, ego=True)
     print(
         f"\ncorrect background matches rejected per frame {rej:.1f}; correct/frame "
         f"{s['correct_per_frame']:.1f}; false {100 * s['false_rate']:.2f} %"
     )
-    assert rej <= 3.8, rej
-    assert s["correct_per_frame"] >= 242.0, s["correct_per_frame"]
-    assert s["false_rate"] <= 0.056, s["false_rate"]
+    assert rej <= 4.1, rej
+    assert s["correct_per_frame"] >= 243.0, s["correct_per_frame"]
+    assert s["false_rate"] <= 0.055, s["false_rate"]
 
 
 def test_an_occluders_matches_do_not_drag_the_basis_fit():

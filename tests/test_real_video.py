@@ -191,14 +191,16 @@ def test_the_object_sets_corners_outlive_the_detector_under_compression():
     # A corner of the object set that Harris no longer reports (compression noise, or not
     # among the 300 strongest) is searched for with its template at its own last
     # correlation less 0.03, down to search_correlation_object, the structure testing the
-    # match. Measured 2026-12-22, cmu_hotel at JPEG q30: local-motion correct/frame 270.8
-    # at 0.85, 264.4 at the default 0.95 (off); false 0.15 % both. Asserted: >= 267.5
-    # (margin 3.3), >= 4 more than off (measured 6.4), false <= 0.5 %.
+    # match. Measured 2026-12-24, cmu_hotel at JPEG q30, predicted tracks searched too (at
+    # the full threshold: the lowered one is for a track seen the frame before):
+    # local-motion correct/frame 282.6 at 0.85, 280.2 at the default 0.95 (off); false
+    # 0.15 % both (2026-12-22, seen tracks only: 270.8 against 264.4). Asserted: >= 279.3
+    # (margin 3.3), >= 1 more than off (measured 2.4), false <= 0.5 %.
     frames = jpeg(_grey("cmu_hotel"), quality=30)
     low = _hotel_local_motion(frames, search_correlation_object=0.85)
     off = _hotel_local_motion(frames)
-    assert low["correct_per_frame"] >= 267.5, low["correct_per_frame"]
-    assert low["correct_per_frame"] - off["correct_per_frame"] >= 4.0
+    assert low["correct_per_frame"] >= 279.3, low["correct_per_frame"]
+    assert low["correct_per_frame"] - off["correct_per_frame"] >= 1.0
     assert low["false_rate"] <= 0.005, low["false_rate"]
 
 

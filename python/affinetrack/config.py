@@ -131,17 +131,19 @@ class TrackerConfig:
             corner of the new object set is within this distance (px) or the gaze lies
             inside the convex hull of the new object set, else under the mean of the 5
             nearest (the gaze stays on the object set).
-        search_radius: a track seen in the previous frame that took no detected corner is
-            searched for directly: its template correlated with the frame at every integer
-            offset within this many px of its prediction (0 turns the search off).
+        search_radius: a filtered track that took no detected corner (seen in the previous
+            frame or predicted since) is searched for directly: its template correlated
+            with the frame at every integer offset within this many px of its prediction
+            (0 turns the search off).
         search_correlation: the least correlation of such a searched match (it is then
             `matched`, refined to sub-pixel, tested by the structure like any match); a
             peak below it on the pixel grid is judged again at its sub-pixel position (the
             bilinear patch there). No new track starts within 1 px of a searched match.
         search_correlation_object: the floor of a lower threshold for a track of the
-            object set while the structure is applied (AFFINE mode), whose match the
-            structure tests: it needs its last match's correlation with its template less
-            0.03, between this and search_correlation, so a corner the detector no longer
+            object set seen in the previous frame while the structure is applied (AFFINE
+            mode), whose match the structure tests: it needs its last match's correlation
+            with its template less 0.03, between this and search_correlation (a track
+            predicted since needs search_correlation), so a corner the detector no longer
             reports keeps being followed while its appearance changes slowly (or under
             compression noise), and an abrupt change (an occluder's edge) still ends the
             match; such a match fits no basis and adds nothing to the track's structure.

@@ -1,13 +1,14 @@
-//! Tracks that outlive the detector: a filtered track that was seen in the previous frame
-//! and took no corner this frame is searched for directly: its template's correlation
-//! with the frame is climbed from the prediction over integer offsets (each step to the
-//! best of the 3×3 neighbourhood, within `search_radius` px, centres on the frame only).
+//! Tracks that outlive the detector: a filtered track that took no corner this frame
+//! (seen in the previous frame or predicted since) is searched for directly: its
+//! template's correlation with the frame is climbed from the prediction over integer
+//! offsets (each step to the best of the 3×3 neighbourhood, within `search_radius` px,
+//! centres on the frame only).
 //! The peak, inside the Kalman gate and refined to sub-pixel by a parabola through its
 //! neighbours on each axis (unless flat: `FLAT_CURVATURE`),
 //! becomes a *searched* corner owned by the track when it correlates at least
-//! `search_correlation` (for a track of the object set while the structure tests its
-//! match, its last match's correlation less `CORRELATION_DROP`, down to
-//! `search_correlation_object`: `least_correlation`). Searched corners are appended after the
+//! `search_correlation` (for a track of the object set seen in the previous frame while
+//! the structure tests its match, its last match's correlation less `CORRELATION_DROP`,
+//! down to `search_correlation_object`: `least_correlation`). Searched corners are appended after the
 //! detections (index ≥ the frame's corner count): the structure tests them like any match
 //! (outlier rejection) and they never start a track. The template stays the last
 //! detection's patch (no drift from searching on searches) until the appearance has
@@ -96,7 +97,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     let structure_tests = cfg.apply_structure && st.mode == Mode::Affine;
     let mut found = 0;
     for i in 0..s.len() {
-        if sc.assign.track[i] >= 0 || !s.has_filter[i] || s.missed[i] != 0 {
+        if sc.assign.track[i] >= 0 || !s.has_filter[i] {
             continue;
         }
         let Some(g) = Gate::innovation(&s.p[i], r) else {
@@ -147,7 +148,10 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         }
         let d = Vector2::new(cx + bx as f64 - p[0], cy + by as f64 - p[1]);
         let best = sc.search_ncc[idx(bx, by)];
-        let least = least_correlation(cfg, structure_tests && s.admitted[i], s.ncc[i]);
+        // the lowered threshold only for a track seen in the previous frame: its last
+        // correlation is one frame old (after misses, the corner may be under an occluder)
+        let object = structure_tests && s.admitted[i] && s.missed[i] == 0;
+        let least = least_correlation(cfg, object, s.ncc[i]);
         sc.search_best[i] = best;
         if g.excludes(&d, cfg.gate_chi2) {
             continue;

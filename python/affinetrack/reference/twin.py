@@ -1186,15 +1186,16 @@ class ReferenceCore:
         return n_searched
 
     def _search(self, frame, preds, match, z_all) -> list:
-        """Tracks seen in the previous frame that took no corner: the template correlation
+        """Filtered tracks that took no corner: the template correlation
         hill-climbed from the prediction over integer offsets within search_radius (centres
         on the frame only), the peak inside the Kalman gate, refined by a parabola per axis
         unless flat; [(track, z, patch)] for those at least `least_correlation`
-        (search_correlation; for a track of the object set while the structure is applied,
-        its own last correlation less CORRELATION_DROP), not within DUPLICATE_PX of a corner
-        another track holds; patch: the frame's patch at the grid peak when the peak is
-        below search_correlation + REFRESH_MARGIN (and at least search_correlation) and that
-        patch correlates at least REFRESH_BIRTH with the birth template `tmpl0`, else None."""
+        (search_correlation; for a track of the object set seen in the previous frame while
+        the structure is applied, its own last correlation less CORRELATION_DROP), not
+        within DUPLICATE_PX of a corner another track holds; patch: the frame's patch at the
+        grid peak when the peak is below search_correlation + REFRESH_MARGIN (and at least
+        search_correlation) and that patch correlates at least REFRESH_BIRTH with the birth
+        template `tmpl0`, else None."""
         cfg = self.cfg
         rad = cfg["search_radius"]
         r = cfg["measurement_sigma"] ** 2
@@ -1204,7 +1205,7 @@ class ReferenceCore:
         self._best: dict[int, float] = {}
         found = []
         for i, t in enumerate(self.tracks):
-            if i in match or not t.has_filter or t.missed != 0:
+            if i in match or not t.has_filter:
                 continue
             s = t.p[:2, :2] + r * _EYE2
             if np.linalg.det(s) == 0.0:
@@ -1230,7 +1231,8 @@ class ReferenceCore:
                 bx, by = nxt
             best = ncc[bx, by]
             d = np.array([cx + bx - p[0], cy + by - p[1]])
-            least = least_correlation(cfg, tests and t.admitted, t.ncc)
+            # lowered only for a track seen in the previous frame (search.rs)
+            least = least_correlation(cfg, tests and t.admitted and t.missed == 0, t.ncc)
             self._best[id(t)] = best
             if mahalanobis2(d, s) > cfg["gate_chi2"]:
                 continue
