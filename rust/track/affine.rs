@@ -339,8 +339,8 @@ fn rms_error(
 /// is cleared, so it keeps the match (after the consecutive-outlier count, which stays
 /// true). A match of the direct search is deferred instead (`a.deferred`, track order):
 /// unmatched now, observed after the births if the corner budget has room, else
-/// `predicted` (`update::keep_deferred`), so that the surround's searched tracks never take a new
-/// track's place on the object.
+/// `predicted` (`update::keep_deferred`), so that the surround's searched tracks never
+/// take a new track's place on the object.
 fn keep_background(
     st: &TrackerState,
     a: &mut AffineScratch,

@@ -267,7 +267,7 @@ impl Tracker {
         let n_forced = forced::run(st, sc, fit, corners); // 8. forced matches
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
         let n_new = update::spawn(st, sc, corners); // new tracks
-        let n_late = update::keep_deferred(st, sc, corners, u)?; // the surround's: kept if room, else predicted
+        let n_deferred = update::keep_deferred(st, sc, corners, u)?; // if room, else predicted
         structure::run(st, fit, &sc.weak); // 7. structure of every corner seen
         let mut gaze = gaze::fixate(st, fit, follow); // 9. gaze
         let mode = if st.cfg.apply_structure {
@@ -291,7 +291,7 @@ impl Tracker {
         let mut summary = self.summary(mode, gaze, n_detected);
         summary.n_searched = n_searched;
         summary.n_refined = n_refined;
-        summary.n_rejected = affine.n_rejected - n_late;
+        summary.n_rejected = affine.n_rejected - n_deferred;
         summary.n_forced = n_forced;
         summary.n_new = n_new;
         summary.rms_error = affine.rms_error;

@@ -1,24 +1,21 @@
-//! Tracks that outlive the detector: a filtered track that took no corner this frame
-//! (seen in the previous frame or predicted since) is searched for directly: its
-//! template's correlation with the frame is climbed from the prediction over integer
-//! offsets (each step to the best of the 3×3 neighbourhood, within `search_radius` px,
-//! centres on the frame only).
-//! The peak, inside the Kalman gate and refined to sub-pixel by a parabola through its
-//! neighbours on each axis (unless flat: `FLAT_CURVATURE`),
-//! becomes a *searched* corner owned by the track when it correlates at least
-//! `search_correlation` (for a track of the object set seen in the previous frame while
-//! the structure tests its match, its last match's correlation less `CORRELATION_DROP`,
-//! down to `search_correlation_object`: `least_correlation`). Searched corners are appended after the
-//! detections (index ≥ the frame's corner count): the structure tests them like any match
-//! (outlier rejection) and they never start a track. The template stays the last
-//! detection's patch (no drift from searching on searches) until the appearance has
-//! changed while the match is still certain: a searched peak correlating at least
-//! `search_correlation` but less than `REFRESH_MARGIN` above it refreshes the template
-//! from the frame's patch at its grid peak, as a detection there would, when that patch
-//! still correlates at least `REFRESH_BIRTH` with the track's first detection's patch
-//! (once the track is observed: a match the structure rejects refreshes nothing). A
-//! searched corner within `DUPLICATE_PX` of a corner another track holds is dropped (no two
-//! tracks on one point).
+//! Tracks that outlive the detector: a filtered track that took no corner this frame (seen in
+//! the previous frame or predicted since) is searched for directly: its template's correlation
+//! with the frame is climbed from the prediction over integer offsets (each step to the best of
+//! the 3×3 neighbourhood, within `search_radius` px, centres on the frame only). The peak,
+//! inside the Kalman gate and refined to sub-pixel by a parabola through its neighbours on each
+//! axis (unless flat: `FLAT_CURVATURE`), becomes a *searched* corner owned by the track when it
+//! correlates at least `search_correlation` (for a track of the object set seen in the previous
+//! frame while the structure tests its match, its last match's correlation less
+//! `CORRELATION_DROP`, down to `search_correlation_object`: `least_correlation`). Searched
+//! corners are appended after the detections (index ≥ the frame's corner count): the structure
+//! tests them like any match (outlier rejection) and they never start a track. The template
+//! stays the last detection's patch (no drift from searching on searches) until the appearance
+//! has changed while the match is still certain: a searched peak correlating at least
+//! `search_correlation` but less than `REFRESH_MARGIN` above it refreshes the template from the
+//! frame's patch at its grid peak, as a detection there would, when that patch still correlates
+//! at least `REFRESH_BIRTH` with the track's first detection's patch (once the track is
+//! observed: a match the structure rejects refreshes nothing). A searched corner within
+//! `DUPLICATE_PX` of a corner another track holds is dropped (no two tracks on one point).
 
 use nalgebra::Vector2;
 
