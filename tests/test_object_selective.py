@@ -287,7 +287,8 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     (frames 0-45, the gaze's fixity over frames 20-45 and its largest distance from that
     object point in frames 36-45; 2026-12-24): 0.52 px and 1.55 px at the default, 4.92 px
     and 14.20 px with 0 (off), 1.20 px and 2.96 px with the local fit's own variance in the
-    outlier gate (main at 284fe7d). Asserted: fixity <= 0.9 px and distance <= 2.3 px
+    outlier gate (main at 284fe7d); with predicted tracks searched too (2026-12-24, later):
+    0.51 / 1.48 px, off 4.55 / 17.08 px. Asserted: fixity <= 0.9 px and distance <= 2.3 px
     (measured + ~0.4 and + ~0.75; the variance in the gate fails both), and off at least
     twice as far (the test can fail both ways)."""
     scene = Scene(seed=4, motion_seed=4)
@@ -320,9 +321,10 @@ def test_a_local_fit_that_splits_the_basis_set_does_not_replace_the_first():
     rule 0.54 inliers at frame 38. Since the template refresh of the direct search
     (2026-12-24) the track sets of this run differ and the least-median rule no longer
     splits the basis set here (the twin with it: fixity 1.10 px, least inliers 0.88, largest
-    gaze step 5.2 px), so that counterfactual is no longer asserted. Measured now: fixity
-    1.10 px, least basis_inliers 0.88. Asserted: fixity <= 1.5 px (+0.4), inliers >= 0.78
-    (-0.1)."""
+    gaze step 5.2 px), so that counterfactual is no longer asserted. Measured now (predicted
+    tracks searched too, 2026-12-24): fixity 1.18 px, least basis_inliers 0.86 (1.10 / 0.88
+    before). Asserted: fixity <= 1.5 px (+0.32), inliers >= 0.78
+    (-0.08)."""
     from affinetrack.eval.synthetic import scene_family
 
     ((_, scene),) = [
@@ -352,8 +354,9 @@ def test_weak_searched_matches_fit_no_basis():
     them in), but since the sub-pixel judgement of searched peaks and the births kept off
     searched corners (2026-12-22) the opt-in lost the model here, 5.76 / 21.6 px, against
     0.62 / 1.68 at the default; since a replacing local fit judges the basis set's outliers
-    without its own variance (2026-12-24) it measures 1.14 / 4.92 px against 0.52 / 1.55
-    (fixity over frames 20-45 / largest distance in 36-45, as the test above):
+    without its own variance (2026-12-24) it measures 1.14 / 4.92 px against 0.52 / 1.55,
+    and with predicted tracks searched too 0.87 / 3.08 px against 0.51 / 1.48 (fixity over
+    frames 20-45 / largest distance in 36-45, as the test above):
     `python benches/sensitivity.py --docs` has the opt-in's row over the scene family; it
     stays off by default."""
     scene = Scene(seed=4, motion_seed=4)

@@ -148,8 +148,8 @@ class TrackerConfig:
             compression noise), and an abrupt change (an occluder's edge) still ends the
             match; such a match fits no basis and adds nothing to the track's structure.
             The default 0.95 (= search_correlation) leaves it off: lowered, cmu_hotel keeps
-            more correct matches per frame, but the gaze is less steady over the family and
-            at the sparse scene's seed-4 occluder crossing (docs/benchmarks.md,
+            more correct matches per frame, but the gaze is less steady at the sparse
+            scene's seed-4 occluder crossing and, at 0.9, over the family (docs/benchmarks.md,
             sensitivity; docs/algorithm.md, "Direct search").
         match_distance_weight: a candidate corner's score in Kalman and forced matching is
             its correlation minus this times its normalised distance from the prediction
