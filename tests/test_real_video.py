@@ -50,7 +50,12 @@ def test_no_scene_track_is_seen_on_a_real_textured_bar():
     leaks, on_bar = _leaks(frames, masks)
     # measured 2026-12-15: 0 rows (of ~15 500 observed) with the defaults and with
     # search_radius=0 (1 with search_correlation 0.9); margin +3 rows. The bar's own
-    # corners are tracked (tracks born on it): not leaks.
+    # corners are tracked (tracks born on it): not leaks. Measured 2026-12-24: 2 rows at
+    # 402bafe, before predicted tracks were searched, 3 since (1 with
+    # search_radius=0): two searched peaks on the bar's edge column as it passes, and one
+    # inside the bar at frame 29, where a smooth patch of the bar's texture (std 6 grey
+    # levels) correlates >= 0.95 with a predicted track's template (the correlation is
+    # blind to contrast). The bound is not raised: that match is a fault of the search.
     assert on_bar > 50, "the bar's own corners should be tracked"
     assert leaks <= 3, leaks
 
