@@ -195,6 +195,24 @@ def test_gaze_stays_on_one_point_while_the_structure_settles():
     assert fixity <= 10.0, fixity
 
 
+def test_a_track_that_moved_otherwise_is_no_corner_of_the_surround():
+    """A structure outlier outside the object set whose match moves with the background is
+    kept as the surround's (background_keep_px), unless its own recent frames show it
+    moving otherwise (not with the background over admit_frames frames): a silhouette
+    corner born on the background at the object's edge moves with the object, then stops
+    on a static background corner and was kept there as the surround's for the rest of the
+    run. Measured on sparse/static seed 3 (120 frames): the background-born tracks' false
+    rate 7.24 % (correct/frame 89.1); before the history condition (main at 8008026)
+    8.48 % (88.5). Asserted: <= 7.85 % (measured + 0.6 point, under the 8.48 without)."""
+    scene = Scene(seed=3, motion_seed=3, clutter=None, background="static")
+    res = _track(scene)
+    bg = score(RunRecord.from_results("affine", res, 1.0), SceneTruth(scene))["groups"][
+        "background"
+    ]
+    print(f"\nbackground-born false rate, sparse/static seed 3: {100 * bg['false_rate']:.2f} %")
+    assert bg["false_rate"] <= 0.0785, bg["false_rate"]
+
+
 def _surround_rejections(scene: Scene, ego: bool = False, **kw) -> tuple[float, dict]:
     """Per frame, the rejected matches of tracks born on the background that were correct
     (within 2 px of their truth point), and the run's score; `ego`: each step given the

@@ -12,6 +12,7 @@
 use nalgebra::Vector2;
 
 use crate::core::lstsq::{self, BasisFit};
+use crate::track::background;
 use crate::track::gate::Gate;
 use crate::track::scratch::{AffineScratch, Scratch};
 use crate::track::state::{Mode, TrackerState};
@@ -331,8 +332,11 @@ fn rms_error(
     }
 }
 
-/// A structure outlier outside the object set (not admitted) whose match is a detected
-/// corner and whose displacement since it was last seen is within `background_keep_px` of
+/// A structure outlier outside the object set (not admitted) whose own recent frames do not
+/// show it moving otherwise than the background (`background::moves_with_background` over
+/// `admit_frames` frames before this one: false excludes it, too few frames do not), whose
+/// match is a detected corner and whose displacement since it was last seen is within
+/// `background_keep_px` of
 /// the background's over the same frames, |(z − p) − Σ b| ≤ background_keep_px (Σ b: the
 /// track's `bsum`, each frame's own displacement, so a shaking camera's jumps add up),
 /// is a correct match on the surround, which the object's structure cannot test: its flag
@@ -356,6 +360,11 @@ fn keep_background(
     for (k, &i) in a.candidates.iter().enumerate() {
         let j = assign[i] as usize;
         if !a.candidate_outlier[k] || s.admitted[i] {
+            continue;
+        }
+        // a track whose own recent frames did not move with the background is no corner
+        // of the surround (a silhouette corner that stopped on one, a track that jumped)
+        if background::moves_with_background(st, i, st.cfg.admit_frames as usize) == Some(false) {
             continue;
         }
         let (z, b) = (corners[j], s.bsum[i]);

@@ -1113,7 +1113,8 @@ class ReferenceCore:
         return int(np.sum(q <= self.cfg["structure_gate_chi2"])), _median(q)
 
     def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
-        """The structure outliers outside the object set whose displacement since last
+        """The structure outliers outside the object set, not moving otherwise than the
+        background over their recent frames, whose displacement since last
         seen is within background_keep_px of the background's over the same frames (bsum):
         correct matches on the surround (rust/track/affine.rs keep_background). Returns
         those matched to a detected corner (index < n_real), kept, and [(track, corner,
@@ -1127,6 +1128,10 @@ class ReferenceCore:
         for i in sorted(bad):
             t = self.tracks[i]
             if t.admitted:
+                continue
+            # a track whose own recent frames did not move with the background is no
+            # corner of the surround (affine.rs)
+            if self._moves_with_background(t, self.cfg["admit_frames"]) is False:
                 continue
             d = (z_all[match[i]] - t.pos) - t.bsum
             if math.hypot(d[0], d[1]) <= tol:
