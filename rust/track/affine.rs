@@ -336,9 +336,9 @@ fn rms_error(
 /// show it moving otherwise than the background (`background::moves_with_background` over
 /// `admit_frames` frames before this one: false excludes it, too few frames do not), whose
 /// match is a detected corner and whose displacement since it was last seen is within
-/// `background_keep_px` of
-/// the background's over the same frames, |(z − p) − Σ b| ≤ background_keep_px (Σ b: the
-/// track's `bsum`, each frame's own displacement, so a shaking camera's jumps add up),
+/// `background_keep_px` of the background's over the same frames, |(z − p) − Σ b| ≤
+/// background_keep_px (Σ b: the track's `bsum`, each frame's own displacement, so a shaking
+/// camera's jumps add up),
 /// is a correct match on the surround, which the object's structure cannot test: its flag
 /// is cleared, so it keeps the match (after the consecutive-outlier count, which stays
 /// true). A match of the direct search is deferred instead (`a.deferred`, track order):
@@ -362,14 +362,15 @@ fn keep_background(
         if !a.candidate_outlier[k] || s.admitted[i] {
             continue;
         }
-        // a track whose own recent frames did not move with the background is no corner
-        // of the surround (a silhouette corner that stopped on one, a track that jumped)
-        if background::moves_with_background(st, i, st.cfg.admit_frames as usize) == Some(false) {
-            continue;
-        }
         let (z, b) = (corners[j], s.bsum[i]);
         let d = [z[0] - s.pos[i][0] - b[0], z[1] - s.pos[i][1] - b[1]];
-        if d[0].hypot(d[1]) <= tol {
+        // a track whose own recent frames did not move with the background is no corner
+        // of the surround (a silhouette corner that stopped on one, a track that jumped);
+        // its history is read only for a match the displacement test would keep
+        let a_frames = st.cfg.admit_frames as usize;
+        if d[0].hypot(d[1]) <= tol
+            && background::moves_with_background(st, i, a_frames) != Some(false)
+        {
             if j < n_real {
                 a.candidate_outlier[k] = false;
             } else {

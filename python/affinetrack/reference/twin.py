@@ -1114,8 +1114,8 @@ class ReferenceCore:
 
     def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
         """The structure outliers outside the object set, not moving otherwise than the
-        background over their recent frames, whose displacement since last
-        seen is within background_keep_px of the background's over the same frames (bsum):
+        background over their recent frames, whose displacement since last seen is
+        within background_keep_px of the background's over the same frames (bsum):
         correct matches on the surround (rust/track/affine.rs keep_background). Returns
         those matched to a detected corner (index < n_real), kept, and [(track, corner,
         hits)] of the searched ones, in track order, observed only if the corner budget
@@ -1129,12 +1129,14 @@ class ReferenceCore:
             t = self.tracks[i]
             if t.admitted:
                 continue
-            # a track whose own recent frames did not move with the background is no
-            # corner of the surround (affine.rs)
-            if self._moves_with_background(t, self.cfg["admit_frames"]) is False:
-                continue
             d = (z_all[match[i]] - t.pos) - t.bsum
-            if math.hypot(d[0], d[1]) <= tol:
+            # a track whose own recent frames did not move with the background is no
+            # corner of the surround; its history is read only for a match the
+            # displacement test would keep (affine.rs)
+            if (
+                math.hypot(d[0], d[1]) <= tol
+                and self._moves_with_background(t, self.cfg["admit_frames"]) is not False
+            ):
                 if match[i] < n_real:
                     keep.add(i)
                 else:
