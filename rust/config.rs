@@ -49,6 +49,9 @@ pub struct Config {
     /// match (AFFINE mode): its last match's correlation less `CORRELATION_DROP`, within
     /// [this, `search_correlation`] (`search.rs` `least_correlation`; equal = off).
     pub search_correlation_object: f64,
+    /// Search for a new track too (born the frame before, no filter yet) that took no
+    /// corner, with no gate but the search radius (`search.rs`; off by default).
+    pub search_new_tracks: bool,
     /// A candidate's score is its correlation minus this times its normalised distance
     /// from the prediction (d²/χ² inside a gate, |d|²/radius² without one; 0..1).
     pub match_distance_weight: f64,
@@ -95,6 +98,7 @@ impl Default for Config {
             search_radius: 2,
             search_correlation: 0.95,
             search_correlation_object: 0.95,
+            search_new_tracks: false,
             match_distance_weight: 0.1,
             max_tracks: 300,
             apply_structure: true,

@@ -215,6 +215,16 @@ def test_parity_with_the_object_sets_lower_search_threshold():
     _scene_and_jpeg_hotel(40, 20, search_correlation_object=0.85)
 
 
+def test_parity_with_the_search_of_new_tracks():
+    # search_new_tracks (rust/track/search.rs and its twin: a track without a filter
+    # searched with no gate): cmu_hotel at JPEG q30, 20 frames, where most births are
+    # missed by the detector in their second frame (the searched counts of both backends
+    # compared frame by frame), and the built-in scene's first 40 frames; the option
+    # changes both runs (Rust, 2026-12-24: 948 -> 1183 searched matches on the hotel,
+    # 1733 -> 2107 on the scene)
+    _scene_and_jpeg_hotel(40, 20, search_new_tracks=True)
+
+
 @pytest.mark.parametrize(
     "mode, camera, given",
     [

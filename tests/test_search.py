@@ -90,11 +90,11 @@ def test_no_second_track_starts_on_a_searched_corner():
     assert pairs / n <= 0.6, pairs / n
 
 
-def _moving_run(backend, n, detected, turn=0.0):
+def _moving_run(backend, n, detected, turn=0.0, **config):
     """The pattern moving 1 px a frame along the diagonal from (30, 30) and turning `turn`
     radians a frame, given as the corner in the first `detected` frames only; each frame's
-    (state names, n_searched, the track's template)."""
-    tr = Tracker(method="kalman", backend=backend)
+    (state names, n_searched, the track's template). `config`: TrackerConfig overrides."""
+    tr = Tracker(method="kalman", backend=backend, **config)
     out = []
     for k in range(n):
         c = 30.0 + k
@@ -103,6 +103,23 @@ def _moving_run(backend, n, detected, turn=0.0):
         tmpl = tr.save_state()["core"]["tmpl"]
         out.append((r.state_names, r.n_searched, tmpl[0].copy() if len(tmpl) else None))
     return out
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_a_new_track_the_detector_misses_in_its_second_frame_is_searched_for(backend):
+    """A track born in frame 0 has no filter yet; the detector gives no corner in frames
+    1-3 while the pattern moves on 1 px a frame (1.4 px, within search_radius 2 per axis).
+    With search_new_tracks the new track is searched for around its position (no gate: it
+    has none) and continues, matched, and from then on with its filter. Without it (the
+    default) a new track is never searched: it ends in frame 1 (a track without a filter
+    that missed a frame), no row reported. Asserted: with the option matched and searched
+    in each of frames 1-3; without it no row and no search in frame 1."""
+    run = _moving_run(backend, 4, detected=1, search_new_tracks=True)
+    assert run[0][:2] == (["new"], 0), run[0][:2]
+    for k in (1, 2, 3):
+        assert run[k][:2] == (["matched"], 1), (k, run[k][:2])
+    off = _moving_run(backend, 2, detected=1)
+    assert off[1][:2] == ([], 0), off[1][:2]
 
 
 @pytest.mark.parametrize("backend", ["rust", "reference"])

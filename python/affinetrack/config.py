@@ -151,6 +151,12 @@ class TrackerConfig:
             more correct matches per frame, but the gaze is less steady at the sparse
             scene's seed-4 occluder crossing and, at 0.9, over the family (docs/benchmarks.md,
             sensitivity; docs/algorithm.md, "Direct search").
+        search_new_tracks: search for a new track too (born the frame before, no filter
+            yet) that took no corner, with no gate but search_radius: without it a corner
+            the detector reports once and misses in the next frame starts a track that
+            ends at once (cmu_hotel under JPEG: most of the births). Off by default: on,
+            every real sequence and family level keeps more correct matches a frame, but
+            the gaze is less steady on the cluttered levels (docs/new_track_search.md).
         match_distance_weight: a candidate corner's score in Kalman and forced matching is
             its correlation minus this times its normalised distance from the prediction
             (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;
@@ -208,6 +214,7 @@ class TrackerConfig:
     search_radius: int = 2
     search_correlation: float = 0.95
     search_correlation_object: float = 0.95
+    search_new_tracks: bool = False
     match_distance_weight: float = 0.1
     refine_window: int = 11
     refine_weight: float = 0.9
@@ -272,6 +279,10 @@ class TrackerConfig:
             open_lo=True,
             open_hi=True,
         )
+        if not isinstance(self.search_new_tracks, bool):
+            raise ConfigError(
+                f"search_new_tracks must be True or False; got {self.search_new_tracks!r}"
+            )
         _check_float("match_distance_weight", self.match_distance_weight, 0.0, 1.0)
         _check_int("refine_window", self.refine_window, 0, 31)
         if self.refine_window != 0 and (self.refine_window < 3 or self.refine_window % 2 == 0):
@@ -307,7 +318,7 @@ class TrackerConfig:
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
-            "search_correlation_object",
+            "search_correlation_object", "search_new_tracks",
             "match_distance_weight", "refine_window", "refine_weight",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}

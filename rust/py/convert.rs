@@ -302,6 +302,7 @@ config_fields!(
     search_radius,
     search_correlation,
     search_correlation_object,
+    search_new_tracks,
     match_distance_weight,
     max_tracks,
     apply_structure,

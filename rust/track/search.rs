@@ -1,5 +1,6 @@
 //! Tracks that outlive the detector: a filtered track that took no corner this frame (seen in
-//! the previous frame or predicted since) is searched for directly: its template's correlation
+//! the previous frame or predicted since; with `search_new_tracks` also a new track, born
+//! the frame before, whose only bound is the search radius) is searched for directly: its template's correlation
 //! with the frame is climbed from the prediction over integer offsets (each step to the best of
 //! the 3×3 neighbourhood, within `search_radius` px, centres on the frame only). The peak,
 //! inside the Kalman gate and refined to sub-pixel by a parabola through its neighbours on each
@@ -94,11 +95,19 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     let structure_tests = cfg.apply_structure && st.mode == Mode::Affine;
     let mut found = 0;
     for i in 0..s.len() {
-        if sc.assign.track[i] >= 0 || !s.has_filter[i] {
+        if sc.assign.track[i] >= 0 || !(s.has_filter[i] || cfg.search_new_tracks) {
             continue;
         }
-        let Some(g) = Gate::innovation(&s.p[i], r) else {
-            continue;
+        // a new track (born the frame before, no filter yet; `search_new_tracks`) has no
+        // gate: its search radius is its only bound, as a birth's matching has
+        // `init_search_radius`
+        let g = if s.has_filter[i] {
+            let Some(g) = Gate::innovation(&s.p[i], r) else {
+                continue;
+            };
+            Some(g)
+        } else {
+            None
         };
         let p = sc.pred[i];
         let (cx, cy) = ((p[0] + 0.5).floor(), (p[1] + 0.5).floor());
@@ -150,7 +159,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         let object = structure_tests && s.admitted[i] && s.missed[i] == 0;
         let least = least_correlation(cfg, object, s.ncc[i]);
         sc.search_best[i] = best;
-        if g.excludes(&d, cfg.gate_chi2) {
+        if g.as_ref().is_some_and(|g| g.excludes(&d, cfg.gate_chi2)) {
             continue;
         }
         // the climb evaluated the 3×3 around the peak: its neighbours are known

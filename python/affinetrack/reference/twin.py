@@ -1212,11 +1212,15 @@ class ReferenceCore:
         self._best: dict[int, float] = {}
         found = []
         for i, t in enumerate(self.tracks):
-            if i in match or not t.has_filter:
+            if i in match or not (t.has_filter or cfg["search_new_tracks"]):
                 continue
-            s = t.p[:2, :2] + r * _EYE2
-            if np.linalg.det(s) == 0.0:
-                continue
+            # a new track (born the frame before, no filter yet; search_new_tracks) has no
+            # gate: its search radius is its only bound (search.rs)
+            s = None
+            if t.has_filter:
+                s = t.p[:2, :2] + r * _EYE2
+                if np.linalg.det(s) == 0.0:
+                    continue
             p = preds[i]
             cx, cy = math.floor(p[0] + 0.5), math.floor(p[1] + 0.5)
             ncc: dict[tuple[int, int], float] = {}
@@ -1241,7 +1245,7 @@ class ReferenceCore:
             # lowered only for a track seen in the previous frame (search.rs)
             least = least_correlation(cfg, tests and t.admitted and t.missed == 0, t.ncc)
             self._best[id(t)] = best
-            if mahalanobis2(d, s) > cfg["gate_chi2"]:
+            if s is not None and mahalanobis2(d, s) > cfg["gate_chi2"]:
                 continue
 
             def sub(lo, c, hi):
