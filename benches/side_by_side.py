@@ -10,8 +10,9 @@ from two compare.py runs.
 Reads the rows of affinetrack affine (with the defaults and with the option) and of the
 fair KLT from the two generated files and writes, between the `<!-- BEGIN NAME:... -->`
 markers of the page, the real sequences scored by the local-motion metric (cmu_hotel and
-its perturbations), the track smoothness of those without reference tracks, and the scene
-family (mean ± sd, worst seed). Numbers are copied from those files, none computed here.
+its perturbations), the track smoothness of those without reference tracks, the scene
+family (mean ± sd, worst seed) and, where the page has its markers, the built-in scene.
+Numbers are copied from those files, none computed here.
 benches/refine_table.py is this for `refine_window`; docs/new_track_search.md is written
 by it for `search_new_tracks`.
 """
@@ -104,22 +105,46 @@ def tables(
         for label, row in ((labels[0], cells), (labels[1], fam1[level, AFFINE])):
             lines.append(f"| {level} | {label} | {' | '.join(row[k] for k, _ in family_columns)} |")
     family = "\n".join(lines)
-    return {"real": real, "smooth": smooth, "family": family}
+    # the built-in scene: its table's first cell is the tracker
+    b0, b1 = rows(base, "The built-in scene"), rows(other, "The built-in scene")
+    first = {trk: cells for (trk, _), cells in b0.items()}
+    head = (
+        "| tracker | correct/frame, all | object | false rate, all | object "
+        "| median err px (object) | gaze fixity px | gaze jitter px/f² |\n"
+        "|---|---|---|---|---|---|---|---|"
+    )
+    lines = [source, head]
+    for label, cells in (
+        (f"affine, {labels[0]}", first[AFFINE]),
+        (f"affine, {labels[1]}", {trk: c for (trk, _), c in b1.items()}[AFFINE]),
+        (KLT, first[KLT]),
+    ):
+        lines.append(f"| {label} | {' | '.join(cells[2:9])} |")
+    builtin = "\n".join(lines)
+    return {"real": real, "smooth": smooth, "family": family, "builtin": builtin}
+
+
+#: Blocks a page may leave out (no markers: not written).
+OPTIONAL = ("builtin",)
 
 
 def write(doc: Path, marker: str, blocks: dict[str, str]) -> None:
     """Each block between the page's `<!-- BEGIN marker:name -->` / `<!-- END ... -->`
-    lines; SystemExit naming a missing pair."""
+    lines; SystemExit naming a missing pair (but for the `OPTIONAL` blocks)."""
     text = doc.read_text()
+    written = []
     for name, body in blocks.items():
         pat = re.compile(
             rf"(<!-- BEGIN {marker}:{name} -->\n)(?:.*?\n)?(<!-- END {marker}:{name} -->)", re.S
         )
         if not pat.search(text):
+            if name in OPTIONAL:
+                continue
             raise SystemExit(f"{doc.relative_to(REPO)} has no {marker}:{name} markers")
         text = pat.sub(lambda m, body=body: m.group(1) + body + "\n" + m.group(2), text)
+        written.append(name)
     doc.write_text(text)
-    print(*blocks.values(), sep="\n\n")
+    print(*(blocks[n] for n in written), sep="\n\n")
 
 
 def main(argv: list[str] | None = None) -> int:
