@@ -62,6 +62,9 @@ pub struct Config {
     pub refine_window: usize,
     /// Weight of the aligned position against the match's (0..1).
     pub refine_weight: f64,
+    /// Weight of the new window in a matched track's refinement template (0..1]; 1 = the
+    /// template is the last window alone (`refine.rs` `capture`).
+    pub refine_blend: f64,
 }
 
 impl Default for Config {
@@ -104,6 +107,7 @@ impl Default for Config {
             apply_structure: true,
             refine_window: 11,
             refine_weight: 0.9,
+            refine_blend: 1.0,
         }
     }
 }
@@ -175,6 +179,9 @@ impl Config {
         }
         if !(self.refine_weight >= 0.0 && self.refine_weight <= 1.0) {
             return bad("refine_weight", "must be in [0, 1]");
+        }
+        if !(self.refine_blend > 0.0 && self.refine_blend <= 1.0) {
+            return bad("refine_blend", "must be in (0, 1]");
         }
         if self.admit_frames < 2 || self.admit_frames > 100 {
             return bad("admit_frames", "must be in [2, 100]");

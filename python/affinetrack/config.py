@@ -175,6 +175,12 @@ class TrackerConfig:
             (1 - refine_weight) x the detection, so that the alignment's error decays
             instead of accumulating from frame to frame (in [0, 1]; 1 = the aligned
             position alone, 0 = the detection).
+        refine_blend: the weight of the new window in a matched track's refinement
+            template, in (0, 1]: with b < 1 the template is a running mean,
+            (1 - b) x template + b x the window at the reported position (aligned to it),
+            so the noise that differs from frame to frame (JPEG's blocks, the sensor's)
+            averages out of it; a new or forced track takes the window. The default 1
+            keeps the last window alone; what 0.3 does: docs/refine_blend.md.
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -218,6 +224,7 @@ class TrackerConfig:
     match_distance_weight: float = 0.1
     refine_window: int = 11
     refine_weight: float = 0.9
+    refine_blend: float = 1.0
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
@@ -290,6 +297,7 @@ class TrackerConfig:
                 f"refine_window must be 0 (off) or odd and >= 3; got {self.refine_window}"
             )
         _check_float("refine_weight", self.refine_weight, 0.0, 1.0)
+        _check_float("refine_blend", self.refine_blend, 0.0, 1.0, open_lo=True)
         _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
         _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
         _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True, open_hi=True)
@@ -319,7 +327,7 @@ class TrackerConfig:
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
             "search_correlation_object", "search_new_tracks",
-            "match_distance_weight", "refine_window", "refine_weight",
+            "match_distance_weight", "refine_window", "refine_weight", "refine_blend",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
         d["max_tracks"] = self.max_corners  # the corner budget caps the live tracks too

@@ -308,6 +308,7 @@ config_fields!(
     apply_structure,
     refine_window,
     refine_weight,
+    refine_blend,
 );
 
 // ─── typed columns (the state dict) ──────────────────────────────────────────

@@ -284,7 +284,7 @@ impl Tracker {
             }
         }
         refine::report(st, sc); // the refined positions: reported, used by nothing above
-        refine::capture(st, img); // the refinement templates of the tracks seen
+        refine::capture(st, img, &mut sc.refine_buf); // the refinement templates of the tracks seen
         update::drop_stale(st, &mut sc.keep);
         background::classify(st); // membership of every track
         sc.ext = ext;

@@ -178,13 +178,18 @@ pub fn report(st: &mut TrackerState, sc: &Scratch) {
 }
 
 /// Take the refinement template of every track observed this frame (matched, forced or
-/// new) at its position; zeros where the window leaves the frame.
-pub fn capture(st: &mut TrackerState, img: &GreyView) {
+/// new) at its position; zeros where the window leaves the frame. With `refine_blend`
+/// b < 1 a matched track that has a template keeps a running mean instead: template ←
+/// (1 − b) · template + b · window (the window is aligned to the template, so JPEG's
+/// blocks and the sensor noise, which differ from frame to frame, average out of it); a
+/// new or forced track, or one without a template, takes the window. `buf`: work space.
+pub fn capture(st: &mut TrackerState, img: &GreyView, buf: &mut Vec<f64>) {
     let w = st.cfg.refine_window;
     if w == 0 {
         return;
     }
     let m2 = st.dims().refine;
+    let b = st.cfg.refine_blend;
     let s = &mut st.store;
     for i in 0..s.len() {
         if !matches!(
@@ -195,7 +200,16 @@ pub fn capture(st: &mut TrackerState, img: &GreyView) {
         }
         let p = s.out[i];
         let ring = &mut s.lk[i * m2..(i + 1) * m2];
-        if !sample_window(img, p[0], p[1], w / 2 + 1, ring) {
+        if b < 1.0 && s.state[i] == TrackState::Matched && ring.iter().any(|&v| v != 0.0) {
+            buf.resize(m2, 0.0);
+            if sample_window(img, p[0], p[1], w / 2 + 1, buf) {
+                for (r, &v) in ring.iter_mut().zip(buf.iter()) {
+                    *r = (1.0 - b) * *r + b * v;
+                }
+            } else {
+                ring.fill(0.0);
+            }
+        } else if !sample_window(img, p[0], p[1], w / 2 + 1, ring) {
             ring.fill(0.0);
         }
     }

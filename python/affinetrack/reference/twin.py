@@ -1011,10 +1011,17 @@ class ReferenceCore:
             for i, j in match.items():
                 if self.tracks[i].state == MATCHED and j in refined:
                     self.tracks[i].out = refined[j].copy()
+            # with refine_blend b < 1 a matched track's template is a running mean
+            b = cfg["refine_blend"]
             for t in self.tracks:
                 if t.state in (MATCHED, FORCED, NEW):
                     win = sample_window(frame, float(t.out[0]), float(t.out[1]), w_ref // 2 + 1)
-                    t.lk = np.zeros((w_ref + 2) ** 2) if win is None else win.ravel()
+                    if win is None:
+                        t.lk = np.zeros((w_ref + 2) ** 2)
+                    elif b < 1.0 and t.state == MATCHED and np.any(t.lk != 0.0):
+                        t.lk = (1.0 - b) * t.lk + b * win.ravel()
+                    else:
+                        t.lk = win.ravel()
 
         # drop stale tracks
         keep = []
