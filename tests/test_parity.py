@@ -215,6 +215,13 @@ def test_parity_with_the_object_sets_lower_search_threshold():
     _scene_and_jpeg_hotel(40, 20, search_correlation_object=0.85)
 
 
+def test_parity_with_a_running_mean_refinement_template():
+    # refine_blend 0.3 (rust/track/refine.rs capture and its twin): the built-in scene's
+    # first 40 frames and cmu_hotel at JPEG q30, 20 frames (the reported, refined positions
+    # compared frame by frame)
+    _scene_and_jpeg_hotel(40, 20, refine_blend=0.3)
+
+
 def test_parity_with_the_search_of_new_tracks():
     # search_new_tracks (rust/track/search.rs and its twin: a track without a filter
     # searched with no gate): cmu_hotel at JPEG q30, 20 frames, where most births are

@@ -84,12 +84,36 @@ def test_refinement_on_the_built_in_scene():
     assert res[W]["false_rate"] <= res[0]["false_rate"] + 0.002
 
 
+@need_data("cmu_hotel")
+def test_a_running_mean_template_lowers_the_error_under_jpeg(hotel):
+    """refine_blend 0.3 (the refinement template a running mean of the aligned windows)
+    against the default 1 (the last window), cmu_hotel's first 25 frames, local-motion
+    metric. Measured (2026-12-24): JPEG q30 median 0.2988 -> 0.2699 px, correct/frame
+    274.8 -> 275.35; plain 0.1988 -> 0.1988 px, 285.25 -> 285.4. Required: JPEG <= 0.28 px
+    (0.01 margin) and >= 0.015 px better (measured 0.029); plain not worse by more than
+    0.005 px; correct/frame not lower by more than 1 on either."""
+    frames, truth = hotel
+    frames = frames[:25]
+    out = {}
+    for name, frs in (("plain", frames), ("jpeg", perturb.jpeg(frames, quality=30))):
+        for b in (1.0, 0.3):
+            lm = score_local_motion(_record(frs, refine_blend=b), truth, horizon=5)
+            out[name, b] = (lm["median_error"], lm["correct_per_frame"])
+    assert out["jpeg", 0.3][0] <= 0.28, out
+    assert out["jpeg", 1.0][0] - out["jpeg", 0.3][0] >= 0.015, out
+    assert out["plain", 0.3][0] <= out["plain", 1.0][0] + 0.005, out
+    for name in ("plain", "jpeg"):
+        assert out[name, 0.3][1] >= out[name, 1.0][1] - 1.0, out
+
+
+@pytest.mark.parametrize("blend", [1.0, 0.3])
 @pytest.mark.parametrize("where", ["scene", "cmu_hotel"])
-def test_the_refinement_changes_only_the_reported_positions(where):
+def test_the_refinement_changes_only_the_reported_positions(where, blend):
     """With and without the refinement every frame has the same ids, states, memberships,
     mode, gaze and counts; the positions differ only on matched rows, by at most
     refine_weight x REFINE_GATE_PX, and many of them differ (the built-in scene's first 40
-    frames with its roi; cmu_hotel's first 20, whole frame)."""
+    frames with its roi; cmu_hotel's first 20, whole frame); with the default template and
+    with a running mean (refine_blend 0.3)."""
     if where == "scene":
         sc = Scene(n_frames=40)
         frames, roi = [sc.frame(k) for k in range(40)], sc.object_roi(0)
@@ -97,7 +121,8 @@ def test_the_refinement_changes_only_the_reported_positions(where):
         if not HOTEL.is_dir():
             pytest.skip(f"cmu_hotel not found under {DATA}")
         frames, roi = list(read_frames(HOTEL / "images", max_frames=20)), None
-    on, off = Tracker(roi=roi, refine_window=W), Tracker(roi=roi, refine_window=0)
+    on = Tracker(roi=roi, refine_window=W, refine_blend=blend)
+    off = Tracker(roi=roi, refine_window=0)
     moved = 0
     for k, f in enumerate(frames):
         a, b = on.step(f), off.step(f)

@@ -103,9 +103,11 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
         "background_keep_px",
         "robust_fit_residual",
         "search_correlation_object",
+        "refine_blend",
+        "search_new_tracks",
     ):
         if key not in cfg:  # saved before the rank recheck / the coherence test / the
-            # surround's matches kept: it
+            # surround's matches kept / the running-mean template / the new tracks' search: it
             # continues with the default (a tracker at the defaults can load it; as the
             # Rust loader)
             cfg = {**cfg, key: getattr(TrackerConfig, key)}

@@ -132,10 +132,15 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
         ("background_keep_px", d0.background_keep_px),
         ("robust_fit_residual", d0.robust_fit_residual),
         ("search_correlation_object", d0.search_correlation_object),
+        ("refine_blend", d0.refine_blend),
     ] {
         if !cfg_dict.contains(key)? {
             cfg_dict.set_item(key, v)?;
         }
+    }
+    // saved before the search of new tracks: it continues with the default (off)
+    if !cfg_dict.contains("search_new_tracks")? {
+        cfg_dict.set_item("search_new_tracks", d0.search_new_tracks)?;
     }
     let cfg = config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays
