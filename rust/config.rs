@@ -63,7 +63,8 @@ pub struct Config {
     /// Weight of the aligned position against the match's (0..1).
     pub refine_weight: f64,
     /// Weight of the new window in a matched track's refinement template (0..1]; 1 = the
-    /// template is the last window alone (`refine.rs` `capture`).
+    /// template is the last window alone, the default 0.5 a running mean (`refine.rs`
+    /// `capture`).
     pub refine_blend: f64,
 }
 
@@ -107,7 +108,7 @@ impl Default for Config {
             apply_structure: true,
             refine_window: 11,
             refine_weight: 0.9,
-            refine_blend: 1.0,
+            refine_blend: 0.5,
         }
     }
 }

@@ -87,7 +87,7 @@ def test_refinement_on_the_built_in_scene():
 @need_data("cmu_hotel")
 def test_a_running_mean_template_lowers_the_error_under_jpeg(hotel):
     """refine_blend 0.3 (the refinement template a running mean of the aligned windows)
-    against the default 1 (the last window), cmu_hotel's first 25 frames, local-motion
+    against 1 (the last window alone), cmu_hotel's first 25 frames, local-motion
     metric. Measured (2026-12-24): JPEG q30 median 0.2988 -> 0.2699 px, correct/frame
     274.8 -> 275.35; plain 0.1988 -> 0.1988 px, 285.25 -> 285.4. Required: JPEG <= 0.28 px
     (0.01 margin) and >= 0.015 px better (measured 0.029); plain not worse by more than

@@ -179,8 +179,9 @@ class TrackerConfig:
             template, in (0, 1]: with b < 1 the template is a running mean,
             (1 - b) x template + b x the window at the reported position (aligned to it),
             so the noise that differs from frame to frame (JPEG's blocks, the sensor's)
-            averages out of it; a new or forced track takes the window. The default 1
-            keeps the last window alone; what 0.3 does: docs/refine_blend.md.
+            averages out of it; a new or forced track takes the window. 1 keeps the
+            last window alone; the default 0.5 is measured against 1, 0.5, 0.3 and 0.2
+            in docs/refine_blend.md and docs/benchmarks.md (its sensitivity).
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -224,7 +225,7 @@ class TrackerConfig:
     match_distance_weight: float = 0.1
     refine_window: int = 11
     refine_weight: float = 0.9
-    refine_blend: float = 1.0
+    refine_blend: float = 0.5
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
