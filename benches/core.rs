@@ -493,8 +493,9 @@ impl Variant {
     /// `AFFINETRACK_SEARCH_RADIUS` / `AFFINETRACK_REFINE_WINDOW` / `AFFINETRACK_COHERENCE_PX`
     /// / `AFFINETRACK_BACKGROUND_KEEP_PX` / `AFFINETRACK_ROBUST_FIT_RESIDUAL` override the
     /// direct search's radius, the sub-pixel refinement's window, the motion-coherence
-    /// threshold, the surround's kept matches and the regained consensus (0: off), so that
-    /// the step can be compared with and without them.
+    /// threshold, the surround's kept matches and the regained consensus (0: off), and
+    /// `AFFINETRACK_REFINE_BLEND` the refinement template's blend (1: the window alone), so
+    /// that the step can be compared with and without them.
     fn config(self) -> Config {
         let env = |name: &str, default: usize| {
             std::env::var(name)
@@ -516,6 +517,7 @@ impl Variant {
             coherence_px: envf("AFFINETRACK_COHERENCE_PX", d0.coherence_px),
             background_keep_px: envf("AFFINETRACK_BACKGROUND_KEEP_PX", d0.background_keep_px),
             robust_fit_residual: envf("AFFINETRACK_ROBUST_FIT_RESIDUAL", d0.robust_fit_residual),
+            refine_blend: envf("AFFINETRACK_REFINE_BLEND", d0.refine_blend),
             ..Config::default()
         };
         match self {
