@@ -180,8 +180,8 @@ class TrackerConfig:
             (1 - b) x template + b x the window at the reported position (aligned to it),
             so the noise that differs from frame to frame (JPEG's blocks, the sensor's)
             averages out of it; a new or forced track takes the window. 1 keeps the
-            last window alone; the default 0.5 is measured against 1, 0.5, 0.3 and 0.2
-            in docs/refine_blend.md and docs/benchmarks.md (its sensitivity).
+            last window alone; the default 0.5 was chosen among 0.2, 0.3, 0.5 and 1
+            (docs/benchmarks.md, its sensitivity; docs/refine_blend.md, against 1).
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
