@@ -52,6 +52,10 @@ pub struct Config {
     /// Search for a new track too (born the frame before, no filter yet) that took no
     /// corner, with no gate but the search radius (`search.rs`; off by default).
     pub search_new_tracks: bool,
+    /// Search with the running mean of the track's aligned windows (the centre of its
+    /// refinement template, `refine.rs`) instead of its last detection's patch
+    /// (`search.rs`; off by default; needs `refine_window` ≥ `patch_size`).
+    pub search_running_mean: bool,
     /// A candidate's score is its correlation minus this times its normalised distance
     /// from the prediction (d²/χ² inside a gate, |d|²/radius² without one; 0..1).
     pub match_distance_weight: f64,
@@ -103,6 +107,7 @@ impl Default for Config {
             search_correlation: 0.95,
             search_correlation_object: 0.95,
             search_new_tracks: false,
+            search_running_mean: false,
             match_distance_weight: 0.1,
             max_tracks: 300,
             apply_structure: true,
@@ -180,6 +185,12 @@ impl Config {
         }
         if !(self.refine_weight >= 0.0 && self.refine_weight <= 1.0) {
             return bad("refine_weight", "must be in [0, 1]");
+        }
+        if self.search_running_mean && self.refine_window < self.patch_size {
+            return bad(
+                "search_running_mean",
+                "needs refine_window >= patch_size (the refinement template holds the running mean)",
+            );
         }
         if !(self.refine_blend > 0.0 && self.refine_blend <= 1.0) {
             return bad("refine_blend", "must be in (0, 1]");

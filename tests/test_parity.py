@@ -232,6 +232,15 @@ def test_parity_with_the_search_of_new_tracks():
     _scene_and_jpeg_hotel(40, 20, search_new_tracks=True)
 
 
+def test_parity_with_the_running_mean_search_template():
+    # search_running_mean (rust/track/search.rs centre_of and its twin's _search_template:
+    # the search correlates the centre of the refinement template): cmu_hotel at JPEG q30,
+    # 20 frames, and the built-in scene's first 40 frames; the option changes both runs
+    # (Rust, 2026-12-25: 948 -> 965 searched matches on the hotel, 1733 -> 1844 on the
+    # scene)
+    _scene_and_jpeg_hotel(40, 20, search_running_mean=True)
+
+
 @pytest.mark.parametrize(
     "mode, camera, given",
     [

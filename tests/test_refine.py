@@ -106,6 +106,34 @@ def test_a_running_mean_template_lowers_the_error_under_jpeg(hotel):
         assert out[name, 0.3][1] >= out[name, 1.0][1] - 1.0, out
 
 
+@need_data("cmu_hotel")
+def test_the_running_mean_search_template_keeps_more_tracks_under_jpeg(hotel):
+    """search_running_mean (the direct search correlates the centre of the refinement
+    template, a running mean of the aligned windows, not the last detection's patch),
+    cmu_hotel's first 25 frames, local-motion metric. Measured (2026-12-25), off -> on:
+    JPEG q30 correct/frame 275.8 -> 280.25, predicted rows a frame (frames 5-24) 12.55 ->
+    6.25, false 0.29 % -> 0.16 %; plain 285.45 -> 286.7, 5.95 -> 3.85. Required: JPEG at
+    least 2.5 correct a frame more (measured 4.45) and at most 9.5 predicted rows a frame
+    (measured 6.25, off 12.55); plain not lower by more than 0.5; the false rate not up by
+    more than 0.1 point on either."""
+    frames, truth = hotel
+    frames = frames[:25]
+    out = {}
+    for name, frs in (("plain", frames), ("jpeg", perturb.jpeg(frames, quality=30))):
+        for on in (False, True):
+            tr = Tracker(search_running_mean=on)
+            res = [tr.step(f) for f in frs]
+            rec = RunRecord.from_results("affine", res, 1.0)
+            lm = score_local_motion(rec, truth, horizon=5)
+            pred = float(np.mean([(r.state == 4).sum() for r in res[5:]]))
+            out[name, on] = (lm["correct_per_frame"], pred, lm["false_rate"])
+    assert out["jpeg", True][0] >= out["jpeg", False][0] + 2.5, out
+    assert out["jpeg", True][1] <= 9.5, out
+    assert out["plain", True][0] >= out["plain", False][0] - 0.5, out
+    for name in ("plain", "jpeg"):
+        assert out[name, True][2] <= out[name, False][2] + 0.001, out
+
+
 @pytest.mark.parametrize("blend", [1.0, 0.3])
 @pytest.mark.parametrize("where", ["scene", "cmu_hotel"])
 def test_the_refinement_changes_only_the_reported_positions(where, blend):

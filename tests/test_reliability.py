@@ -441,6 +441,7 @@ BAD_CONFIG = {
     "search_correlation": [0.0, 1.0, math.nan],
     "search_correlation_object": [0.0, 1.0, math.inf],
     "search_new_tracks": [1, 0, "true", None],
+    "search_running_mean": [1, 0, "true", None],
     "refine_blend": [0.0, -0.1, 1.5, math.nan],
     "match_distance_weight": [-0.1, 1.5, math.nan],
     "refine_window": [-1, 1, 2, 10, 33, 9.0],
@@ -451,6 +452,16 @@ BAD_CONFIG = {
     "harris_rel_threshold": [-0.01, 1.01, math.nan],
     "harris_min_distance": [0, 101, 3.0],
 }
+
+
+@pytest.mark.parametrize("window, patch", [(0, 9), (7, 9), (9, 11)])
+def test_the_running_mean_search_needs_a_refinement_window_as_large_as_the_patch(window, patch):
+    with pytest.raises(ConfigError, match="search_running_mean needs refine_window >= patch_size"):
+        TrackerConfig(search_running_mean=True, refine_window=window, patch_size=patch)
+    TrackerConfig(search_running_mean=True, refine_window=patch, patch_size=patch)
+    bad = {**CORE_CFG, "search_running_mean": True, "refine_window": window, "patch_size": patch}
+    with pytest.raises(ConfigError, match="search_running_mean needs refine_window"):
+        core.CoreTracker(bad)  # the Rust core checks it too
 
 
 def test_every_config_field_has_bad_values_listed():
@@ -820,6 +831,8 @@ def configs(draw):
         background_keep_px=draw(st.sampled_from([0.0, 1.0, 3.0])),
         robust_fit_residual=draw(st.sampled_from([0.0, 1.0, 3.0, 10.0])),
     )
+    # the running-mean search template lives in the refinement template
+    kw["search_running_mean"] = kw["refine_window"] >= kw["patch_size"] and draw(st.booleans())
     return TrackerConfig(**kw)
 
 

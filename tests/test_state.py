@@ -304,10 +304,11 @@ def test_reference_state_round_trip_is_exact(frames):
 
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, frames):
-    """A config without `rank_recheck_residual`, `coherence_px`, `background_keep_px` and
-    `robust_fit_residual` (saved before the rank was decided again, the coherence test
-    existed, the surround's matches were kept and a model that lost consensus got a local
-    fit) loads at their defaults, so a default
+    """A config without `rank_recheck_residual`, `coherence_px`, `background_keep_px`,
+    `robust_fit_residual` and `search_running_mean` (saved before the rank was decided
+    again, the coherence test existed, the surround's matches were kept, a model that lost
+    consensus got a local fit and the search could use the running mean) loads at their
+    defaults, so a default
     tracker takes it and continues exactly; checked against another value it is refused,
     naming the key."""
     cfg = TrackerConfig().core_dict()
@@ -321,10 +322,12 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     del old["config"]["coherence_px"]
     del old["config"]["background_keep_px"]
     del old["config"]["robust_fit_residual"]
+    del old["config"]["search_running_mean"]
     if backend == "rust":
         resumed = core.CoreTracker(cfg)
         resumed.set_state(old)
         assert resumed.get_state()["config"]["rank_recheck_residual"] == 0.5
+        assert resumed.get_state()["config"]["search_running_mean"] is False
     else:
         resumed = ReferenceCore(cfg)
         reference_set_state(resumed, old)
@@ -332,6 +335,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     assert check_state(old)["config"]["coherence_px"] == 0.0  # the default: off
     assert check_state(old)["config"]["background_keep_px"] == 1.0
     assert check_state(old)["config"]["robust_fit_residual"] == 3.0
+    assert check_state(old)["config"]["search_running_mean"] is False
     for k in (2, 3):
         o = resumed.step(frames[k], np.zeros((0, 2)))
         np.testing.assert_array_equal(o["ids"], outs[k]["ids"])

@@ -157,6 +157,15 @@ class TrackerConfig:
             ends at once (cmu_hotel under JPEG: most of the births). Off by default: on,
             every real sequence and family level keeps more correct matches a frame, but
             the gaze is less steady on the cluttered levels (docs/new_track_search.md).
+        search_running_mean: search with the running mean of the track's aligned windows
+            (the central patch_size^2 of its refinement template, refine_blend) instead of
+            its last detection's patch; a track without a refinement template (a new one)
+            searches with the detection's patch. Needs refine_window >= patch_size. The
+            mean follows the appearance through the frames the detector misses, and averages
+            out compression noise: cmu_hotel keeps more correct matches a frame under every
+            perturbation, but the template may follow a track off its corner (no
+            detection checks it): the scene family's false rates and gaze are worse
+            (docs/search_running_mean.md). Off by default.
         match_distance_weight: a candidate corner's score in Kalman and forced matching is
             its correlation minus this times its normalised distance from the prediction
             (d^2 / chi^2 inside the gate, |d|^2 / radius^2 for a track without a filter;
@@ -222,6 +231,7 @@ class TrackerConfig:
     search_correlation: float = 0.95
     search_correlation_object: float = 0.95
     search_new_tracks: bool = False
+    search_running_mean: bool = False
     match_distance_weight: float = 0.1
     refine_window: int = 11
     refine_weight: float = 0.9
@@ -291,6 +301,10 @@ class TrackerConfig:
             raise ConfigError(
                 f"search_new_tracks must be True or False; got {self.search_new_tracks!r}"
             )
+        if not isinstance(self.search_running_mean, bool):
+            raise ConfigError(
+                f"search_running_mean must be True or False; got {self.search_running_mean!r}"
+            )
         _check_float("match_distance_weight", self.match_distance_weight, 0.0, 1.0)
         _check_int("refine_window", self.refine_window, 0, 31)
         if self.refine_window != 0 and (self.refine_window < 3 or self.refine_window % 2 == 0):
@@ -299,6 +313,12 @@ class TrackerConfig:
             )
         _check_float("refine_weight", self.refine_weight, 0.0, 1.0)
         _check_float("refine_blend", self.refine_blend, 0.0, 1.0, open_lo=True)
+        if self.search_running_mean and self.refine_window < self.patch_size:
+            raise ConfigError(
+                "search_running_mean needs refine_window >= patch_size (the refinement "
+                f"template holds the running mean); got refine_window {self.refine_window}, "
+                f"patch_size {self.patch_size}"
+            )
         _check_float("harris_sigma_d", self.harris_sigma_d, 0.0, 20.0, open_lo=True)
         _check_float("harris_sigma_i", self.harris_sigma_i, 0.0, 20.0, open_lo=True)
         _check_float("harris_kappa", self.harris_kappa, 0.0, 0.25, open_lo=True, open_hi=True)
@@ -327,7 +347,7 @@ class TrackerConfig:
             "max_affine_residual", "structure_gate_chi2", "max_force_radius",
             "admit_frames", "admit_chi2", "revoke_chi2", "revoke_after", "background_px",
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
-            "search_correlation_object", "search_new_tracks",
+            "search_correlation_object", "search_new_tracks", "search_running_mean",
             "match_distance_weight", "refine_window", "refine_weight", "refine_blend",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}

@@ -303,6 +303,7 @@ config_fields!(
     search_correlation,
     search_correlation_object,
     search_new_tracks,
+    search_running_mean,
     match_distance_weight,
     max_tracks,
     apply_structure,

@@ -142,6 +142,10 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
     if !cfg_dict.contains("search_new_tracks")? {
         cfg_dict.set_item("search_new_tracks", d0.search_new_tracks)?;
     }
+    // saved before the running-mean search template: it continues with the default (off)
+    if !cfg_dict.contains("search_running_mean")? {
+        cfg_dict.set_item("search_running_mean", d0.search_running_mean)?;
+    }
     let cfg = config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays
     cfg.validate()

@@ -129,6 +129,8 @@ pub struct Scratch {
     /// (`affine.rs` `select`) and add nothing to their structure (`structure.rs`).
     pub weak: Vec<bool>,
     pub search_patch: Vec<f64>,
+    /// `search.rs`: a track's running-mean template (`search_running_mean`), side².
+    pub search_mean: Vec<f64>,
     /// `search.rs`: per searched corner (k = corner − `n_real`), whether its track's
     /// template is refreshed from the frame (`REFRESH_MARGIN`, `REFRESH_BIRTH`), and that
     /// patch in `search_tmpl[k · side² ..]` (unused rows zero).

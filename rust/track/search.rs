@@ -17,6 +17,10 @@
 //! at least `REFRESH_BIRTH` with the track's first detection's patch (once the track is
 //! observed: a match the structure rejects refreshes nothing). A searched corner within
 //! `DUPLICATE_PX` of a corner another track holds is dropped (no two tracks on one point).
+//! With `search_running_mean` the climb and the thresholds correlate, instead of the
+//! template, the normalised centre of the track's refinement template (the running mean of
+//! its aligned windows, searched matches included) when it has one ([`centre_of`]); the
+//! refresh tests stay those of the template.
 
 use nalgebra::Vector2;
 
@@ -67,6 +71,21 @@ pub fn least_correlation(cfg: &Config, object: bool, last: f64) -> f64 {
         .max(cfg.search_correlation_object)
 }
 
+/// The normalised central `side`² window of an `m`² refinement template (`ring`, raw
+/// intensities) into `out`; false (and `out` unusable) for a track without a template
+/// (zeros) or a flat window.
+fn centre_of(ring: &[f64], m: usize, side: usize, out: &mut [f64]) -> bool {
+    if ring.iter().all(|&v| v == 0.0) {
+        return false;
+    }
+    let o = (m - side) / 2;
+    for r in 0..side {
+        out[r * side..(r + 1) * side]
+            .copy_from_slice(&ring[(r + o) * m + o..(r + o) * m + o + side]);
+    }
+    patch::normalise(out)
+}
+
 /// Append a searched corner to `ext` for every track found; `ext` holds the frame's
 /// corners on entry. Extends `sc.assign.owner` to match (the detections' patches, valid
 /// flags and grid stay those of the frame's corners).
@@ -93,6 +112,10 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     let (rows_max, cols_max) = (rows as f64 - 1.0, cols as f64 - 1.0);
     sc.search_patch.resize(side2, 0.0);
     let structure_tests = cfg.apply_structure && st.mode == Mode::Affine;
+    // `search_running_mean`: the centre of the refinement template (side refine_window + 2)
+    let (m, m2) = (cfg.refine_window + 2, st.dims().refine);
+    let running = cfg.search_running_mean && m2 > 0 && cfg.refine_window >= cfg.patch_size;
+    sc.search_mean.resize(side2, 0.0);
     let mut found = 0;
     for i in 0..s.len() {
         if sc.assign.track[i] >= 0 || !(s.has_filter[i] || cfg.search_new_tracks) {
@@ -111,7 +134,17 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         };
         let p = sc.pred[i];
         let (cx, cy) = ((p[0] + 0.5).floor(), (p[1] + 0.5).floor());
-        let tmpl = &s.tmpl[i * side2..(i + 1) * side2];
+        let mut tmpl = &s.tmpl[i * side2..(i + 1) * side2];
+        if running
+            && centre_of(
+                &s.lk[i * m2..(i + 1) * m2],
+                m,
+                cfg.patch_size,
+                &mut sc.search_mean,
+            )
+        {
+            tmpl = &sc.search_mean;
+        }
         // hill-climb the template correlation from the prediction: evaluate the 3×3
         // neighbourhood of the current offset (memoised in the (2 rad + 3)² window), move
         // to its best (row-major, strictly better) while that stays within rad

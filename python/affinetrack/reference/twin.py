@@ -1230,6 +1230,7 @@ class ReferenceCore:
                     continue
             p = preds[i]
             cx, cy = math.floor(p[0] + 0.5), math.floor(p[1] + 0.5)
+            tmpl = self._search_template(t)
             ncc: dict[tuple[int, int], float] = {}
             bx, by = 0, 0
             while True:  # hill-climb over the 3x3 neighbourhood, within rad
@@ -1241,7 +1242,7 @@ class ReferenceCore:
                         x, y = cx + nx, cy + ny
                         inside = 0 <= x <= frame.shape[1] - 1 and 0 <= y <= frame.shape[0] - 1
                         pj = extract_patch(frame, float(x), float(y), half) if inside else None
-                        ncc[nx, ny] = -math.inf if pj is None else float(t.tmpl @ pj)
+                        ncc[nx, ny] = -math.inf if pj is None else float(tmpl @ pj)
                     if abs(nx) <= rad and abs(ny) <= rad and ncc[nx, ny] > ncc[nxt]:
                         nxt = (nx, ny)
                 if nxt == (bx, by):
@@ -1268,7 +1269,7 @@ class ReferenceCore:
                 # judged again at the sub-pixel peak: the bilinear patch centred there
                 pz = normalised(sample_window(frame, float(z[0]), float(z[1]), half))
                 if pz is not None:
-                    best = max(best, float(t.tmpl @ pz))
+                    best = max(best, float(tmpl @ pz))
                     self._best[id(t)] = best
                 if best < least:
                     continue
@@ -1285,6 +1286,19 @@ class ReferenceCore:
             if best < floor:
                 self._weak.add(i)
         return found
+
+    def _search_template(self, t: Track) -> np.ndarray:
+        """The template a search correlates: with search_running_mean the normalised central
+        patch_size^2 of the track's refinement template (the running mean of its aligned
+        windows) when it has one and it is not flat, else its last detection's patch
+        (search.rs `centre_of`)."""
+        cfg = self.cfg
+        ps, w = cfg["patch_size"], cfg["refine_window"]
+        if not cfg["search_running_mean"] or w < ps or not np.any(t.lk != 0.0):
+            return t.tmpl
+        m, o = w + 2, (w + 2 - ps) // 2
+        c = normalised(t.lk.reshape(m, m)[o : o + ps, o : o + ps])
+        return t.tmpl if c is None else c
 
     def _rematch_still(self, match, z_all, dpatch, dvalid) -> dict[int, int]:
         """When fewer than STILL_FRACTION of the object set's tracks seen in the previous
