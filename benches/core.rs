@@ -494,8 +494,9 @@ impl Variant {
     /// / `AFFINETRACK_BACKGROUND_KEEP_PX` / `AFFINETRACK_ROBUST_FIT_RESIDUAL` override the
     /// direct search's radius, the sub-pixel refinement's window, the motion-coherence
     /// threshold, the surround's kept matches and the regained consensus (0: off), and
-    /// `AFFINETRACK_REFINE_BLEND` the refinement template's blend (1: the window alone), so
-    /// that the step can be compared with and without them.
+    /// `AFFINETRACK_REFINE_BLEND` the refinement template's blend (1: the window alone), and
+    /// `AFFINETRACK_SEARCH_RUNNING_MEAN=1` searches with the running mean, so that the step
+    /// can be compared with and without them.
     fn config(self) -> Config {
         let env = |name: &str, default: usize| {
             std::env::var(name)
@@ -518,6 +519,7 @@ impl Variant {
             background_keep_px: envf("AFFINETRACK_BACKGROUND_KEEP_PX", d0.background_keep_px),
             robust_fit_residual: envf("AFFINETRACK_ROBUST_FIT_RESIDUAL", d0.robust_fit_residual),
             refine_blend: envf("AFFINETRACK_REFINE_BLEND", d0.refine_blend),
+            search_running_mean: env("AFFINETRACK_SEARCH_RUNNING_MEAN", 0) == 1,
             ..Config::default()
         };
         match self {
