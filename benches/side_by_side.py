@@ -13,8 +13,9 @@ markers of the page, the real sequences scored by the local-motion metric (cmu_h
 its perturbations), the track smoothness of those without reference tracks, the scene
 family (mean ± sd, worst seed) and, where the page has its markers, the built-in scene.
 Numbers are copied from those files, none computed here.
-benches/refine_table.py is this for `refine_window`; docs/new_track_search.md and
-docs/refine_blend.md are written by it for `search_new_tracks` and `refine_blend`.
+benches/refine_table.py is this for `refine_window`; docs/new_track_search.md,
+docs/refine_blend.md and docs/search_running_mean.md are written by it for
+`search_new_tracks`, `refine_blend` and `search_running_mean`.
 """
 
 from __future__ import annotations
