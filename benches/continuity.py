@@ -11,7 +11,9 @@ scores fewer correct rows. This script runs affinetrack affine and the fair KLT 
 budget and spacing, `affinetrack.eval.klt`) on cmu_hotel and its perturbations (the
 sequences of benches/compare.py) and reports, per frame, `track_continuity`'s figures
 (observed rows, rows eligible for the 5-frame metric, unobserved rows of live tracks,
-births) beside the metric's correct/frame and unscorable rows. For affinetrack it also
+births; the observed rows that are not eligible split into those of tracks born fewer
+than 5 frames before and those of tracks not observed 5 frames before) beside the metric's
+correct/frame and unscorable rows. For affinetrack it also
 sorts every *first miss* (a row not observed whose track was observed in the frame before)
 by the nearest Harris corner of that frame to the row's predicted position: within 1 px
 and held by another track (two tracks on one corner: the other took it), within 1 px and
@@ -102,6 +104,8 @@ def row(name: str, label: str, rec: RunRecord, truth, misses: dict | None) -> li
         label,
         f"{c['observed']:.1f}",
         f"{c['eligible']:.1f}",
+        f"{c['young']:.1f}",
+        f"{c['resumed']:.1f}",
         f"{lm['correct_per_frame']:.1f}",
         f"{lm['unscorable'] / span:.1f}",
         f"{c['unobserved']:.1f}",
@@ -120,6 +124,8 @@ HEAD = [
     "tracker",
     "observed/frame",
     "eligible/frame (observed 5 frames before too)",
+    "not eligible: track born < 5 frames before",
+    "not eligible: track not observed 5 frames before",
     "correct/frame (local motion)",
     "unscorable/frame",
     "unobserved rows/frame",

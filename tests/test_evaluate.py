@@ -532,12 +532,22 @@ def test_track_continuity_counts_what_a_horizon_metric_can_score(tmp_path):
     assert c["observed"] == pytest.approx(12 / 5)
     assert c["eligible"] == pytest.approx(9 / 5)
     assert c["unobserved"] == pytest.approx(1 / 5)
+    assert c["young"] == pytest.approx(3 / 5)  # track 3 in frames 7, 8, 9
+    assert c["resumed"] == 0.0
     assert c["births"] == pytest.approx(1 / 9)
     assert (c["tracks"], c["short"], c["short_rows"]) == (3, 1, 3)
     ref, _ = _affine_reference(tmp_path, n_frames=n)
     assert score_local_motion(rec, ref, horizon=5)["eligible"] == 9
     with pytest.raises(ValueError, match="horizon"):
         track_continuity(rec, horizon=0)
+    # track 2 unobserved in frame 1 instead: its row in frame 6 is resumed (it existed in
+    # frame 1), not young, and the eligible rows are one fewer
+    obs2 = [np.array([not (t == 2 and k == 1) for t in live]) for live, k in zip(ids, range(n))]
+    c2 = track_continuity(RunRecord("resumed", ids, xys, obs2, g, g, 1.0), horizon=5)
+    assert c2["resumed"] == pytest.approx(1 / 5)
+    assert c2["young"] == pytest.approx(3 / 5)
+    assert c2["eligible"] == pytest.approx(9 / 5)  # 2+1+2+2+2: frame 6 has t1 only
+    assert c2["observed"] == pytest.approx(c2["eligible"] + c2["young"] + c2["resumed"])
     # no frame beyond the horizon: nothing to average
     short = RunRecord("short", ids[:5], xys[:5], obs[:5], g[:5], g[:5], 1.0)
     assert math.isnan(track_continuity(short, horizon=5)["eligible"])

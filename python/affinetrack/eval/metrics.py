@@ -999,8 +999,11 @@ def track_continuity(record: RunRecord, horizon: int = 5) -> dict[str, float]:
 
     Per-frame means over frames horizon..F-1 (NaN with fewer frames): ``observed`` (rows
     that claim the corner was seen), ``eligible`` (observed rows whose track was observed
-    `horizon` frames earlier too), ``unobserved`` (rows of live tracks that are not
-    observed: predicted or rejected). Over frames 1..F-1: ``births`` (tracks whose first row
+    `horizon` frames earlier too), the other observed rows split into ``young`` (their
+    track's first row is fewer than `horizon` frames earlier) and ``resumed`` (their track
+    had a row `horizon` frames earlier, not observed), so observed = eligible + young +
+    resumed; ``unobserved`` (rows of live tracks that are not observed: predicted or
+    rejected). Over frames 1..F-1: ``births`` (tracks whose first row
     is in that frame; frame 0's are the start). Over the run: ``tracks`` (distinct ids),
     ``short`` (tracks whose first and last rows are fewer than `horizon` frames apart) and
     ``short_rows`` (the observed rows of those tracks)."""
@@ -1011,7 +1014,7 @@ def track_continuity(record: RunRecord, horizon: int = 5) -> dict[str, float]:
     last: dict[int, int] = {}
     seen_rows: dict[int, int] = {}
     observed: list[set[int]] = []
-    n_obs = n_elig = n_unobs = 0
+    n_obs = n_elig = n_unobs = n_young = n_resumed = 0
     for k in range(n_f):
         ids, obs = record.frame_ids[k], record.frame_observed[k]
         for tid in ids.tolist():
@@ -1023,7 +1026,11 @@ def track_continuity(record: RunRecord, horizon: int = 5) -> dict[str, float]:
         observed.append(now)
         if k >= horizon:
             n_obs += len(now)
-            n_elig += len(now & observed[k - horizon])
+            anchored = now & observed[k - horizon]
+            n_elig += len(anchored)
+            later = [t for t in now - anchored if first[t] > k - horizon]
+            n_young += len(later)
+            n_resumed += len(now) - len(anchored) - len(later)
             n_unobs += int((~obs).sum())
     span = n_f - horizon
     births = sum(1 for f in first.values() if f > 0)
@@ -1031,6 +1038,8 @@ def track_continuity(record: RunRecord, horizon: int = 5) -> dict[str, float]:
     return {
         "observed": n_obs / span if span > 0 else math.nan,
         "eligible": n_elig / span if span > 0 else math.nan,
+        "young": n_young / span if span > 0 else math.nan,
+        "resumed": n_resumed / span if span > 0 else math.nan,
         "unobserved": n_unobs / span if span > 0 else math.nan,
         "births": births / (n_f - 1) if n_f > 1 else math.nan,
         "tracks": float(len(first)),
