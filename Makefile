@@ -3,7 +3,7 @@
 # feature, which maturin and build-dev switch on), so no LD_LIBRARY_PATH is needed.
 PY ?= python3
 
-.PHONY: help build-dev test test-rust test-python test-slow test-explore lint bench compare demo soak docs
+.PHONY: help build-dev test test-rust test-python test-slow test-explore lint bench compare demo soak docs docs-main docs-tables docs-options
 
 help: ## show this help
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -58,9 +58,48 @@ demo: ## the built-in demo
 soak: ## 100 000-frame soak: RSS and the track store stay bounded (benches/soak.py)
 	$(PY) benches/soak.py
 
-docs: ## regenerate the README's tables, docs/compare.md, the sensitivity table, docs/egomotion.md, docs/demo_report.png
+# Every generated table after a change of the defaults: `make -j2 docs` runs docs-main
+# beside docs-tables (each writes its own files; docs-tables writes docs/benchmarks.md's
+# sections one after the other), then docs-options, which reads docs/compare.md. Prose
+# figures in README.md and docs/*.md are not generated: check them against the tables.
+docs: docs-main docs-tables docs-options ## regenerate every generated table and page (make -j2 docs: about an hour on 2 cores)
+
+docs-main: ## README's tables, docs/compare.md, continuity, membership, ego-motion, object fovea, docs/demo_report.png
 	$(PY) benches/compare.py --docs
-	$(PY) benches/sensitivity.py --docs
+	$(PY) benches/continuity.py --docs
+	$(PY) benches/membership.py --docs
 	$(PY) benches/egomotion.py --docs
+	$(PY) benches/object_fovea.py --workers 1 --docs
 	rm -rf compare-out/demo && affinetrack demo --out compare-out/demo
 	cp compare-out/demo/report.png docs/demo_report.png
+
+docs-tables: ## docs/benchmarks.md: the sensitivity table, the rank recheck and every sweep
+	$(PY) benches/sensitivity.py --docs
+	$(PY) benches/rank_recheck.py --docs
+	$(PY) benches/sweep.py --param coherence_px --values 0,1,2,3 --docs
+	$(PY) benches/sweep.py --param background_keep_px --values 0,0.5,1,2 --docs
+	$(PY) benches/sweep.py --param robust_fit_residual --values 0,1.5,3,6 --docs
+	$(PY) benches/sweep.py --param refine_blend --values 0.2,0.3,0.5,1 --docs
+	$(PY) benches/sweep.py --param patch_size --values 7,9,11,13 --docs
+	$(PY) benches/sweep.py --param harris_sigma_d --values 0.7,1.0,1.5 --docs
+	$(PY) benches/sweep.py --param harris_sigma_i --values 1.0,1.5,2.0 --docs
+
+# One option beside the defaults: the whole comparison with it, then the page's tables
+# from that run and docs/compare.md (benches/side_by_side.py; refine_table.py for refine.md).
+OPTION = $(PY) benches/compare.py --repeat 1 --config
+docs-options: docs-main ## the option pages: docs/refine.md, new_track_search.md, refine_blend.md, search_running_mean.md, coherence.md
+	$(OPTION) refine_window=0 --out compare-out/refine0
+	cp compare-out/refine0/compare.md docs/refine_compare.md
+	$(PY) benches/refine_table.py
+	$(OPTION) search_new_tracks=true --out compare-out/newsearch
+	cp compare-out/newsearch/compare.md docs/new_track_search_compare.md
+	$(PY) benches/side_by_side.py --other docs/new_track_search_compare.md --doc docs/new_track_search.md --marker newsearch --default-label "defaults" --other-label "search_new_tracks"
+	$(OPTION) refine_blend=1 --out compare-out/blend1
+	cp compare-out/blend1/compare.md docs/refine_blend_compare.md
+	$(PY) benches/side_by_side.py --other docs/refine_blend_compare.md --doc docs/refine_blend.md --marker blend --default-label "defaults" --other-label "refine_blend 1"
+	$(OPTION) search_running_mean=true --out compare-out/runningmean
+	cp compare-out/runningmean/compare.md docs/search_running_mean_compare.md
+	$(PY) benches/side_by_side.py --other docs/search_running_mean_compare.md --doc docs/search_running_mean.md --marker runningmean --default-label "defaults" --other-label "search_running_mean"
+	$(OPTION) coherence_px=3 --out compare-out/coherence3
+	cp compare-out/coherence3/compare.md docs/coherence_compare.md
+	$(PY) benches/side_by_side.py --other docs/coherence_compare.md --doc docs/coherence.md --marker coherence --default-label "defaults" --other-label "coherence_px 3"
