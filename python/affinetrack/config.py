@@ -93,12 +93,9 @@ class TrackerConfig:
             the same ones): such a match is
             dropped (the track is `predicted` this frame) when its velocity differs by more
             than this (px, times the frames since the track was last seen) from that of all
-            but fewer than 2 of its 8 nearest matched neighbours within 40 px; 0 turns it
-            off. docs/algorithm.md, "2d. Motion coherence". The default 3 was chosen from
-            its sweep (0, 1, 2, 3 over the family and every real sequence,
-            docs/benchmarks.md) and the whole comparison against 0 (docs/coherence.md):
-            lower false rates at every family level and on the built-in scene, the gaze
-            as steady, cmu_hotel the same or better.
+            but fewer than 2 of its 8 nearest matched neighbours within 40 px; 0 (the
+            default) turns it off. docs/algorithm.md, "2d. Motion coherence"; what each
+            value does on the family and the real sequences: docs/benchmarks.md.
         background_keep_px: a structure outlier outside the object set (not admitted)
             keeps its match, instead of being rejected, when its displacement since it was
             last seen is within this distance (px) of the background's motion over the same
@@ -217,7 +214,7 @@ class TrackerConfig:
     min_basis_corners: int = 6
     degenerate_ratio: float = 2.0
     rank_recheck_residual: float = 0.5
-    coherence_px: float = 3.0
+    coherence_px: float = 0.0
     background_keep_px: float = 1.0
     robust_fit_residual: float = 3.0
     max_affine_residual: float = 1.5
