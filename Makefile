@@ -62,7 +62,7 @@ soak: ## 100 000-frame soak: RSS and the track store stay bounded (benches/soak.
 # beside docs-tables (each writes its own files; docs-tables writes docs/benchmarks.md's
 # sections one after the other), then docs-options, which reads docs/compare.md. Prose
 # figures in README.md and docs/*.md are not generated: check them against the tables.
-docs: docs-main docs-tables docs-options ## regenerate every generated table and page (make -j2 docs: about an hour on 2 cores)
+docs: docs-main docs-tables docs-options ## regenerate every generated table and page (make -j2 docs runs docs-main beside docs-tables)
 
 docs-main: ## README's tables, docs/compare.md, continuity, membership, ego-motion, object fovea, docs/demo_report.png
 	$(PY) benches/compare.py --docs
