@@ -86,20 +86,18 @@ docs-tables: ## docs/benchmarks.md: the sensitivity table, the rank recheck and 
 
 # One option beside the defaults: the whole comparison with it, then the page's tables
 # from that run and docs/compare.md (benches/side_by_side.py; refine_table.py for refine.md).
+# $(call option_page,KEY=VALUE,marker,page,label): docs/page.md from docs/page_compare.md.
 OPTION = $(PY) benches/compare.py --repeat 1 --config
+define option_page
+	$(OPTION) $(1) --out compare-out/$(2)
+	cp compare-out/$(2)/compare.md docs/$(3)_compare.md
+	$(PY) benches/side_by_side.py --other docs/$(3)_compare.md --doc docs/$(3).md --marker $(2) --default-label "defaults" --other-label "$(4)"
+endef
 docs-options: docs-main ## the option pages: docs/refine.md, new_track_search.md, refine_blend.md, search_running_mean.md, coherence.md
 	$(OPTION) refine_window=0 --out compare-out/refine0
 	cp compare-out/refine0/compare.md docs/refine_compare.md
 	$(PY) benches/refine_table.py
-	$(OPTION) search_new_tracks=true --out compare-out/newsearch
-	cp compare-out/newsearch/compare.md docs/new_track_search_compare.md
-	$(PY) benches/side_by_side.py --other docs/new_track_search_compare.md --doc docs/new_track_search.md --marker newsearch --default-label "defaults" --other-label "search_new_tracks"
-	$(OPTION) refine_blend=1 --out compare-out/blend1
-	cp compare-out/blend1/compare.md docs/refine_blend_compare.md
-	$(PY) benches/side_by_side.py --other docs/refine_blend_compare.md --doc docs/refine_blend.md --marker blend --default-label "defaults" --other-label "refine_blend 1"
-	$(OPTION) search_running_mean=true --out compare-out/runningmean
-	cp compare-out/runningmean/compare.md docs/search_running_mean_compare.md
-	$(PY) benches/side_by_side.py --other docs/search_running_mean_compare.md --doc docs/search_running_mean.md --marker runningmean --default-label "defaults" --other-label "search_running_mean"
-	$(OPTION) coherence_px=3 --out compare-out/coherence3
-	cp compare-out/coherence3/compare.md docs/coherence_compare.md
-	$(PY) benches/side_by_side.py --other docs/coherence_compare.md --doc docs/coherence.md --marker coherence --default-label "defaults" --other-label "coherence_px 3"
+	$(call option_page,search_new_tracks=true,newsearch,new_track_search,search_new_tracks)
+	$(call option_page,refine_blend=1,blend,refine_blend,refine_blend 1)
+	$(call option_page,search_running_mean=true,runningmean,search_running_mean,search_running_mean)
+	$(call option_page,coherence_px=3,coherence,coherence,coherence_px 3)
