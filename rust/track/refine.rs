@@ -40,6 +40,12 @@ pub const MIN_CONDITION: f64 = 1e-4;
 /// has entered is left at its detection.
 pub const REFINE_MIN_NCC: f64 = 0.9;
 
+/// Whether a track holds a refinement template: one without (none taken yet, or its
+/// window left the frame) has zeros.
+pub fn has_template(ring: &[f64]) -> bool {
+    ring.iter().any(|&v| v != 0.0)
+}
+
 /// Align `ring` (the (w+2)² template) in `img` starting at `z`; the aligned position, or
 /// `None` (see the module docs). `buf` holds four w² work arrays.
 pub fn align(
@@ -200,7 +206,7 @@ pub fn capture(st: &mut TrackerState, img: &GreyView, buf: &mut Vec<f64>) {
         }
         let p = s.out[i];
         let ring = &mut s.lk[i * m2..(i + 1) * m2];
-        if b < 1.0 && s.state[i] == TrackState::Matched && ring.iter().any(|&v| v != 0.0) {
+        if b < 1.0 && s.state[i] == TrackState::Matched && has_template(ring) {
             buf.resize(m2, 0.0);
             if sample_window(img, p[0], p[1], w / 2 + 1, buf) {
                 for (r, &v) in ring.iter_mut().zip(buf.iter()) {

@@ -27,6 +27,7 @@ use nalgebra::Vector2;
 use crate::config::Config;
 use crate::core::patch::{self, GreyView};
 use crate::track::gate::Gate;
+use crate::track::refine;
 use crate::track::scratch::Scratch;
 use crate::track::state::{Mode, TrackerState};
 
@@ -75,7 +76,7 @@ pub fn least_correlation(cfg: &Config, object: bool, last: f64) -> f64 {
 /// intensities) into `out`; false (and `out` unusable) for a track without a template
 /// (zeros) or a flat window.
 fn centre_of(ring: &[f64], m: usize, side: usize, out: &mut [f64]) -> bool {
-    if ring.iter().all(|&v| v == 0.0) {
+    if !refine::has_template(ring) {
         return false;
     }
     let o = (m - side) / 2;

@@ -167,6 +167,11 @@ def normalised(p: np.ndarray | None) -> np.ndarray | None:
     return p / math.sqrt(ss)
 
 
+def has_template(lk: np.ndarray) -> bool:
+    """Whether a track holds a refinement template (zeros: none; refine.rs has_template)."""
+    return bool(np.any(lk != 0.0))
+
+
 def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarray | None:
     """Translation Lucas-Kanade (inverse compositional, gain and offset removed) of the
     (w+2)^2 ring template from z; the aligned position or None (rust/track/refine.rs)."""
@@ -1018,7 +1023,7 @@ class ReferenceCore:
                     win = sample_window(frame, float(t.out[0]), float(t.out[1]), w_ref // 2 + 1)
                     if win is None:
                         t.lk = np.zeros((w_ref + 2) ** 2)
-                    elif b < 1.0 and t.state == MATCHED and np.any(t.lk != 0.0):
+                    elif b < 1.0 and t.state == MATCHED and has_template(t.lk):
                         t.lk = (1.0 - b) * t.lk + b * win.ravel()
                     else:
                         t.lk = win.ravel()
@@ -1294,7 +1299,7 @@ class ReferenceCore:
         (search.rs `centre_of`)."""
         cfg = self.cfg
         ps, w = cfg["patch_size"], cfg["refine_window"]
-        if not cfg["search_running_mean"] or w < ps or not np.any(t.lk != 0.0):
+        if not cfg["search_running_mean"] or w < ps or not has_template(t.lk):
             return t.tmpl
         m, o = w + 2, (w + 2 - ps) // 2
         c = normalised(t.lk.reshape(m, m)[o : o + ps, o : o + ps])
