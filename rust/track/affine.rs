@@ -177,10 +177,13 @@ fn fit(
 /// the outliers. Every basis-set corner, with its `LOCAL_FIT_CORNERS` − 1 nearest (this
 /// frame's match positions, ties: the earlier in the basis set), is fitted alone, and the
 /// fit with the least median over the whole basis set replaces the first if that median
-/// is lower and at least as many of the basis set lie inside the gate under it as under
-/// the first (the same normalised residuals, `consensus`): those groups away from the
-/// intruders fit the object, and a group that fits its neighbours tightly but the rest of
-/// the object badly (a low median over a split basis set) does not win. `a.basis_outlier`
+/// is lower and its truncated cost over the basis set is no higher than the first's (the
+/// mean of min(q, structure_gate_chi2) over the same normalised residuals q, `consensus`):
+/// those groups away from the intruders fit the object, and a group that fits its
+/// neighbours tightly but the rest of the object badly (a low median over a split basis
+/// set, many corners at the gate's cost) does not win. The cost, not the count inside
+/// the gate: a first fit dragged half-way towards a displaced group can hold more of the
+/// basis set inside a gate that wide than the fit of the object does. `a.basis_outlier`
 /// holds the basis set's outliers under the first fit on entry. Returns the fit, its
 /// median and whether it replaced the first; the structure and the ids are untouched.
 fn regain_consensus(
@@ -202,7 +205,7 @@ fn regain_consensus(
     if !high && n_in as f64 >= CONSENSUS_SHARE * nb as f64 {
         return (fit1, res1, false);
     }
-    let (n1, _) = consensus(st, &fit1, a, assign, corners);
+    let (c1, _) = consensus(st, &fit1, a, assign, corners);
     let m = LOCAL_FIT_CORNERS.max(st.cfg.min_basis_corners).min(nb);
     let mut best = (fit1, res1, false);
     for seed in 0..nb {
@@ -225,26 +228,28 @@ fn regain_consensus(
         let Ok(f) = a.solver.fit(&a.fit_s, &a.fit_xy, st.rank) else {
             continue;
         };
-        let (n, r) = consensus(st, &f, a, assign, corners);
-        if n >= n1 && r < best.1 {
+        let (c, r) = consensus(st, &f, a, assign, corners);
+        if c <= c1 && r < best.1 {
             best = (f, r, true);
         }
     }
     best
 }
 
-/// How many of the basis set lie inside the structure gate under `fit` (the normalised
-/// residuals of `median_residual`: dᵀ C⁻¹ d ≤ structure_gate_chi2), and their median.
+/// The basis set's truncated cost under `fit` — the mean of min(q, structure_gate_chi2)
+/// over the normalised residuals q of `median_residual` (a corner outside the gate costs
+/// the gate) — and their median.
 fn consensus(
     st: &TrackerState,
     fit: &BasisFit,
     a: &mut AffineScratch,
     assign: &[i64],
     corners: &[[f64; 2]],
-) -> (usize, f64) {
+) -> (f64, f64) {
     let median = median_residual(st, fit, a, assign, corners);
     let gate = st.cfg.structure_gate_chi2;
-    (a.q.iter().filter(|&&q| q <= gate).count(), median)
+    let cost = a.q.iter().map(|&q| q.min(gate)).sum::<f64>() / a.q.len().max(1) as f64;
+    (cost, median)
 }
 
 /// The basis set's median normalised residual under `fit`: the median over the basis set

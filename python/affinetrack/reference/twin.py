@@ -1095,7 +1095,7 @@ class ReferenceCore:
         fewer than CONSENSUS_SHARE of the basis set lie inside the gate, is replaced by the
         least-median fit of a local group (each basis corner with its LOCAL_FIT_CORNERS - 1
         nearest, match positions; ties: earlier in the basis set) if that median is lower
-        and no fewer of the basis set lie inside the gate under it (_consensus;
+        and its truncated cost over the basis set no higher (_consensus;
         rust/track/affine.rs regain_consensus); out1: the basis set's outliers under fit1."""
         limit = self.cfg["robust_fit_residual"]
         if not limit > 0:
@@ -1103,7 +1103,7 @@ class ReferenceCore:
         nb = len(basis_set)
         if not res1 > limit and nb - len(out1) >= CONSENSUS_SHARE * nb:
             return fit1, res1
-        n1 = self._consensus(fit1, basis_set, match, z_all)[0]
+        c1 = self._consensus(fit1, basis_set, match, z_all)[0]
         m = min(max(LOCAL_FIT_CORNERS, self.cfg["min_basis_corners"]), nb)
         z = np.array([z_all[match[i]] for i in basis_set])
         best = (fit1, res1)
@@ -1113,16 +1113,21 @@ class ReferenceCore:
             f = self._fit(group, match, z_all)
             if f is None:
                 continue
-            n, r = self._consensus(f, basis_set, match, z_all)
-            if n >= n1 and r < best[1]:
+            c, r = self._consensus(f, basis_set, match, z_all)
+            if c <= c1 and r < best[1]:
                 best = (f, r)
         return best
 
-    def _consensus(self, fit, idx, match, z_all) -> tuple[int, float]:
-        """(how many of idx lie inside the structure gate under fit, their median), the
-        normalised residuals of _median_residual (rust/track/affine.rs consensus)."""
+    def _consensus(self, fit, idx, match, z_all) -> tuple[float, float]:
+        """(the truncated cost of idx under fit: the mean of min(q, structure_gate_chi2),
+        their median) over the normalised residuals q of _median_residual
+        (rust/track/affine.rs consensus)."""
         q = self._distances(dict(fit, sigma2=0.0), idx, match, z_all)
-        return int(np.sum(q <= self.cfg["structure_gate_chi2"])), _median(q)
+        gate = self.cfg["structure_gate_chi2"]
+        cost = 0.0
+        for v in q:  # in order, as the Rust sum
+            cost += min(float(v), gate)
+        return cost / max(len(q), 1), _median(q)
 
     def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
         """The structure outliers outside the object set, not moving otherwise than the
