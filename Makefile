@@ -93,7 +93,7 @@ define option_page
 	cp compare-out/$(2)/compare.md docs/$(3)_compare.md
 	$(PY) benches/side_by_side.py --other docs/$(3)_compare.md --doc docs/$(3).md --marker $(2) --default-label "defaults" --other-label "$(4)"
 endef
-docs-options: docs-main ## the option pages: docs/refine.md, new_track_search.md, refine_blend.md, search_running_mean.md, coherence.md
+docs-options: docs-main ## the option pages: docs/refine.md, new_track_search.md, refine_blend.md, search_running_mean.md, coherence.md, refine_drop.md
 	$(OPTION) refine_window=0 --out compare-out/refine0
 	cp compare-out/refine0/compare.md docs/refine_compare.md
 	$(PY) benches/refine_table.py
@@ -101,3 +101,4 @@ docs-options: docs-main ## the option pages: docs/refine.md, new_track_search.md
 	$(call option_page,refine_blend=1,blend,refine_blend,refine_blend 1)
 	$(call option_page,search_running_mean=true,runningmean,search_running_mean,search_running_mean)
 	$(call option_page,coherence_px=3,coherence,coherence,coherence_px 3)
+	$(call option_page,refine_drop=false,refinedrop,refine_drop,refine_drop False)

@@ -70,6 +70,10 @@ pub struct Config {
     /// template is the last window alone, the default 0.5 a running mean (`refine.rs`
     /// `capture`).
     pub refine_blend: f64,
+    /// A match of a track outside the object set whose alignment to its own refinement
+    /// template is refused for its correlation or its distance is not taken: the track is
+    /// predicted this frame (`refine.rs`; on by default, needs `refine_window` > 0).
+    pub refine_drop: bool,
 }
 
 impl Default for Config {
@@ -114,6 +118,7 @@ impl Default for Config {
             refine_window: 11,
             refine_weight: 0.9,
             refine_blend: 0.5,
+            refine_drop: true,
         }
     }
 }

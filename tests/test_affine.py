@@ -903,18 +903,33 @@ def test_model_health_flags_a_coherent_false_group(scene_run):
 
 
 def test_a_coherent_false_group_does_not_drag_the_fit(scene_run):
-    """The same planted group at the default robust_fit_residual (3): the first fit's
-    median (3.99) exceeds it, the least-median fit of a local group of the basis set
-    replaces it, and the planted corners are the outliers. Measured: the gaze moves 0.37 px
-    from the clean frame's (3.92 px with the regain off), basis_residual 0.24 (the
-    replacing fit's), basis_inliers 0.68 (36 of the basis set planted). Required: the gaze
-    within 0.9 px (measured + 0.5) and a third of the move without it; at most 0.75 inside
-    the gate (the planted group outside it)."""
+    """The same planted group at the default robust_fit_residual (3): the first fit has lost
+    consensus (fewer than 90 % of the basis set inside the gate), the least-median fit of a
+    local group of the basis set replaces it, and the planted corners are the outliers.
+    Measured (2026-12-25; 27 planted, 11 of them in the basis set of 47): the gaze moves
+    0.07 px from the clean frame's (1.92 px with the regain off), basis_inliers 0.77 (the
+    36 unplanted), no planted corner reported matched. When a local fit needed at least as
+    many of the basis set inside the gate as the first fit (before the truncated cost) it
+    lost to the dragged fit (36 against 41 inside) and the gaze moved 3.43 px. Required:
+    the gaze within 0.6 px (measured + 0.5) and a third of the move without it; at most
+    0.80 inside the gate (measured + 0.03; the planted group outside it; the clean frame
+    has >= 0.98); at most 2 planted corners matched."""
     clean, out, n = _planted_group(scene_run, CFG.core_dict())
     _, off, _ = _planted_group(scene_run, {**CFG.core_dict(), "robust_fit_residual": 0.0})
     move = float(np.hypot(*(np.asarray(out["gaze"]) - np.asarray(clean["gaze"]))))
     move_off = float(np.hypot(*(np.asarray(off["gaze"]) - np.asarray(clean["gaze"]))))
-    print(f"\n{n} planted: the gaze moves {move:.2f} px ({move_off:.2f} px without the regain)")
-    assert move <= 0.9, move
+    # matched rows more than 5 px from the same track's clean row: the planted ones
+    at_clean = {int(t): xy for t, xy in zip(clean["ids"], clean["xy"])}
+    planted = [
+        int(t)
+        for t, xy, state in zip(out["ids"], out["xy"], out["state"])
+        if state == MATCHED and int(t) in at_clean and np.hypot(*(xy - at_clean[int(t)])) > 5
+    ]
+    print(
+        f"\n{n} planted: the gaze moves {move:.2f} px ({move_off:.2f} px without the regain), "
+        f"basis_inliers {out['basis_inliers']:.2f}, {len(planted)} matched 5+ px off"
+    )
+    assert move <= 0.6, move
     assert move <= move_off / 3.0, (move, move_off)
-    assert out["basis_inliers"] <= 0.75, out["basis_inliers"]
+    assert out["basis_inliers"] <= 0.80, out["basis_inliers"]
+    assert len(planted) <= 2, planted

@@ -348,10 +348,14 @@ def test_a_rolling_camera_is_followed_through_the_motion_field(rolled):
 
     Measured (2026-12-22): correct/frame none 130.1, true 219.1, auto 248.7, auto with
     the field withheld (one translation for all) 217.2; false 35.9 / 5.63 / 4.55 / 5.56 %.
-    Thresholds: auto >= 0.9x true and false <= true + 1 % (the issue's bars); auto >= 1.81x
-    none (measured 1.91x on this, the family's worst seed; the issue asks 2x, which the
-    mean over seeds 1-5 reaches, docs/egomotion.md); auto >= the field-withheld run + 20
-    (measured + 31.5).
+    Since refine_drop (2026-12-25; a refused alignment drops a match outside the object
+    set): none 144.2, true 225.9, auto 254.6, field withheld 223.4; false 26.1 / 5.06 /
+    3.98 / 4.90 %: the run without ego-motion gains most, so the ratio auto / none fell
+    from 1.94x (252.9 / 130.6 just before) to 1.77x while auto itself rose.
+    Thresholds: auto >= 0.9x true and false <= true + 1 % (the issue's bars); auto >= 1.70x
+    none (measured 1.77x on this, the family's worst seed; the issue asks 2x of the mean
+    over seeds 1-5, docs/egomotion.md) and auto >= 245 (measured - ~10); auto >= the
+    field-withheld run + 20 (measured + 31.2).
     """
     sc, frames = rolled
     _, none = _run(sc, frames, "none")
@@ -366,7 +370,8 @@ def test_a_rolling_camera_is_followed_through_the_motion_field(rolled):
                                         ("auto", auto), ("flat", flat))}  # fmt: skip
     print(f"\nrolled camera: correct/frame {c}, false {f}")
     assert c["auto"] >= 0.9 * c["true"]
-    assert c["auto"] >= 1.81 * c["none"]
+    assert c["auto"] >= 1.70 * c["none"]
+    assert c["auto"] >= 245.0
     assert c["auto"] >= c["flat"] + 20.0
     assert f["auto"] <= f["true"] + 0.01
 

@@ -87,8 +87,11 @@ def test_object_fovea_finds_more_of_the_object(scene_runs):
 
 
 def test_object_fovea_widens_when_the_object_set_loses_corners():
+    # with refine_drop (the default) this scene's re-initialisation at frame 10 takes a
+    # planar model of one face (about 50 corners in the object set by frame 19 against 150
+    # without): the drop is turned off here so that the fovea has an object set to lose
     sc = Scene(n_frames=30)
-    tr = Tracker(object_fovea=True)
+    tr = Tracker(object_fovea=True, refine_drop=False)
     res = [tr.step(sc.frame(k)) for k in range(20)]
     assert res[-1].mode == "affine" and tr.save_state()["fovea"] is not None
     # frame 20: everything right of the gaze painted over (an occluder; neither Harris nor

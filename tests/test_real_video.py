@@ -127,16 +127,19 @@ def test_a_planar_model_that_misfits_has_its_rank_decided_again():
 
 
 @need_data("cmu_hotel", "hamburg_taxi")
-@pytest.mark.parametrize("name", ["cmu_hotel", "hamburg_taxi"])
-def test_the_gaze_is_continuous_when_the_rank_is_decided_again(name):
+@pytest.mark.parametrize(
+    ("name", "config"), [("cmu_hotel", {}), ("hamburg_taxi", {"refine_drop": False})]
+)
+def test_the_gaze_is_continuous_when_the_rank_is_decided_again(name, config):
     # At JPEG quality 30 both start a rank-2 model that is rechecked to rank 3 (cmu_hotel
     # at frame 15, hamburg_taxi at frame 8). The re-initialisation keeps the object (its
     # own admitted corners) and puts the origin under the gaze: measured 2026-12-15 gaze
     # steps of 0.0 and 0.7 px in the frame after (the object moves about 0.5 px/frame);
     # re-selecting against the background instead moved hamburg_taxi's gaze 43 px onto a
-    # car. Margin: 2 px.
+    # car. Margin: 2 px. Since refine_drop (2026-12-25) hamburg_taxi starts at rank 3 at
+    # the defaults (no recheck there), so its recheck is exercised with the drop off.
     frames = jpeg(_grey(name), quality=30)
-    tr = Tracker("affine", max_corners=300)
+    tr = Tracker("affine", max_corners=300, **config)
     ranks, gaze = [], []
     for f in frames:
         r = tr.step(f)

@@ -137,11 +137,12 @@ def test_the_running_mean_search_template_keeps_more_tracks_under_jpeg(hotel):
 @pytest.mark.parametrize("blend", [1.0, 0.3])
 @pytest.mark.parametrize("where", ["scene", "cmu_hotel"])
 def test_the_refinement_changes_only_the_reported_positions(where, blend):
-    """With and without the refinement every frame has the same ids, states, memberships,
-    mode, gaze and counts; the positions differ only on matched rows, by at most
-    refine_weight x REFINE_GATE_PX, and many of them differ (the built-in scene's first 40
-    frames with its roi; cmu_hotel's first 20, whole frame); with the default template and
-    with a running mean (refine_blend 0.3)."""
+    """Without refine_drop, with and without the refinement every frame has the same ids,
+    states, memberships, mode, gaze and counts; the positions differ only on matched rows,
+    by at most refine_weight x REFINE_GATE_PX, and many of them differ (the built-in
+    scene's first 40 frames with its roi; cmu_hotel's first 20, whole frame); with the
+    default template and with a running mean (refine_blend 0.3). (With refine_drop, the
+    default, a refused alignment also drops a match: the next tests.)"""
     if where == "scene":
         sc = Scene(n_frames=40)
         frames, roi = [sc.frame(k) for k in range(40)], sc.object_roi(0)
@@ -149,7 +150,7 @@ def test_the_refinement_changes_only_the_reported_positions(where, blend):
         if not HOTEL.is_dir():
             pytest.skip(f"cmu_hotel not found under {DATA}")
         frames, roi = list(read_frames(HOTEL / "images", max_frames=20)), None
-    on = Tracker(roi=roi, refine_window=W, refine_blend=blend)
+    on = Tracker(roi=roi, refine_window=W, refine_blend=blend, refine_drop=False)
     off = Tracker(roi=roi, refine_window=0)
     moved = 0
     for k, f in enumerate(frames):
@@ -167,6 +168,45 @@ def test_the_refinement_changes_only_the_reported_positions(where, blend):
         assert d.max(initial=0.0) <= 0.9 * REFINE_GATE_PX + 1e-9, where_k
         moved += int((d > 1e-6).sum())
     assert moved > 10 * len(frames), moved
+
+
+@pytest.mark.parametrize("where", ["scene", "cmu_hotel_jpeg"])
+def test_a_refused_alignment_drops_only_matches_outside_the_object_set(where):
+    """refine_drop on against off, the same frames: up to the first frame where the runs
+    differ they are identical, and there every row that differs is a track matched
+    without the drop and predicted with it, none of them in the object set; a freed corner
+    may start a new track there; some frame differs (the built-in scene's first 40 frames
+    with its roi; cmu_hotel's first 20 at JPEG quality 30, whole frame)."""
+    from affinetrack.codes import MATCHED, MEMBER_OBJECT, PREDICTED
+
+    if where == "scene":
+        sc = Scene(n_frames=40)
+        frames, roi = [sc.frame(k) for k in range(40)], sc.object_roi(0)
+    else:
+        if not HOTEL.is_dir():
+            pytest.skip(f"cmu_hotel not found under {DATA}")
+        frames = perturb.jpeg(list(read_frames(HOTEL / "images", max_frames=20)), quality=30)
+        roi = None
+    on, off = Tracker(roi=roi), Tracker(roi=roi, refine_drop=False)
+    before = np.zeros(0, dtype=np.int64)  # the tracks alive before the frame
+    for k, f in enumerate(frames):
+        a, b = on.step(f), off.step(f)
+        ra, rb = np.isin(a.ids, before), np.isin(b.ids, before)
+        np.testing.assert_array_equal(a.ids[ra], b.ids[rb], err_msg=f"frame {k}")
+        differ = a.state[ra] != b.state[rb]
+        if differ.any():
+            assert (a.state[ra][differ] == PREDICTED).all(), (k, a.state[ra][differ])
+            assert (b.state[rb][differ] == MATCHED).all(), (k, b.state[rb][differ])
+            assert (b.member[rb][differ] != MEMBER_OBJECT).all(), k
+            assert a.n_matched == b.n_matched - int(differ.sum()), k
+            # a freed corner may start a track: births only gain
+            assert a.n_new >= b.n_new, k
+            return
+        np.testing.assert_array_equal(a.ids, b.ids, err_msg=f"frame {k}")
+        np.testing.assert_array_equal(a.xy, b.xy, err_msg=f"frame {k}")
+        assert a.n_matched == b.n_matched and a.mode == b.mode, k
+        before = a.ids
+    pytest.fail("refine_drop changed nothing in these frames")
 
 
 def test_refined_rows_stay_within_the_gate_and_off_turns_it_off():
@@ -221,3 +261,23 @@ def test_a_state_saved_before_the_refinement_loads_and_continues_without_it():
     # into a tracker that refines, the same state is refused, naming the difference
     with pytest.raises(ValueError, match="refine_window"):
         reference_set_state(ReferenceCore(TrackerConfig(refine_window=W).core_dict()), old)
+
+
+@need_data("klt_example_sequence", "pepsi_can")
+def test_dropping_refused_matches_smooths_the_tracks_under_jpeg():
+    """Track smoothness (RMS second difference, the comparison's truth-free measure) at
+    JPEG quality 30, whole frame, refine_drop on against off. Measured (2026-12-25):
+    klt_example_sequence 0.667 against 0.858 px/frame² (0.78x), pepsi_can 0.550 against
+    0.784 (0.70x); most of the difference is a few tracks that jump between neighbouring
+    corners. Required: at most 0.88x off on each (measured + ~0.1)."""
+    from affinetrack.eval.metrics import track_smoothness
+
+    out = {}
+    for name in ("klt_example_sequence", "pepsi_can"):
+        frs = perturb.jpeg(list(read_frames(DATA / name / "images")), quality=30)
+        for drop in (True, False):
+            rec = _record(frs, refine_drop=drop)
+            out[name, drop] = track_smoothness(rec)
+    print(f"\nsmoothness, on / off: {out}")
+    for name in ("klt_example_sequence", "pepsi_can"):
+        assert out[name, True] <= 0.88 * out[name, False], out

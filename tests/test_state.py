@@ -305,10 +305,10 @@ def test_reference_state_round_trip_is_exact(frames):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, frames):
     """A config without `rank_recheck_residual`, `coherence_px`, `background_keep_px`,
-    `robust_fit_residual` and `search_running_mean` (saved before the rank was decided
-    again, the coherence test existed, the surround's matches were kept, a model that lost
-    consensus got a local fit and the search could use the running mean) loads at their
-    defaults, so a default
+    `robust_fit_residual`, `search_running_mean` and `refine_drop` (saved before the rank
+    was decided again, the coherence test existed, the surround's matches were kept, a
+    model that lost consensus got a local fit, the search could use the running mean and a
+    refused alignment dropped a match) loads at their defaults, so a default
     tracker takes it and continues exactly; checked against another value it is refused,
     naming the key."""
     cfg = TrackerConfig().core_dict()
@@ -323,11 +323,13 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     del old["config"]["background_keep_px"]
     del old["config"]["robust_fit_residual"]
     del old["config"]["search_running_mean"]
+    del old["config"]["refine_drop"]
     if backend == "rust":
         resumed = core.CoreTracker(cfg)
         resumed.set_state(old)
         assert resumed.get_state()["config"]["rank_recheck_residual"] == 0.5
         assert resumed.get_state()["config"]["search_running_mean"] is False
+        assert resumed.get_state()["config"]["refine_drop"] is True
     else:
         resumed = ReferenceCore(cfg)
         reference_set_state(resumed, old)
@@ -336,6 +338,7 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
     assert check_state(old)["config"]["background_keep_px"] == 1.0
     assert check_state(old)["config"]["robust_fit_residual"] == 3.0
     assert check_state(old)["config"]["search_running_mean"] is False
+    assert check_state(old)["config"]["refine_drop"] is True
     for k in (2, 3):
         o = resumed.step(frames[k], np.zeros((0, 2)))
         np.testing.assert_array_equal(o["ids"], outs[k]["ids"])

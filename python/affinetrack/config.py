@@ -191,6 +191,13 @@ class TrackerConfig:
             averages out of it; a new or forced track takes the window. 1 keeps the
             last window alone; the default 0.5 was chosen among 0.2, 0.3, 0.5 and 1
             (docs/benchmarks.md, its sensitivity; docs/refine_blend.md, against 1).
+        refine_drop: a track outside the object set (the structure vouches for none of
+            its matches) whose alignment to its own refinement template is refused
+            against its match — the aligned window correlates less than 0.9 with the
+            template, or the alignment runs more than 3 px from the match — loses the
+            match: it is `predicted` this frame and the corner is free. True by default;
+            no effect with refine_window 0. docs/algorithm.md, "2c. Sub-pixel
+            positions"; measured against False in docs/refine_drop.md.
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -236,6 +243,7 @@ class TrackerConfig:
     refine_window: int = 11
     refine_weight: float = 0.9
     refine_blend: float = 0.5
+    refine_drop: bool = True
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
@@ -305,6 +313,8 @@ class TrackerConfig:
             raise ConfigError(
                 f"search_running_mean must be True or False; got {self.search_running_mean!r}"
             )
+        if not isinstance(self.refine_drop, bool):
+            raise ConfigError(f"refine_drop must be True or False; got {self.refine_drop!r}")
         _check_float("match_distance_weight", self.match_distance_weight, 0.0, 1.0)
         _check_int("refine_window", self.refine_window, 0, 31)
         if self.refine_window != 0 and (self.refine_window < 3 or self.refine_window % 2 == 0):
@@ -349,6 +359,7 @@ class TrackerConfig:
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
             "search_correlation_object", "search_new_tracks", "search_running_mean",
             "match_distance_weight", "refine_window", "refine_weight", "refine_blend",
+            "refine_drop",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
         d["max_tracks"] = self.max_corners  # the corner budget caps the live tracks too

@@ -106,11 +106,12 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
         "refine_blend",
         "search_new_tracks",
         "search_running_mean",
+        "refine_drop",
     ):
         if key not in cfg:  # saved before the rank recheck / the coherence test / the
             # surround's matches kept / the running-mean template / the new tracks' search /
-            # the running-mean search template: it continues with the default (a tracker at
-            # the defaults can load it; as the Rust loader)
+            # the running-mean search template / the refused alignment's drop: it continues
+            # with the default (a tracker at the defaults can load it; as the Rust loader)
             cfg = {**cfg, key: getattr(TrackerConfig, key)}
     if config is not None and dict(cfg) != dict(config):
         diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))

@@ -310,6 +310,7 @@ config_fields!(
     refine_window,
     refine_weight,
     refine_blend,
+    refine_drop,
 );
 
 // ─── typed columns (the state dict) ──────────────────────────────────────────

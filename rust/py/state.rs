@@ -146,6 +146,10 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
     if !cfg_dict.contains("search_running_mean")? {
         cfg_dict.set_item("search_running_mean", d0.search_running_mean)?;
     }
+    // saved before a refused alignment dropped a match: it continues with the default (on)
+    if !cfg_dict.contains("refine_drop")? {
+        cfg_dict.set_item("refine_drop", d0.refine_drop)?;
+    }
     let cfg = config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays
     cfg.validate()

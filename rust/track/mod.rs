@@ -246,8 +246,10 @@ impl Tracker {
         // a match of a track without structure that moves unlike its neighbours (opt-in); a
         // dropped searched match no longer counts
         n_searched -= coherence::run(st, sc, &ext);
-        // every match to sub-pixel against the track's template: reported at the end only
-        let n_refined = refine::run(st, sc, img, &ext);
+        // every match to sub-pixel against the track's template: reported at the end only;
+        // a match outside the object set that the template refuses is dropped (refine_drop)
+        let (n_refined, dropped_searched) = refine::run(st, sc, img, &ext);
+        n_searched -= dropped_searched;
         let corners = &ext[..];
         gaze::centre_of_mass(st, &sc.assign.track, corners); // 3. centre of mass
         affine::select(st, &mut sc.affine, &sc.assign.track, &sc.weak); // candidates, basis set

@@ -21,6 +21,14 @@
 //! e = (I − mean I) · ‖T − mean T‖ / ‖I − mean I‖ − (T − mean T) (gain and offset removed),
 //! Δ = H⁻¹ Σ [gx e, gy e], p ← p − Δ; stop when |Δ|² < `REFINE_STOP2`; accepted when the
 //! last iteration's 1 − Σe² / (2 ‖T − mean T‖²) ≥ `REFINE_MIN_NCC`.
+//!
+//! With `refine_drop` (the default) a refusal is also evidence against the match itself: a
+//! track outside the object set (the structure vouches for no match of its) whose template
+//! is refused — its window correlates less than `REFINE_MIN_NCC` with the template at the
+//! last iteration, or the alignment lands farther than `REFINE_GATE_PX` from the match —
+//! loses its match, as the motion coherence drops one: it is `predicted` this frame and
+//! its corner is free. A refusal that says nothing about the match (no template yet, a
+//! flat or edge-like template, a window leaving the frame) drops nothing.
 
 use crate::core::patch::{sample_window, GreyView};
 use crate::track::scratch::Scratch;
@@ -46,15 +54,36 @@ pub fn has_template(ring: &[f64]) -> bool {
     ring.iter().any(|&v| v != 0.0)
 }
 
+/// Why an alignment was refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// The template is flat or edge-like (`MIN_CONDITION`), or there is none (zeros).
+    Condition,
+    /// A window left the frame, or was flat.
+    Window,
+    /// The alignment landed farther than `REFINE_GATE_PX` from the match.
+    Gate,
+    /// The window correlated less than `REFINE_MIN_NCC` with the template.
+    Correlation,
+}
+
+impl Refusal {
+    /// Whether the refusal is evidence against the match (`refine_drop`): the template
+    /// was compared with the frame and did not fit there.
+    pub fn against_match(self) -> bool {
+        matches!(self, Refusal::Gate | Refusal::Correlation)
+    }
+}
+
 /// Align `ring` (the (w+2)² template) in `img` starting at `z`; the aligned position, or
-/// `None` (see the module docs). `buf` holds four w² work arrays.
+/// why not (see the module docs). `buf` holds four w² work arrays.
 pub fn align(
     img: &GreyView,
     ring: &[f64],
     w: usize,
     z: [f64; 2],
     buf: &mut Vec<f64>,
-) -> Option<[f64; 2]> {
+) -> Result<[f64; 2], Refusal> {
     let (m, n) = (w + 2, w * w);
     buf.resize(4 * n, 0.0);
     let (t, rest) = buf.split_at_mut(n);
@@ -86,7 +115,7 @@ pub fn align(
     let det = hxx * hyy - hxy * hxy;
     let tr = hxx + hyy;
     if !(det > 0.0 && det >= MIN_CONDITION * tr * tr) {
-        return None;
+        return Err(Refusal::Condition);
     }
     let tm = st / nf;
     let mut tss = 0.0;
@@ -99,7 +128,7 @@ pub fn align(
     let mut ncc = f64::NEG_INFINITY;
     for _ in 0..REFINE_ITERATIONS {
         if !sample_window(img, p[0], p[1], w / 2, im) {
-            return None;
+            return Err(Refusal::Window);
         }
         let si: f64 = im.iter().sum();
         let imean = si / nf;
@@ -109,7 +138,7 @@ pub fn align(
             iss += *v * *v;
         }
         if iss.is_nan() || iss <= 1e-12 * nf {
-            return None;
+            return Err(Refusal::Window);
         }
         let gain = tn / iss.sqrt();
         let (mut bx, mut by, mut ee) = (0.0, 0.0, 0.0);
@@ -125,30 +154,43 @@ pub fn align(
         p = [p[0] - dx, p[1] - dy];
         let moved = (p[0] - z[0]).hypot(p[1] - z[1]);
         if moved.is_nan() || moved > REFINE_GATE_PX {
-            return None;
+            return Err(Refusal::Gate);
         }
         if dx * dx + dy * dy < REFINE_STOP2 {
             break;
         }
     }
-    (ncc >= REFINE_MIN_NCC).then_some(p)
+    if ncc >= REFINE_MIN_NCC {
+        Ok(p)
+    } else {
+        Err(Refusal::Correlation)
+    }
 }
 
 /// Refine every match of this frame (one-to-one, so a corner is refined for the one track
 /// that took it) into `sc.refined` (by corner; NaN = not refined); `ext` is left as it is,
 /// so every stage after this one sees the detections, and [`report`] puts the refined
-/// positions in the output at the end of the frame. Returns how many were refined.
-pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &[[f64; 2]]) -> usize {
+/// positions in the output at the end of the frame. With `refine_drop` a track outside
+/// the object set whose alignment is refused against its match loses it (module docs).
+/// Returns how many were refined and how many of the dropped matches were searched
+/// corners (index ≥ `sc.n_real`), which no longer count as searched.
+pub fn run(
+    st: &TrackerState,
+    sc: &mut Scratch,
+    img: &GreyView,
+    ext: &[[f64; 2]],
+) -> (usize, usize) {
     sc.refined.clear();
     let w = st.cfg.refine_window;
     if w == 0 {
-        return 0;
+        return (0, 0);
     }
     sc.refined.resize(ext.len(), [f64::NAN; 2]);
     let lam = st.cfg.refine_weight;
     let m2 = st.dims().refine;
     let s = &st.store;
-    let mut n = 0;
+    let drop = st.cfg.refine_drop;
+    let (mut n, mut searched) = (0, 0);
     for i in 0..s.len() {
         let j = sc.assign.track[i];
         if j < 0 {
@@ -157,12 +199,20 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &[[f64; 2]]
         let j = j as usize;
         let z = ext[j];
         let ring = &s.lk[i * m2..(i + 1) * m2];
-        if let Some(p) = align(img, ring, w, z, &mut sc.refine_buf) {
-            sc.refined[j] = [z[0] + lam * (p[0] - z[0]), z[1] + lam * (p[1] - z[1])];
-            n += 1;
+        match align(img, ring, w, z, &mut sc.refine_buf) {
+            Ok(p) => {
+                sc.refined[j] = [z[0] + lam * (p[0] - z[0]), z[1] + lam * (p[1] - z[1])];
+                n += 1;
+            }
+            Err(why) if drop && why.against_match() && !s.admitted[i] => {
+                searched += usize::from(j >= sc.n_real);
+                sc.assign.owner[j] = -1;
+                sc.assign.track[i] = -1;
+            }
+            Err(_) => {}
         }
     }
-    n
+    (n, searched)
 }
 
 /// Report every track still matched at the end of the frame (the structure kept its
@@ -249,10 +299,28 @@ mod tests {
             (p[0] - 20.37).abs() < 0.02 && (p[1] - 19.79).abs() < 0.02,
             "{p:?}"
         );
-        // a zero template (none taken) is never used
+        // a zero template (none taken) is never used, and says nothing against the match
         let zero = vec![0.0; ring.len()];
-        assert!(align(&vb, &zero, w, [20.0, 20.0], &mut buf).is_none());
+        let why = align(&vb, &zero, w, [20.0, 20.0], &mut buf).unwrap_err();
+        assert!(why == Refusal::Condition && !why.against_match());
+        // a window that leaves the frame: no alignment, nothing against the match
+        let why = align(&vb, &ring, w, [3.0, 20.0], &mut buf).unwrap_err();
+        assert!(why == Refusal::Window && !why.against_match());
         // a window off the frame is no sample
         assert!(!sample_window(&va, 2.0, 20.0, w / 2 + 1, &mut ring));
+    }
+
+    #[test]
+    fn a_template_that_does_not_fit_the_frame_is_refused_against_the_match() {
+        // the corner turned by half a turn: the template's window is not in the frame
+        let a = image([0.0, 0.0]);
+        let turned = Array2::from_shape_fn((40, 40), |(r, c)| a[[39 - r, 39 - c]]);
+        let (va, vt) = (GreyView::F32(a.view()), GreyView::F32(turned.view()));
+        let w = 9;
+        let mut ring = vec![0.0; (w + 2) * (w + 2)];
+        assert!(sample_window(&va, 20.0, 20.0, w / 2 + 1, &mut ring));
+        let mut buf = Vec::new();
+        let why = align(&vt, &ring, w, [19.5, 19.5], &mut buf).unwrap_err();
+        assert!(why.against_match(), "{why:?}");
     }
 }

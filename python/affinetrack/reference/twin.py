@@ -172,9 +172,16 @@ def has_template(lk: np.ndarray) -> bool:
     return bool(np.any(lk != 0.0))
 
 
-def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarray | None:
+#: why an alignment was refused (rust/track/refine.rs Refusal); the last two are evidence
+#: against the match (refine_drop)
+CONDITION, WINDOW, GATE, CORRELATION = "condition", "window", "gate", "correlation"
+AGAINST_MATCH = (GATE, CORRELATION)
+
+
+def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> tuple:
     """Translation Lucas-Kanade (inverse compositional, gain and offset removed) of the
-    (w+2)^2 ring template from z; the aligned position or None (rust/track/refine.rs)."""
+    (w+2)^2 ring template from z: (the aligned position, None) or (None, why refused)
+    (rust/track/refine.rs align)."""
     r = ring.reshape(w + 2, w + 2)
     t = r[1:-1, 1:-1].copy()
     gx = 0.5 * (r[1:-1, 2:] - r[1:-1, :-2])
@@ -185,7 +192,7 @@ def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarra
     det = hxx * hyy - hxy * hxy
     tr = hxx + hyy
     if not (det > 0.0 and det >= MIN_CONDITION * tr * tr):
-        return None
+        return None, CONDITION
     t = t - t.mean()
     tss = float((t * t).sum())
     tn = math.sqrt(tss)
@@ -195,11 +202,11 @@ def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarra
     for _ in range(REFINE_ITERATIONS):
         im = sample_window(img, float(p[0]), float(p[1]), w // 2)
         if im is None:
-            return None
+            return None, WINDOW
         im = im - im.mean()
         iss = float((im * im).sum())
         if not iss > 1e-12 * n:
-            return None
+            return None, WINDOW
         e = im * (tn / math.sqrt(iss)) - t
         bx, by = float((gx * e).sum()), float((gy * e).sum())
         ncc = 1.0 - float((e * e).sum()) / (2.0 * tss)
@@ -207,10 +214,10 @@ def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> np.ndarra
         dy = (hxx * by - hxy * bx) / det
         p = np.array([p[0] - dx, p[1] - dy])
         if not math.hypot(p[0] - z[0], p[1] - z[1]) <= REFINE_GATE_PX:
-            return None
+            return None, GATE
         if dx * dx + dy * dy < REFINE_STOP2:
             break
-    return p if ncc >= REFINE_MIN_NCC else None
+    return (p, None) if ncc >= REFINE_MIN_NCC else (None, CORRELATION)
 
 
 # --------------------------------------------------------------------------- structure
@@ -824,15 +831,19 @@ class ReferenceCore:
         if cfg["coherence_px"] > 0:  # a dropped searched match no longer counts
             n_searched -= self._coherence(match, z_all, m)
         # every match to sub-pixel against its track's template (rust/track/refine.rs), by
-        # corner; reported at the end of the frame only (every stage below uses z_all)
+        # corner; reported at the end of the frame only (every stage below uses z_all); with
+        # refine_drop a track outside the object set loses a match its template refuses
         w_ref = cfg.get("refine_window", 0)  # absent in a config from before the refinement
         refined: dict[int, np.ndarray] = {}
         if w_ref:
             lam = cfg["refine_weight"]
-            for i, j in match.items():
-                p_al = align(frame, self.tracks[i].lk, w_ref, z_all[j])
+            for i, j in sorted(match.items()):
+                p_al, why = align(frame, self.tracks[i].lk, w_ref, z_all[j])
                 if p_al is not None:
                     refined[j] = z_all[j] + lam * (p_al - z_all[j])
+                elif cfg["refine_drop"] and why in AGAINST_MATCH and not self.tracks[i].admitted:
+                    n_searched -= int(j >= m)
+                    del match[i]
         n_refined = len(refined)
         kalman_matched = sorted(match)
         if kalman_matched:
