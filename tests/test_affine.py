@@ -904,13 +904,14 @@ def test_model_health_flags_a_coherent_false_group(scene_run):
 
 def test_a_coherent_false_group_does_not_drag_the_fit(scene_run):
     """The same planted group at the default robust_fit_residual (3): the first fit has lost
-    consensus (fewer than 90 % of the basis set inside the gate), the least-median fit of a
-    local group of the basis set replaces it, and the planted corners are the outliers.
-    Measured (2026-12-25; 27 planted, 11 of them in the basis set of 47): the gaze moves
-    0.07 px from the clean frame's (1.92 px with the regain off), basis_inliers 0.77 (the
-    36 unplanted), no planted corner reported matched. When a local fit needed at least as
-    many of the basis set inside the gate as the first fit (before the truncated cost) it
-    lost to the dragged fit (36 against 41 inside) and the gaze moved 3.43 px. Required:
+    consensus (fewer than 90 % of the basis set inside the gate), the local fit of a group
+    of the basis set with the least truncated cost replaces it, and the planted corners
+    are the outliers. Measured (2026-12-25; 27 planted, 11 of them in the basis set of
+    47): the gaze moves 0.07 px from the clean frame's (1.92 px with the regain off),
+    basis_inliers 0.77 (the 36 unplanted), no planted corner reported matched. When the
+    least-median local fit needed at least as many of the basis set inside the gate as the
+    first fit (before 2026-12-25) it lost to the dragged fit (36 against 41 inside) and the
+    gaze moved 3.43 px. Required:
     the gaze within 0.6 px (measured + 0.5) and a third of the move without it; at most
     0.80 inside the gate (measured + 0.03; the planted group outside it; the clean frame
     has >= 0.98); at most 2 planted corners matched."""

@@ -359,6 +359,32 @@ def test_a_local_fit_that_splits_the_basis_set_does_not_replace_the_first():
     assert inl >= 0.78, inl
 
 
+def test_a_local_fit_extrapolated_off_the_object_does_not_replace_the_first():
+    """The old/pan family scene of seed 4 (120 frames, the object's box as roi), where the
+    occluder's crossing takes the model's consensus in frames 38-41. A local fit replaces
+    the first by its truncated cost over the basis set (mean of min(q, robust_fit_residual)):
+    at fdd95c9, where the least median replaced it with that cost as its only bar, a group
+    of 8 that fitted its neighbours tightly was taken at frame 41 although it put the gaze
+    about 130 px off the object (fixity 12.84 px over the run). Measured (2026-12-25):
+    fixity 0.42 px, largest distance of the gaze from that object point 1.47 px. Asserted:
+    fixity <= 0.8 px (+ ~0.4), largest distance <= 3 px (+ ~1.5)."""
+    from affinetrack.eval.synthetic import scene_family
+
+    ((_, scene),) = [
+        (label, sc)
+        for label, sc in scene_family(seeds=[4], n_frames=120)
+        if label.startswith("old/pan/")
+    ]
+    tr = Tracker(roi=scene.object_roi(0))
+    g = np.array([tr.step(scene.frame(k)).gaze for k in range(scene.n_frames)], float)
+    fix, _, x = SceneTruth(scene).fixity(g)
+    p = np.array([scene.project(k, x[None])[0][0] for k in range(scene.n_frames)])
+    far = float(np.hypot(*(g - p).T).max())
+    print(f"\nfixity {fix:.2f} px, largest distance {far:.2f} px")
+    assert fix <= 0.8, fix
+    assert far <= 3.0, far
+
+
 def test_weak_searched_matches_fit_no_basis():
     """With the object set's lower search threshold (search_correlation_object 0.85) the
     corners found below search_correlation are *weak*: tested by the structure, but in no

@@ -176,16 +176,19 @@ fn fit(
 /// corners matched in place of the ones it covers, which then hides the wrong ones among
 /// the outliers. Every basis-set corner, with its `LOCAL_FIT_CORNERS` − 1 nearest (this
 /// frame's match positions, ties: the earlier in the basis set), is fitted alone, and the
-/// fit with the least median over the whole basis set replaces the first if that median
-/// is lower and its truncated cost over the basis set is no higher than the first's (the
-/// mean of min(q, structure_gate_chi2) over the same normalised residuals q, `consensus`):
-/// those groups away from the intruders fit the object, and a group that fits its
-/// neighbours tightly but the rest of the object badly (a low median over a split basis
-/// set, many corners at the gate's cost) does not win. The cost, not the count inside
-/// the gate: a first fit dragged half-way towards a displaced group can hold more of the
-/// basis set inside a gate that wide than the fit of the object does. `a.basis_outlier`
-/// holds the basis set's outliers under the first fit on entry. Returns the fit, its
-/// median and whether it replaced the first; the structure and the ids are untouched.
+/// fit with the least truncated cost over the whole basis set — the mean of min(q, τ) over
+/// the normalised residuals q of `median_residual`, τ = `robust_fit_residual` (`consensus`)
+/// — replaces the first if that cost is lower than the first's (ties: the earlier seed).
+/// The cost counts how many corners a fit explains within τ and how well: a group away
+/// from the intruders fits the object; a group that fits its neighbours tightly but the
+/// rest of the object badly (a low median over a split basis set, extrapolated far off)
+/// pays τ for every corner it misses; and a group with some intruders in it, which fits
+/// both halves loosely, pays for the looseness. (The least median with "no fewer inside
+/// the gate" lost to a first fit dragged half-way towards a displaced group, which holds
+/// many corners inside a gate as wide as `structure_gate_chi2`; the least median alone
+/// took such extrapolated groups.) `a.basis_outlier` holds the basis set's outliers under
+/// the first fit on entry. Returns the fit, its median and whether it replaced the first;
+/// the structure and the ids are untouched.
 fn regain_consensus(
     st: &TrackerState,
     a: &mut AffineScratch,
@@ -205,7 +208,7 @@ fn regain_consensus(
     if !high && n_in as f64 >= CONSENSUS_SHARE * nb as f64 {
         return (fit1, res1, false);
     }
-    let (c1, _) = consensus(st, &fit1, a, assign, corners);
+    let (mut best_cost, _) = consensus(st, &fit1, a, assign, corners);
     let m = LOCAL_FIT_CORNERS.max(st.cfg.min_basis_corners).min(nb);
     let mut best = (fit1, res1, false);
     for seed in 0..nb {
@@ -229,16 +232,17 @@ fn regain_consensus(
             continue;
         };
         let (c, r) = consensus(st, &f, a, assign, corners);
-        if c <= c1 && r < best.1 {
+        if c < best_cost {
+            best_cost = c;
             best = (f, r, true);
         }
     }
     best
 }
 
-/// The basis set's truncated cost under `fit` — the mean of min(q, structure_gate_chi2)
-/// over the normalised residuals q of `median_residual` (a corner outside the gate costs
-/// the gate) — and their median.
+/// The basis set's truncated cost under `fit` — the mean of min(q, τ) over the normalised
+/// residuals q of `median_residual`, τ = `robust_fit_residual` (a corner farther costs τ)
+/// — and their median.
 fn consensus(
     st: &TrackerState,
     fit: &BasisFit,
@@ -247,8 +251,8 @@ fn consensus(
     corners: &[[f64; 2]],
 ) -> (f64, f64) {
     let median = median_residual(st, fit, a, assign, corners);
-    let gate = st.cfg.structure_gate_chi2;
-    let cost = a.q.iter().map(|&q| q.min(gate)).sum::<f64>() / a.q.len().max(1) as f64;
+    let tau = st.cfg.robust_fit_residual;
+    let cost = a.q.iter().map(|&q| q.min(tau)).sum::<f64>() / a.q.len().max(1) as f64;
     (cost, median)
 }
 

@@ -1104,9 +1104,9 @@ class ReferenceCore:
     def _regain_consensus(self, fit1, res1, basis_set, match, z_all, out1):
         """A first fit whose median exceeds robust_fit_residual (0 = never), or under which
         fewer than CONSENSUS_SHARE of the basis set lie inside the gate, is replaced by the
-        least-median fit of a local group (each basis corner with its LOCAL_FIT_CORNERS - 1
-        nearest, match positions; ties: earlier in the basis set) if that median is lower
-        and its truncated cost over the basis set no higher (_consensus;
+        fit of a local group (each basis corner with its LOCAL_FIT_CORNERS - 1 nearest,
+        match positions; ties: earlier in the basis set) with the least truncated cost over
+        the basis set, if lower than fit1's (_consensus; ties: the earlier seed;
         rust/track/affine.rs regain_consensus); out1: the basis set's outliers under fit1."""
         limit = self.cfg["robust_fit_residual"]
         if not limit > 0:
@@ -1114,7 +1114,7 @@ class ReferenceCore:
         nb = len(basis_set)
         if not res1 > limit and nb - len(out1) >= CONSENSUS_SHARE * nb:
             return fit1, res1
-        c1 = self._consensus(fit1, basis_set, match, z_all)[0]
+        best_cost = self._consensus(fit1, basis_set, match, z_all)[0]
         m = min(max(LOCAL_FIT_CORNERS, self.cfg["min_basis_corners"]), nb)
         z = np.array([z_all[match[i]] for i in basis_set])
         best = (fit1, res1)
@@ -1125,19 +1125,19 @@ class ReferenceCore:
             if f is None:
                 continue
             c, r = self._consensus(f, basis_set, match, z_all)
-            if c <= c1 and r < best[1]:
-                best = (f, r)
+            if c < best_cost:
+                best_cost, best = c, (f, r)
         return best
 
     def _consensus(self, fit, idx, match, z_all) -> tuple[float, float]:
-        """(the truncated cost of idx under fit: the mean of min(q, structure_gate_chi2),
+        """(the truncated cost of idx under fit: the mean of min(q, robust_fit_residual),
         their median) over the normalised residuals q of _median_residual
         (rust/track/affine.rs consensus)."""
         q = self._distances(dict(fit, sigma2=0.0), idx, match, z_all)
-        gate = self.cfg["structure_gate_chi2"]
+        tau = self.cfg["robust_fit_residual"]
         cost = 0.0
         for v in q:  # in order, as the Rust sum
-            cost += min(float(v), gate)
+            cost += min(float(v), tau)
         return cost / max(len(q), 1), _median(q)
 
     def _keep_background(self, bad, match, z_all, n_real) -> tuple[set[int], list]:
