@@ -495,8 +495,9 @@ impl Variant {
     /// direct search's radius, the sub-pixel refinement's window, the motion-coherence
     /// threshold, the surround's kept matches and the regained consensus (0: off), and
     /// `AFFINETRACK_REFINE_BLEND` the refinement template's blend (1: the window alone), and
-    /// `AFFINETRACK_SEARCH_RUNNING_MEAN=1` searches with the running mean, so that the step
-    /// can be compared with and without them.
+    /// `AFFINETRACK_SEARCH_RUNNING_MEAN=1` searches with the running mean, and
+    /// `AFFINETRACK_REFINE_DROP=0` keeps the matches a refused alignment would drop, so that
+    /// the step can be compared with and without them.
     fn config(self) -> Config {
         let env = |name: &str, default: usize| {
             std::env::var(name)
@@ -520,6 +521,7 @@ impl Variant {
             robust_fit_residual: envf("AFFINETRACK_ROBUST_FIT_RESIDUAL", d0.robust_fit_residual),
             refine_blend: envf("AFFINETRACK_REFINE_BLEND", d0.refine_blend),
             search_running_mean: env("AFFINETRACK_SEARCH_RUNNING_MEAN", 0) == 1,
+            refine_drop: env("AFFINETRACK_REFINE_DROP", 1) == 1,
             ..Config::default()
         };
         match self {
