@@ -134,6 +134,18 @@ def test_the_running_mean_search_template_keeps_more_tracks_under_jpeg(hotel):
         assert out[name, True][2] <= out[name, False][2] + 0.001, out
 
 
+def _scene_or_hotel(where: str):
+    """(frames, roi): the built-in scene's first 40 frames with its roi, or cmu_hotel's
+    first 20 whole (at JPEG quality 30 for "cmu_hotel_jpeg"); skips without the data."""
+    if where == "scene":
+        sc = Scene(n_frames=40)
+        return [sc.frame(k) for k in range(40)], sc.object_roi(0)
+    if not HOTEL.is_dir():
+        pytest.skip(f"cmu_hotel not found under {DATA}")
+    frames = list(read_frames(HOTEL / "images", max_frames=20))
+    return (perturb.jpeg(frames, quality=30) if where.endswith("jpeg") else frames), None
+
+
 @pytest.mark.parametrize("blend", [1.0, 0.3])
 @pytest.mark.parametrize("where", ["scene", "cmu_hotel"])
 def test_the_refinement_changes_only_the_reported_positions(where, blend):
@@ -143,13 +155,7 @@ def test_the_refinement_changes_only_the_reported_positions(where, blend):
     scene's first 40 frames with its roi; cmu_hotel's first 20, whole frame); with the
     default template and with a running mean (refine_blend 0.3). (With refine_drop, the
     default, a refused alignment also drops a match: the next tests.)"""
-    if where == "scene":
-        sc = Scene(n_frames=40)
-        frames, roi = [sc.frame(k) for k in range(40)], sc.object_roi(0)
-    else:
-        if not HOTEL.is_dir():
-            pytest.skip(f"cmu_hotel not found under {DATA}")
-        frames, roi = list(read_frames(HOTEL / "images", max_frames=20)), None
+    frames, roi = _scene_or_hotel(where)
     on = Tracker(roi=roi, refine_window=W, refine_blend=blend, refine_drop=False)
     off = Tracker(roi=roi, refine_window=0)
     moved = 0
@@ -179,14 +185,7 @@ def test_a_refused_alignment_drops_only_matches_outside_the_object_set(where):
     with its roi; cmu_hotel's first 20 at JPEG quality 30, whole frame)."""
     from affinetrack.codes import MATCHED, MEMBER_OBJECT, PREDICTED
 
-    if where == "scene":
-        sc = Scene(n_frames=40)
-        frames, roi = [sc.frame(k) for k in range(40)], sc.object_roi(0)
-    else:
-        if not HOTEL.is_dir():
-            pytest.skip(f"cmu_hotel not found under {DATA}")
-        frames = perturb.jpeg(list(read_frames(HOTEL / "images", max_frames=20)), quality=30)
-        roi = None
+    frames, roi = _scene_or_hotel(where)
     on, off = Tracker(roi=roi), Tracker(roi=roi, refine_drop=False)
     before = np.zeros(0, dtype=np.int64)  # the tracks alive before the frame
     for k, f in enumerate(frames):
