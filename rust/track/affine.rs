@@ -175,10 +175,15 @@ fn fit(
 /// least-squares fit dragged by the matches that are not the object's, e.g. an occluder's
 /// corners matched in place of the ones it covers, which then hides the wrong ones among
 /// the outliers. Every basis-set corner, with its `LOCAL_FIT_CORNERS` − 1 nearest (this
-/// frame's match positions, ties: the earlier in the basis set), is fitted alone, and the
-/// fit with the least truncated cost over the whole basis set — the mean of min(q, τ) over
-/// the normalised residuals q of `median_residual`, τ = `robust_fit_residual` (`consensus`)
-/// — replaces the first if that cost is lower than the first's (ties: the earlier seed).
+/// frame's match positions, ties: the earlier in the basis set), is fitted alone, and of
+/// those whose median over the whole basis set is within τ = `robust_fit_residual` (a
+/// model with consensus by the same measure) the fit with the least truncated cost — the
+/// mean of min(q, τ) over the normalised residuals q of `median_residual` (`consensus`) —
+/// replaces the first if that cost is lower than the first's (ties: the earlier seed).
+/// Without the median bound, in a crossing where most of the basis set is the occluder's a
+/// group fitting a few corners tightly could win with the rest at τ, leaving too few
+/// inliers for the re-fit (the model fell to KALMAN mode and the gaze re-initialised on
+/// another part of the scene: sparse/pan seed 4 without an roi, `object_fovea`).
 /// The cost counts how many corners a fit explains within τ and how well: a group away
 /// from the intruders fits the object; a group that fits its neighbours tightly but the
 /// rest of the object badly (a low median over a split basis set, extrapolated far off)
@@ -232,7 +237,7 @@ fn regain_consensus(
             continue;
         };
         let (c, r) = consensus(st, &f, a, assign, corners);
-        if c < best_cost {
+        if r <= limit && c < best_cost {
             best_cost = c;
             best = (f, r, true);
         }

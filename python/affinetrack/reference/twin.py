@@ -1105,8 +1105,9 @@ class ReferenceCore:
         """A first fit whose median exceeds robust_fit_residual (0 = never), or under which
         fewer than CONSENSUS_SHARE of the basis set lie inside the gate, is replaced by the
         fit of a local group (each basis corner with its LOCAL_FIT_CORNERS - 1 nearest,
-        match positions; ties: earlier in the basis set) with the least truncated cost over
-        the basis set, if lower than fit1's (_consensus; ties: the earlier seed;
+        match positions; ties: earlier in the basis set) whose median over the basis set is
+        within robust_fit_residual, with the least truncated cost over the basis set, if
+        lower than fit1's (_consensus; ties: the earlier seed;
         rust/track/affine.rs regain_consensus); out1: the basis set's outliers under fit1."""
         limit = self.cfg["robust_fit_residual"]
         if not limit > 0:
@@ -1125,7 +1126,7 @@ class ReferenceCore:
             if f is None:
                 continue
             c, r = self._consensus(f, basis_set, match, z_all)
-            if c < best_cost:
+            if r <= limit and c < best_cost:
                 best_cost, best = c, (f, r)
         return best
 
