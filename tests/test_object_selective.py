@@ -306,9 +306,11 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     object point in frames 36-45; 2026-12-24): 0.52 px and 1.55 px at the default, 4.92 px
     and 14.20 px with 0 (off), 1.20 px and 2.96 px with the local fit's own variance in the
     outlier gate (main at 284fe7d); with predicted tracks searched too (2026-12-24, later):
-    0.51 / 1.48 px, off 4.55 / 17.08 px. Asserted: fixity <= 0.9 px and distance <= 2.3 px
-    (measured + ~0.4 and + ~0.75; the variance in the gate fails both), and off at least
-    twice as far (the test can fail both ways)."""
+    0.51 / 1.48 px, off 4.55 / 17.08 px; with refine_drop and the regain's least truncated
+    cost (2026-12-25): 0.62 / 2.06 px, off 4.10 / 19.52 px. Asserted: fixity <= 0.9 px and
+    distance <= 2.3 px (set at measured + ~0.4 and + ~0.75; now + 0.28 and + 0.24; the
+    variance in the gate fails both), and off at least twice as far (the test can fail
+    both ways)."""
     scene = Scene(seed=4, motion_seed=4)
     truth = SceneTruth(scene)
 
@@ -341,7 +343,8 @@ def test_a_local_fit_that_splits_the_basis_set_does_not_replace_the_first():
     splits the basis set here (the twin with it: fixity 1.10 px, least inliers 0.88, largest
     gaze step 5.2 px), so that counterfactual is no longer asserted. Measured now (predicted
     tracks searched too, 2026-12-24): fixity 1.18 px, least basis_inliers 0.86 (1.10 / 0.88
-    before). Asserted: fixity <= 1.5 px (+0.32), inliers >= 0.78
+    before); with refine_drop and the regain's least truncated cost (2026-12-25): 1.27 px,
+    0.86. Asserted: fixity <= 1.5 px (set at + 0.32, now + 0.23), inliers >= 0.78
     (-0.08)."""
     from affinetrack.eval.synthetic import scene_family
 
