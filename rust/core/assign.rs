@@ -32,6 +32,14 @@ impl Assignment {
         self.owner.clear();
         self.owner.resize(m, -1);
     }
+
+    /// Unmatch track i (it must hold a corner): the corner becomes free. Returns the corner.
+    pub fn release(&mut self, i: usize) -> usize {
+        let j = self.track[i] as usize;
+        self.owner[j] = -1;
+        self.track[i] = -1;
+        j
+    }
 }
 
 /// One-to-one assignment by score: sorts `pairs` best first, then gives each pair whose

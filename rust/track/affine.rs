@@ -400,10 +400,7 @@ fn reject(sc: &mut Scratch) -> usize {
     let mut n = 0;
     for (k, &i) in a.candidates.iter().enumerate() {
         if a.candidate_outlier[k] {
-            let j = asg.track[i];
-            a.rejected[i] = j;
-            asg.owner[j as usize] = -1;
-            asg.track[i] = -1;
+            a.rejected[i] = asg.release(i) as i64;
             n += 1;
         }
     }

@@ -97,10 +97,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> usize {
     let a = &mut sc.assign;
     let mut searched = 0;
     for &i in &c.drop {
-        let j = a.track[i] as usize;
-        searched += usize::from(j >= sc.n_real);
-        a.owner[j] = -1;
-        a.track[i] = -1;
+        searched += usize::from(a.release(i) >= sc.n_real);
     }
     searched
 }

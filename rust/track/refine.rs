@@ -205,9 +205,7 @@ pub fn run(
                 n += 1;
             }
             Err(why) if drop && why.against_match() && !s.admitted[i] => {
-                searched += usize::from(j >= sc.n_real);
-                sc.assign.owner[j] = -1;
-                sc.assign.track[i] = -1;
+                searched += usize::from(sc.assign.release(i) >= sc.n_real);
             }
             Err(_) => {}
         }
