@@ -100,5 +100,5 @@ docs-options: docs-main ## the option pages: docs/refine.md, new_track_search.md
 	$(call option_page,search_new_tracks=true,newsearch,new_track_search,search_new_tracks)
 	$(call option_page,refine_blend=1,blend,refine_blend,refine_blend 1)
 	$(call option_page,search_running_mean=true,runningmean,search_running_mean,search_running_mean)
-	$(call option_page,coherence_px=3,coherence,coherence,coherence_px 3)
+	$(call option_page,coherence_px=0,coherence,coherence,coherence_px 0)
 	$(call option_page,refine_drop=false,refinedrop,refine_drop,refine_drop False)

@@ -16,7 +16,7 @@ Numbers are copied from those files, none computed here.
 benches/refine_table.py is this for `refine_window`; docs/new_track_search.md,
 docs/refine_blend.md, docs/search_running_mean.md, docs/coherence.md and
 docs/refine_drop.md are written by it for `search_new_tracks`, `refine_blend`,
-`search_running_mean`, `coherence_px` 3 and `refine_drop=False`.
+`search_running_mean`, `coherence_px` 0 and `refine_drop=False`.
 """
 
 from __future__ import annotations

@@ -23,8 +23,8 @@ pub struct Config {
     /// A rank-2 model whose basis median normalised residual exceeds this decides its rank
     /// again (`init::recheck_rank`; ≥ 0, 0 = never).
     pub rank_recheck_residual: f64,
-    /// Motion coherence of matches without structure (`coherence.rs`; px, ≥ 0, 0 = off,
-    /// the default).
+    /// Motion coherence of matches without structure (`coherence.rs`; px, ≥ 0, 0 = off;
+    /// 3 by default).
     pub coherence_px: f64,
     /// A structure outlier outside the object set keeps its match when its displacement is
     /// within this (px) of the background's over as many frames; 0 = every outlier rejected.
@@ -94,7 +94,7 @@ impl Default for Config {
             min_basis_corners: 6,
             degenerate_ratio: 2.0,
             rank_recheck_residual: 0.5,
-            coherence_px: 0.0,
+            coherence_px: 3.0,
             background_keep_px: 1.0,
             robust_fit_residual: 3.0,
             max_affine_residual: 1.5,

@@ -352,10 +352,15 @@ def test_a_rolling_camera_is_followed_through_the_motion_field(rolled):
     set): none 144.2, true 225.9, auto 254.6, field withheld 223.4; false 26.1 / 5.06 /
     3.98 / 4.90 %: the run without ego-motion gains most, so the ratio auto / none fell
     from 1.94x (252.9 / 130.6 just before) to 1.77x while auto itself rose.
-    Thresholds: auto >= 0.9x true and false <= true + 1 % (the issue's bars); auto >= 1.70x
-    none (measured 1.77x on this, the family's worst seed; the issue asks 2x of the mean
-    over seeds 1-5, docs/egomotion.md) and auto >= 245 (measured - ~10); auto >= the
-    field-withheld run + 20 (measured + 31.2).
+    Since coherence_px 3 became the default (2026-12-25): none 157.9, true 226.4, auto
+    254.7, field withheld 222.7; false 7.3 / 4.2 / 3.3 / 4.2 %: the motion coherence drops
+    most of the blind run's jumps (its false rate 26.1 % -> 7.3 %), so auto / none fell again
+    to 1.61x while auto kept its count (254.6 -> 254.7) and lowered its false rate.
+    Thresholds: auto >= 0.9x true and false <= true + 1 % (the issue's bars); auto >= 1.55x
+    none (measured 1.61x on this, the family's worst seed; the ratio is to our own tracker
+    run blind, which each reliability change improves; the issue asks 2x of the mean over
+    seeds 1-5, docs/egomotion.md) and auto >= 245 (measured - ~10); auto >= the
+    field-withheld run + 20 (measured + 32.0).
     """
     sc, frames = rolled
     _, none = _run(sc, frames, "none")
@@ -370,7 +375,7 @@ def test_a_rolling_camera_is_followed_through_the_motion_field(rolled):
                                         ("auto", auto), ("flat", flat))}  # fmt: skip
     print(f"\nrolled camera: correct/frame {c}, false {f}")
     assert c["auto"] >= 0.9 * c["true"]
-    assert c["auto"] >= 1.70 * c["none"]
+    assert c["auto"] >= 1.55 * c["none"]
     assert c["auto"] >= 245.0
     assert c["auto"] >= c["flat"] + 20.0
     assert f["auto"] <= f["true"] + 0.01

@@ -265,18 +265,24 @@ def test_a_state_saved_before_the_refinement_loads_and_continues_without_it():
 @need_data("klt_example_sequence", "pepsi_can")
 def test_dropping_refused_matches_smooths_the_tracks_under_jpeg():
     """Track smoothness (RMS second difference, the comparison's truth-free measure) at
-    JPEG quality 30, whole frame, refine_drop on against off. Measured (2026-12-25):
-    klt_example_sequence 0.667 against 0.858 px/frame² (0.78x), pepsi_can 0.550 against
-    0.784 (0.70x); most of the difference is a few tracks that jump between neighbouring
-    corners. Required: at most 0.88x off on each (measured + ~0.1)."""
+    JPEG quality 30, whole frame, refine_drop on against off. Measured (2026-12-25) with
+    the motion coherence off (`coherence_px=0`, the drop alone): klt_example_sequence 0.667
+    against 0.858 px/frame² (0.78x), pepsi_can 0.550 against 0.784 (0.70x); most of the
+    difference is a few tracks that jump between neighbouring corners. Required: at most
+    0.88x off on each (measured + ~0.1). At the defaults (`coherence_px` 3, which drops
+    many of the same jumps): 0.210 against 0.375 (0.56x) and 0.550 against 0.579 (0.95x);
+    required: at most 0.88x on klt_example_sequence, no worse than off on pepsi_can."""
     from affinetrack.eval.metrics import track_smoothness
 
     out = {}
     for name in ("klt_example_sequence", "pepsi_can"):
         frs = perturb.jpeg(list(read_frames(DATA / name / "images")), quality=30)
-        for drop in (True, False):
-            rec = _record(frs, refine_drop=drop)
-            out[name, drop] = track_smoothness(rec)
-    print(f"\nsmoothness, on / off: {out}")
+        for coh in (0.0, 3.0):
+            for drop in (True, False):
+                rec = _record(frs, refine_drop=drop, coherence_px=coh)
+                out[name, coh, drop] = track_smoothness(rec)
+    print(f"\nsmoothness, (coherence_px, on / off): {out}")
     for name in ("klt_example_sequence", "pepsi_can"):
-        assert out[name, True] <= 0.88 * out[name, False], out
+        assert out[name, 0.0, True] <= 0.88 * out[name, 0.0, False], out
+    assert out["klt_example_sequence", 3.0, True] <= 0.88 * out["klt_example_sequence", 3.0, False]
+    assert out["pepsi_can", 3.0, True] <= out["pepsi_can", 3.0, False], out

@@ -330,11 +330,12 @@ def test_a_state_saved_before_the_rank_recheck_loads_at_its_default(backend, fra
         assert resumed.get_state()["config"]["rank_recheck_residual"] == 0.5
         assert resumed.get_state()["config"]["search_running_mean"] is False
         assert resumed.get_state()["config"]["refine_drop"] is True
+        assert resumed.get_state()["config"]["coherence_px"] == 3.0
     else:
         resumed = ReferenceCore(cfg)
         reference_set_state(resumed, old)
     assert check_state(old)["config"]["rank_recheck_residual"] == 0.5
-    assert check_state(old)["config"]["coherence_px"] == 0.0  # the default: off
+    assert check_state(old)["config"]["coherence_px"] == 3.0  # the default (0 = off)
     assert check_state(old)["config"]["background_keep_px"] == 1.0
     assert check_state(old)["config"]["robust_fit_residual"] == 3.0
     assert check_state(old)["config"]["search_running_mean"] is False

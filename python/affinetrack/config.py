@@ -93,8 +93,8 @@ class TrackerConfig:
             the same ones): such a match is
             dropped (the track is `predicted` this frame) when its velocity differs by more
             than this (px, times the frames since the track was last seen) from that of all
-            but fewer than 2 of its 8 nearest matched neighbours within 40 px; 0 (the
-            default) turns it off. docs/algorithm.md, "2d. Motion coherence"; what each
+            but fewer than 2 of its 8 nearest matched neighbours within 40 px; 3 by
+            default, 0 turns it off. docs/algorithm.md, "2d. Motion coherence"; what each
             value does on the family and the real sequences: docs/benchmarks.md.
         background_keep_px: a structure outlier outside the object set (not admitted)
             keeps its match, instead of being rejected, when its displacement since it was
@@ -221,7 +221,7 @@ class TrackerConfig:
     min_basis_corners: int = 6
     degenerate_ratio: float = 2.0
     rank_recheck_residual: float = 0.5
-    coherence_px: float = 0.0
+    coherence_px: float = 3.0
     background_keep_px: float = 1.0
     robust_fit_residual: float = 3.0
     max_affine_residual: float = 1.5

@@ -1,4 +1,4 @@
-//! Motion coherence (opt-in: `coherence_px` > 0; the default 0 is off): a match of a track without structure
+//! Motion coherence (`coherence_px` > 0; 3 px by default, 0 turns it off): a match of a track without structure
 //! must move like its neighbours. The structure tests every track that has structure (the
 //! Kalman-only method skips the same tracks, so that it differs from the affine method
 //! only by not applying the structure); a track without it (a new one, every track in
