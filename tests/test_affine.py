@@ -911,9 +911,11 @@ def test_a_coherent_false_group_does_not_drag_the_fit(scene_run):
     basis_inliers 0.77 (the 36 unplanted), no planted corner reported matched. When the
     least-median local fit needed at least as many of the basis set inside the gate as the
     first fit (before 2026-12-25) it lost to the dragged fit (36 against 41 inside) and the
-    gaze moved 3.43 px. Required:
-    the gaze within 0.6 px (measured + 0.5) and a third of the move without it; at most
-    0.80 inside the gate (measured + 0.03; the planted group outside it; the clean frame
+    gaze moved 3.43 px. With coherence_px 3 the default (2026-12-25, later): the object set
+    at frame 18 is larger, so 39 are planted; the gaze moves 0.49 px (3.43 px with the
+    regain off), basis_inliers 0.70, no planted corner matched. Required:
+    the gaze within 0.6 px (set at measured + 0.5; now + 0.11) and a third of the move
+    without it; at most 0.80 inside the gate (the planted group outside it; the clean frame
     has >= 0.98); at most 2 planted corners matched."""
     clean, out, n = _planted_group(scene_run, CFG.core_dict())
     _, off, _ = _planted_group(scene_run, {**CFG.core_dict(), "robust_fit_residual": 0.0})

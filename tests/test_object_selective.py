@@ -307,8 +307,9 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     and 14.20 px with 0 (off), 1.20 px and 2.96 px with the local fit's own variance in the
     outlier gate (main at 284fe7d); with predicted tracks searched too (2026-12-24, later):
     0.51 / 1.48 px, off 4.55 / 17.08 px; with refine_drop and the regain's least truncated
-    cost (2026-12-25): 0.62 / 2.06 px, off 4.10 / 19.52 px. Asserted: fixity <= 0.9 px and
-    distance <= 2.3 px (set at measured + ~0.4 and + ~0.75; now + 0.28 and + 0.24; the
+    cost (2026-12-25): 0.62 / 2.06 px, off 4.10 / 19.52 px; with coherence_px 3 the default
+    (2026-12-25, later): 0.62 / 2.01 px, off 2.39 / 11.07 px. Asserted: fixity <= 0.9 px and
+    distance <= 2.3 px (set at measured + ~0.4 and + ~0.75; now + 0.28 and + 0.29; the
     variance in the gate fails both), and off at least twice as far (the test can fail
     both ways)."""
     scene = Scene(seed=4, motion_seed=4)
