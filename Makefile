@@ -59,10 +59,12 @@ soak: ## 100 000-frame soak: RSS and the track store stay bounded (benches/soak.
 	$(PY) benches/soak.py
 
 # Every generated table after a change of the defaults: `make -j2 docs` runs docs-main
-# beside docs-tables (each writes its own files; docs-tables writes docs/benchmarks.md's
-# sections one after the other), then docs-options, which reads docs/compare.md. Prose
-# figures in README.md and docs/*.md are not generated: check them against the tables.
-docs: docs-main docs-tables docs-options ## regenerate every generated table and page (make -j2 docs runs docs-main beside docs-tables)
+# first and alone (benches/compare.py's frame rates: the KLT uses OpenCV's two threads, and
+# beside another process it loses most of its speed), then docs-tables beside docs-options
+# (each writes its own files; docs-tables writes docs/benchmarks.md's sections one after
+# the other; docs-options reads docs/compare.md). Prose figures in README.md and
+# docs/*.md are not generated: check them against the tables.
+docs: docs-main docs-tables docs-options ## regenerate every generated table and page (make -j2 docs: docs-main alone, then docs-tables beside docs-options)
 
 docs-main: ## README's tables, docs/compare.md, continuity, membership, ego-motion, object fovea, docs/demo_report.png
 	$(PY) benches/compare.py --docs
@@ -73,7 +75,7 @@ docs-main: ## README's tables, docs/compare.md, continuity, membership, ego-moti
 	rm -rf compare-out/demo && affinetrack demo --out compare-out/demo
 	cp compare-out/demo/report.png docs/demo_report.png
 
-docs-tables: ## docs/benchmarks.md: the sensitivity table, the rank recheck and every sweep
+docs-tables: docs-main ## docs/benchmarks.md: the sensitivity table, the rank recheck and every sweep
 	$(PY) benches/sensitivity.py --docs
 	$(PY) benches/rank_recheck.py --docs
 	$(PY) benches/sweep.py --param coherence_px --values 0,1,2,3 --docs
