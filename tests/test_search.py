@@ -150,3 +150,60 @@ def test_a_searched_template_is_refreshed_when_its_appearance_has_changed(backen
     monkeypatch.setattr(twin, "REFRESH_BIRTH", -1.0)
     free = _moving_run("reference", 30, detected=2, turn=turn)
     assert free[29][0] == ["matched"], [names for names, _, _ in free]
+
+
+@need_data("cmu_hotel")
+@pytest.mark.parametrize("threads", ["1", "3"])
+def test_the_per_track_stages_give_the_same_frames_on_any_number_of_threads(threads, tmp_path):
+    """The direct search's climbs and the refinement's alignments run on rayon's pool
+    (rust/track/search.rs, refine.rs); what they find is taken in track order, so the
+    output does not depend on the thread count. The built-in scene's first 40 frames (its
+    occluder and clutter: searches found and refused, refinements dropped) and cmu_hotel's
+    first 20 under JPEG, in a child process with RAYON_NUM_THREADS=threads (the pool is
+    per process), against this process's (as many threads as cores): every id, state and
+    position bit for bit, and the gaze."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import affinetrack
+    from affinetrack.eval import perturb
+    from affinetrack.eval.synthetic import Scene
+    from affinetrack.frames import frames as read_frames
+
+    scene = Scene()
+    hotel = DATA / "cmu_hotel" / "images"
+    runs = {
+        "scene": ([scene.frame(k) for k in range(40)], scene.object_roi(0)),
+        "hotel": (perturb.jpeg(list(read_frames(hotel))[:20], quality=30), None),
+    }
+    script = (
+        "import sys, numpy as np\n"
+        "from affinetrack import Tracker\n"
+        "d = np.load(sys.argv[1] + '/in.npz')\n"
+        "roi = tuple(int(v) for v in d['roi']) if d['roi'].size else None\n"
+        "tr = Tracker(roi=roi)\n"
+        "out = [tr.step(f) for f in d['frames']]\n"
+        "np.savez(sys.argv[1] + '/out.npz', *[np.c_[r.ids, r.state, r.xy] for r in out],"
+        " gaze=np.array([r.gaze for r in out]))\n"
+    )
+    env = dict(
+        os.environ,
+        RAYON_NUM_THREADS=threads,
+        PYTHONPATH=str(Path(affinetrack.__file__).resolve().parents[1]),
+    )
+    for name, (frames, roi) in runs.items():
+        np.savez(
+            tmp_path / "in.npz", frames=np.stack(frames), roi=np.array(roi or (), dtype=np.int64)
+        )
+        subprocess.run([sys.executable, "-c", script, str(tmp_path)], check=True, env=env)
+        got = np.load(tmp_path / "out.npz")
+        tr = Tracker(roi=roi)
+        want = [tr.step(f) for f in frames]
+        assert sum(r.n_searched for r in want) > 0 and sum(r.n_refined for r in want) > 0
+        for k, r in enumerate(want):
+            np.testing.assert_array_equal(
+                got[f"arr_{k}"], np.c_[r.ids, r.state, r.xy], err_msg=f"{name} frame {k}"
+            )
+        np.testing.assert_array_equal(got["gaze"], np.array([r.gaze for r in want]))

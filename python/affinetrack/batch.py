@@ -632,6 +632,8 @@ def _worker_main(conn: Any, hook: Any) -> None:
         import cv2
 
         cv2.setNumThreads(1)  # one core per worker; the pool gives the parallelism
+    # and one thread for the core's per-track stages (rayon reads it at their first use)
+    os.environ.setdefault("RAYON_NUM_THREADS", "1")
     while True:
         try:
             job = conn.recv()
@@ -834,6 +836,9 @@ def _ray_task(job: _Job, hook: Any) -> dict[str, Any]:
         import cv2
 
         cv2.setNumThreads(1)
+    # the core's per-track stages on one thread (rayon reads it at their first use in the
+    # worker process)
+    os.environ.setdefault("RAYON_NUM_THREADS", "1")
     return _safe_run_job(job, hook=hook)
 
 

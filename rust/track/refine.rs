@@ -191,15 +191,27 @@ pub fn run(
     let s = &st.store;
     let drop = st.cfg.refine_drop;
     let (mut n, mut searched) = (0, 0);
-    for i in 0..s.len() {
-        let j = sc.assign.track[i];
-        if j < 0 {
-            continue;
-        }
-        let j = j as usize;
+    // the alignments in parallel (each reads the frame and its own track), taken in
+    // track order
+    use rayon::prelude::*;
+    let mut out = std::mem::take(&mut sc.refine_out);
+    {
+        let track = &sc.assign.track;
+        out.clear();
+        out.par_extend(
+            (0..s.len())
+                .into_par_iter()
+                .filter(|&i| track[i] >= 0)
+                .map_init(Vec::new, |buf, i| {
+                    let z = ext[track[i] as usize];
+                    (i, align(img, &s.lk[i * m2..(i + 1) * m2], w, z, buf))
+                }),
+        );
+    }
+    for &(i, ref res) in out.iter() {
+        let j = sc.assign.track[i] as usize;
         let z = ext[j];
-        let ring = &s.lk[i * m2..(i + 1) * m2];
-        match align(img, ring, w, z, &mut sc.refine_buf) {
+        match *res {
             Ok(p) => {
                 sc.refined[j] = [z[0] + lam * (p[0] - z[0]), z[1] + lam * (p[1] - z[1])];
                 n += 1;
@@ -210,6 +222,7 @@ pub fn run(
             Err(_) => {}
         }
     }
+    sc.refine_out = out;
     (n, searched)
 }
 

@@ -117,10 +117,12 @@ pub struct Scratch {
     pub field_background: bool,
     pub field_ego: bool,
     /// `search.rs`: the frame's corner count (searched corners are appended after it),
-    /// the NCC window of one track and a patch buffer; `ext` the corners and the
-    /// searched ones (moved out for the step, so stages can borrow it beside `self`).
+    /// the tracks to search and their climbs (each thread has its own NCC window and patch
+    /// buffers); `ext` the corners and the searched ones (moved out for the step, so
+    /// stages can borrow it beside `self`).
     pub n_real: usize,
-    pub search_ncc: Vec<f64>,
+    pub search_todo: Vec<usize>,
+    pub search_climbs: Vec<Option<crate::track::search::Climb>>,
     /// `search.rs`: each searched track's peak correlation (`update.rs` keeps it as the
     /// track's `ncc` when the searched corner is observed).
     pub search_best: Vec<f64>,
@@ -128,9 +130,6 @@ pub struct Scratch {
     /// object set's lower threshold): tested by the structure, but they fit no basis
     /// (`affine.rs` `select`) and add nothing to their structure (`structure.rs`).
     pub weak: Vec<bool>,
-    pub search_patch: Vec<f64>,
-    /// `search.rs`: a track's running-mean template (`search_running_mean`), side².
-    pub search_mean: Vec<f64>,
     /// `search.rs`: per searched corner (k = corner − `n_real`), whether its track's
     /// template is refreshed from the frame (`REFRESH_MARGIN`, `REFRESH_BIRTH`), and that
     /// patch in `search_tmpl[k · side² ..]` (unused rows zero).
@@ -140,6 +139,8 @@ pub struct Scratch {
     /// `refine.rs`: the alignment's work arrays; `refined` each corner's refined position
     /// (NaN = none; empty without refinement), reported at the end of the frame.
     pub refine_buf: Vec<f64>,
+    /// `refine.rs`: each matched track's alignment (track, result), track order.
+    pub refine_out: Vec<(usize, Result<[f64; 2], crate::track::refine::Refusal>)>,
     pub refined: Vec<[f64; 2]>,
     pub coherence: CoherenceScratch,
 }

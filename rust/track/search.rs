@@ -87,10 +87,161 @@ fn centre_of(ring: &[f64], m: usize, side: usize, out: &mut [f64]) -> bool {
     patch::normalise(out)
 }
 
+/// One track's climb (`climb`): the prediction's pixel, the grid peak's offset, its
+/// distance from the prediction and its correlation, the sub-pixel peak, the threshold,
+/// the correlation there when the grid peak is below it (NaN otherwise or when the
+/// bilinear patch is flat), and the track's gate.
+#[derive(Debug)]
+pub struct Climb {
+    i: usize,
+    c: [f64; 2],
+    b: [i64; 2],
+    d: Vector2<f64>,
+    best: f64,
+    z: [f64; 2],
+    least: f64,
+    at_z: f64,
+    gate: Option<Gate>,
+}
+
+/// Per-thread work space of the climbs.
+#[derive(Default)]
+struct ClimbBuf {
+    ncc: Vec<f64>,
+    patch: Vec<f64>,
+    mean: Vec<f64>,
+}
+
+/// Climb track `i`'s template correlation from its prediction (the module doc); None for a
+/// track whose gate is singular. Reads only the frame, the track and the config, so the
+/// tracks' climbs run in parallel (rayon) and give what one thread gives.
+fn climb(
+    st: &TrackerState,
+    sc: &Scratch,
+    img: &GreyView,
+    i: usize,
+    buf: &mut ClimbBuf,
+) -> Option<Climb> {
+    let cfg = &st.cfg;
+    let s = &st.store;
+    let rad = cfg.search_radius as i64;
+    let r = cfg.measurement_sigma * cfg.measurement_sigma;
+    let half = cfg.patch_size / 2;
+    let side2 = cfg.patch_size * cfg.patch_size;
+    let w = (2 * rad + 3) as usize; // the search window plus a ring for the parabola
+    let (rows, cols) = img.dim();
+    let (rows_max, cols_max) = (rows as f64 - 1.0, cols as f64 - 1.0);
+    let structure_tests = cfg.apply_structure && st.mode == Mode::Affine;
+    // `search_running_mean`: the centre of the refinement template (side refine_window + 2)
+    let (m, m2) = (cfg.refine_window + 2, st.dims().refine);
+    let running = cfg.search_running_mean && m2 > 0 && cfg.refine_window >= cfg.patch_size;
+    // a new track (born the frame before, no filter yet; `search_new_tracks`) has no
+    // gate: its search radius is its only bound, as a birth's matching has
+    // `init_search_radius`
+    let g = if s.has_filter[i] {
+        Some(Gate::innovation(&s.p[i], r)?)
+    } else {
+        None
+    };
+    buf.patch.resize(side2, 0.0);
+    buf.mean.resize(side2, 0.0);
+    let p = sc.pred[i];
+    let (cx, cy) = ((p[0] + 0.5).floor(), (p[1] + 0.5).floor());
+    let mut tmpl = &s.tmpl[i * side2..(i + 1) * side2];
+    if running
+        && centre_of(
+            &s.lk[i * m2..(i + 1) * m2],
+            m,
+            cfg.patch_size,
+            &mut buf.mean,
+        )
+    {
+        tmpl = &buf.mean;
+    }
+    // hill-climb the template correlation from the prediction: evaluate the 3×3
+    // neighbourhood of the current offset (memoised in the (2 rad + 3)² window), move
+    // to its best (row-major, strictly better) while that stays within rad
+    buf.ncc.clear();
+    buf.ncc.resize(w * w, f64::NAN);
+    let idx = |dx: i64, dy: i64| ((dy + rad + 1) as usize) * w + (dx + rad + 1) as usize;
+    let (mut bx, mut by) = (0i64, 0i64);
+    loop {
+        let mut next = (bx, by);
+        // the centre first (it is what a neighbour must beat), then row-major
+        let centre_first = [(bx, by)]
+            .into_iter()
+            .chain((by - 1..=by + 1).flat_map(|ny| (bx - 1..=bx + 1).map(move |nx| (nx, ny))));
+        for (nx, ny) in centre_first {
+            let k = idx(nx, ny);
+            if buf.ncc[k].is_nan() {
+                let (x, y) = (cx + nx as f64, cy + ny as f64);
+                // a centre off the frame correlates border-replicated pixels (ties
+                // that only rounding breaks): it is no candidate
+                let inside = x >= 0.0 && y >= 0.0 && x <= cols_max && y <= rows_max;
+                buf.ncc[k] = if inside && patch::extract_normalised(img, x, y, half, &mut buf.patch)
+                {
+                    patch::ncc(tmpl, &buf.patch)
+                } else {
+                    f64::NEG_INFINITY
+                };
+            }
+            if nx.abs() <= rad && ny.abs() <= rad && buf.ncc[k] > buf.ncc[idx(next.0, next.1)] {
+                next = (nx, ny);
+            }
+        }
+        if next == (bx, by) {
+            break;
+        }
+        (bx, by) = next;
+    }
+    let d = Vector2::new(cx + bx as f64 - p[0], cy + by as f64 - p[1]);
+    let best = buf.ncc[idx(bx, by)];
+    // the lowered threshold only for a track seen in the previous frame: its last
+    // correlation is one frame old (after misses, the corner may be under an occluder)
+    let object = structure_tests && s.admitted[i] && s.missed[i] == 0;
+    let least = least_correlation(cfg, object, s.ncc[i]);
+    // the climb evaluated the 3×3 around the peak: its neighbours are known
+    let at = |dx: i64, dy: i64| buf.ncc[idx(dx, dy)];
+    let sub = |m: f64, c: f64, p: f64| {
+        let den = m - 2.0 * c + p;
+        if den < -FLAT_CURVATURE && m.is_finite() && p.is_finite() {
+            (0.5 * (m - p) / den).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        }
+    };
+    let ox = sub(at(bx - 1, by), best, at(bx + 1, by));
+    let oy = sub(at(bx, by - 1), best, at(bx, by + 1));
+    let z = [cx + bx as f64 + ox, cy + by as f64 + oy];
+    // a peak below the threshold on the pixel grid is judged again at its sub-pixel
+    // position (a corner between two pixels correlates less on either): the template
+    // against the bilinear patch centred there
+    let mut at_z = f64::NAN;
+    if best < least
+        && patch::sample_window(img, z[0], z[1], half, &mut buf.patch)
+        && patch::normalise(&mut buf.patch)
+    {
+        at_z = patch::ncc(tmpl, &buf.patch);
+    }
+    Some(Climb {
+        i,
+        c: [cx, cy],
+        b: [bx, by],
+        d,
+        best,
+        z,
+        least,
+        at_z,
+        gate: g,
+    })
+}
+
 /// Append a searched corner to `ext` for every track found; `ext` holds the frame's
 /// corners on entry. Extends `sc.assign.owner` to match (the detections' patches, valid
-/// flags and grid stay those of the frame's corners).
+/// flags and grid stay those of the frame's corners). The climbs run in parallel
+/// (`climb`); what they find is taken in track order, as one thread would.
 pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f64; 2]>) -> usize {
+    use rayon::prelude::*;
     let cfg = &st.cfg;
     let rad = cfg.search_radius as i64;
     let n_real = ext.len();
@@ -105,122 +256,39 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         return 0;
     }
     let s = &st.store;
-    let r = cfg.measurement_sigma * cfg.measurement_sigma;
     let half = cfg.patch_size / 2;
     let side2 = cfg.patch_size * cfg.patch_size;
-    let w = (2 * rad + 3) as usize; // the search window plus a ring for the parabola
-    let (rows, cols) = img.dim();
-    let (rows_max, cols_max) = (rows as f64 - 1.0, cols as f64 - 1.0);
-    sc.search_patch.resize(side2, 0.0);
-    let structure_tests = cfg.apply_structure && st.mode == Mode::Affine;
-    // `search_running_mean`: the centre of the refinement template (side refine_window + 2)
-    let (m, m2) = (cfg.refine_window + 2, st.dims().refine);
-    let running = cfg.search_running_mean && m2 > 0 && cfg.refine_window >= cfg.patch_size;
-    sc.search_mean.resize(side2, 0.0);
+    sc.search_todo.clear();
+    sc.search_todo.extend(
+        (0..s.len())
+            .filter(|&i| sc.assign.track[i] < 0 && (s.has_filter[i] || cfg.search_new_tracks)),
+    );
+    let mut climbs = std::mem::take(&mut sc.search_climbs);
+    {
+        let scr: &Scratch = sc;
+        scr.search_todo
+            .par_iter()
+            .map_init(ClimbBuf::default, |buf, &i| climb(st, scr, img, i, buf))
+            .collect_into_vec(&mut climbs);
+    }
     let mut found = 0;
-    for i in 0..s.len() {
-        if sc.assign.track[i] >= 0 || !(s.has_filter[i] || cfg.search_new_tracks) {
-            continue;
-        }
-        // a new track (born the frame before, no filter yet; `search_new_tracks`) has no
-        // gate: its search radius is its only bound, as a birth's matching has
-        // `init_search_radius`
-        let g = if s.has_filter[i] {
-            let Some(g) = Gate::innovation(&s.p[i], r) else {
-                continue;
-            };
-            Some(g)
-        } else {
-            None
-        };
-        let p = sc.pred[i];
-        let (cx, cy) = ((p[0] + 0.5).floor(), (p[1] + 0.5).floor());
-        let mut tmpl = &s.tmpl[i * side2..(i + 1) * side2];
-        if running
-            && centre_of(
-                &s.lk[i * m2..(i + 1) * m2],
-                m,
-                cfg.patch_size,
-                &mut sc.search_mean,
-            )
-        {
-            tmpl = &sc.search_mean;
-        }
-        // hill-climb the template correlation from the prediction: evaluate the 3×3
-        // neighbourhood of the current offset (memoised in the (2 rad + 3)² window), move
-        // to its best (row-major, strictly better) while that stays within rad
-        sc.search_ncc.clear();
-        sc.search_ncc.resize(w * w, f64::NAN);
-        let idx = |dx: i64, dy: i64| ((dy + rad + 1) as usize) * w + (dx + rad + 1) as usize;
-        let (mut bx, mut by) = (0i64, 0i64);
-        loop {
-            let mut next = (bx, by);
-            // the centre first (it is what a neighbour must beat), then row-major
-            let centre_first = [(bx, by)]
-                .into_iter()
-                .chain((by - 1..=by + 1).flat_map(|ny| (bx - 1..=bx + 1).map(move |nx| (nx, ny))));
-            for (nx, ny) in centre_first {
-                let k = idx(nx, ny);
-                if sc.search_ncc[k].is_nan() {
-                    let (x, y) = (cx + nx as f64, cy + ny as f64);
-                    // a centre off the frame correlates border-replicated pixels (ties
-                    // that only rounding breaks): it is no candidate
-                    let inside = x >= 0.0 && y >= 0.0 && x <= cols_max && y <= rows_max;
-                    sc.search_ncc[k] = if inside
-                        && patch::extract_normalised(img, x, y, half, &mut sc.search_patch)
-                    {
-                        patch::ncc(tmpl, &sc.search_patch)
-                    } else {
-                        f64::NEG_INFINITY
-                    };
-                }
-                if nx.abs() <= rad
-                    && ny.abs() <= rad
-                    && sc.search_ncc[k] > sc.search_ncc[idx(next.0, next.1)]
-                {
-                    next = (nx, ny);
-                }
-            }
-            if next == (bx, by) {
-                break;
-            }
-            (bx, by) = next;
-        }
-        let d = Vector2::new(cx + bx as f64 - p[0], cy + by as f64 - p[1]);
-        let best = sc.search_ncc[idx(bx, by)];
-        // the lowered threshold only for a track seen in the previous frame: its last
-        // correlation is one frame old (after misses, the corner may be under an occluder)
-        let object = structure_tests && s.admitted[i] && s.missed[i] == 0;
-        let least = least_correlation(cfg, object, s.ncc[i]);
+    for c in climbs.iter().flatten() {
+        let i = c.i;
+        let mut best = c.best;
         sc.search_best[i] = best;
-        if g.as_ref().is_some_and(|g| g.excludes(&d, cfg.gate_chi2)) {
+        if c.gate
+            .as_ref()
+            .is_some_and(|g| g.excludes(&c.d, cfg.gate_chi2))
+        {
             continue;
         }
-        // the climb evaluated the 3×3 around the peak: its neighbours are known
-        let at = |dx: i64, dy: i64| sc.search_ncc[idx(dx, dy)];
-        let sub = |m: f64, c: f64, p: f64| {
-            let den = m - 2.0 * c + p;
-            if den < -FLAT_CURVATURE && m.is_finite() && p.is_finite() {
-                (0.5 * (m - p) / den).clamp(-0.5, 0.5)
-            } else {
-                0.0
-            }
-        };
-        let ox = sub(at(bx - 1, by), best, at(bx + 1, by));
-        let oy = sub(at(bx, by - 1), best, at(bx, by + 1));
-        let z = [cx + bx as f64 + ox, cy + by as f64 + oy];
-        let mut best = best;
-        if best < least {
-            // a peak below the threshold on the pixel grid is judged again at its
-            // sub-pixel position (a corner between two pixels correlates less on either):
-            // the template against the bilinear patch centred there
-            if patch::sample_window(img, z[0], z[1], half, &mut sc.search_patch)
-                && patch::normalise(&mut sc.search_patch)
-            {
-                best = best.max(patch::ncc(tmpl, &sc.search_patch));
+        let z = c.z;
+        if best < c.least {
+            if !c.at_z.is_nan() {
+                best = best.max(c.at_z);
                 sc.search_best[i] = best;
             }
-            if best < least {
+            if best < c.least {
                 continue;
             }
         }
@@ -229,12 +297,12 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         sc.det
             .grid
             .for_each_in_box(z[0] - 1.0, z[1] - 1.0, z[0] + 1.0, z[1] + 1.0, |j| {
-                let c = ext[j];
-                taken |= sc.assign.owner[j] >= 0 && (c[0] - z[0]).hypot(c[1] - z[1]) < DUPLICATE_PX;
+                let e = ext[j];
+                taken |= sc.assign.owner[j] >= 0 && (e[0] - z[0]).hypot(e[1] - z[1]) < DUPLICATE_PX;
             });
         taken |= ext[n_real..]
             .iter()
-            .any(|c| (c[0] - z[0]).hypot(c[1] - z[1]) < DUPLICATE_PX);
+            .any(|e| (e[0] - z[0]).hypot(e[1] - z[1]) < DUPLICATE_PX);
         if taken {
             continue;
         }
@@ -246,15 +314,10 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         // (`update.rs`)
         let k0 = sc.search_tmpl.len();
         sc.search_tmpl.resize(k0 + side2, 0.0);
+        let (gx, gy) = (c.c[0] + c.b[0] as f64, c.c[1] + c.b[1] as f64);
         let refresh = best >= cfg.search_correlation
             && best < cfg.search_correlation + REFRESH_MARGIN
-            && patch::extract_normalised(
-                img,
-                cx + bx as f64,
-                cy + by as f64,
-                half,
-                &mut sc.search_tmpl[k0..],
-            )
+            && patch::extract_normalised(img, gx, gy, half, &mut sc.search_tmpl[k0..])
             && patch::ncc(&s.tmpl0[i * side2..(i + 1) * side2], &sc.search_tmpl[k0..])
                 >= REFRESH_BIRTH;
         sc.search_refresh.push(refresh);
@@ -264,5 +327,6 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         sc.weak[i] = best < cfg.search_correlation;
         found += 1;
     }
+    sc.search_climbs = climbs;
     found
 }
