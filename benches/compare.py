@@ -299,15 +299,20 @@ def summarise(rec: RunRecord, res: dict, local: dict | None) -> dict[str, float]
 
 
 def run_sequence(seq: Sequence, backend: str, repeat: int) -> dict[str, dict[str, float]]:
-    """All trackers on one sequence; fps from the fastest of `repeat` runs (metrics: the
-    first run, every run gives the same tracks)."""
-    out = {}
-    for key, _ in TRACKERS:
-        rec = run_tracker(key, seq, backend)
-        for _ in range(repeat - 1):
+    """All trackers on one sequence; fps from the fastest of `repeat` runs, the trackers
+    taking turns (every tracker once, then again, ...), so that a slow stretch of the
+    shared machine falls on all of them alike (metrics: the first run, every run gives
+    the same tracks)."""
+    recs = {key: run_tracker(key, seq, backend) for key, _ in TRACKERS}
+    for _ in range(repeat - 1):
+        for key, _ in TRACKERS:
             again = run_tracker(key, seq, backend)
+            rec = recs[key]
             if again.seconds < rec.seconds:
                 rec.seconds, rec.timing = again.seconds, again.timing
+    out = {}
+    for key, _ in TRACKERS:
+        rec = recs[key]
         res = score(rec, seq.truth)
         local = None
         if isinstance(seq.truth, ReferenceTracks) and rec.n_frames > HORIZON:
@@ -513,8 +518,8 @@ Rules (`python/affinetrack/eval/metrics.py`, module docstring):
   affine motion of the reference points within 30 px (detector-independent; the reference
   tracks scored this way come out at 0.13 % false, tests/test_evaluate.py).
 - fps: frames per second of the tracking loop on preloaded frames (detection included,
-  decoding excluded), fastest of --repeat runs; single process; the machine is shared, so
-  compare ratios measured in the same run, not the digits.
+  decoding excluded), fastest of --repeat runs, the trackers taking turns; single process;
+  the machine is shared, so compare ratios measured in the same run, not the digits.
 - Family cells: mean ± standard deviation over the seeds (worst seed in brackets)."""
 
 
