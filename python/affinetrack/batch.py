@@ -622,18 +622,24 @@ def _in_process(
             display.source_done(summary)
 
 
+def _one_core() -> None:
+    """A worker process uses one core, the pool (or Ray) gives the parallelism: OpenCV on
+    one thread, and the core's per-track stages too unless RAYON_NUM_THREADS is set
+    (rayon reads it at their first use in the process)."""
+    with contextlib.suppress(Exception):
+        import cv2
+
+        cv2.setNumThreads(1)
+    os.environ.setdefault("RAYON_NUM_THREADS", "1")
+
+
 def _worker_main(conn: Any, hook: Any) -> None:
     """A pool worker: jobs arrive on `conn`; frame counts and each job's summary go back.
     Ctrl-C is ignored here (the parent stops the workers); the worker ends when the
     parent sends None or goes away."""
     with contextlib.suppress(ValueError, OSError):
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with contextlib.suppress(Exception):
-        import cv2
-
-        cv2.setNumThreads(1)  # one core per worker; the pool gives the parallelism
-    # and one thread for the core's per-track stages (rayon reads it at their first use)
-    os.environ.setdefault("RAYON_NUM_THREADS", "1")
+    _one_core()
     while True:
         try:
             job = conn.recv()
@@ -832,13 +838,7 @@ def _import_ray() -> Any:
 
 def _ray_task(job: _Job, hook: Any) -> dict[str, Any]:
     """The body of a Ray task: one job, one core."""
-    with contextlib.suppress(Exception):
-        import cv2
-
-        cv2.setNumThreads(1)
-    # the core's per-track stages on one thread (rayon reads it at their first use in the
-    # worker process)
-    os.environ.setdefault("RAYON_NUM_THREADS", "1")
+    _one_core()
     return _safe_run_job(job, hook=hook)
 
 

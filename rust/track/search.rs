@@ -87,21 +87,20 @@ fn centre_of(ring: &[f64], m: usize, side: usize, out: &mut [f64]) -> bool {
     patch::normalise(out)
 }
 
-/// One track's climb (`climb`): the prediction's pixel, the grid peak's offset, its
-/// distance from the prediction and its correlation, the sub-pixel peak, the threshold,
-/// the correlation there when the grid peak is below it (NaN otherwise or when the
-/// bilinear patch is flat), and the track's gate.
+/// One track's climb (`climb`): the prediction's pixel, the grid peak's offset and its
+/// correlation, whether the track's gate excludes the peak, the sub-pixel peak, the
+/// threshold, and the correlation there when the grid peak is inside the gate and below
+/// the threshold (NaN otherwise or when the bilinear patch is flat).
 #[derive(Debug)]
 pub struct Climb {
     i: usize,
     c: [f64; 2],
     b: [i64; 2],
-    d: Vector2<f64>,
     best: f64,
+    excluded: bool,
     z: [f64; 2],
     least: f64,
     at_z: f64,
-    gate: Option<Gate>,
 }
 
 /// Per-thread work space of the climbs.
@@ -200,6 +199,7 @@ fn climb(
     // correlation is one frame old (after misses, the corner may be under an occluder)
     let object = structure_tests && s.admitted[i] && s.missed[i] == 0;
     let least = least_correlation(cfg, object, s.ncc[i]);
+    let excluded = g.as_ref().is_some_and(|g| g.excludes(&d, cfg.gate_chi2));
     // the climb evaluated the 3×3 around the peak: its neighbours are known
     let at = |dx: i64, dy: i64| buf.ncc[idx(dx, dy)];
     let sub = |m: f64, c: f64, p: f64| {
@@ -217,7 +217,8 @@ fn climb(
     // position (a corner between two pixels correlates less on either): the template
     // against the bilinear patch centred there
     let mut at_z = f64::NAN;
-    if best < least
+    if !excluded
+        && best < least
         && patch::sample_window(img, z[0], z[1], half, &mut buf.patch)
         && patch::normalise(&mut buf.patch)
     {
@@ -227,12 +228,11 @@ fn climb(
         i,
         c: [cx, cy],
         b: [bx, by],
-        d,
         best,
+        excluded,
         z,
         least,
         at_z,
-        gate: g,
     })
 }
 
@@ -276,10 +276,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         let i = c.i;
         let mut best = c.best;
         sc.search_best[i] = best;
-        if c.gate
-            .as_ref()
-            .is_some_and(|g| g.excludes(&c.d, cfg.gate_chi2))
-        {
+        if c.excluded {
             continue;
         }
         let z = c.z;
