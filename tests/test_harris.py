@@ -535,3 +535,54 @@ def test_concurrent_calls_match_serial():
     for i, runs in results.items():
         for got in runs:
             np.testing.assert_array_equal(got, expected[i])
+
+
+@pytest.mark.parametrize("threads", [2, 3, 4])
+def test_the_response_in_bands_is_bit_for_bit_the_one_band_response(threads, monkeypatch):
+    """With OpenCV's threads at 2 or more, detect_corners filters a crop of at least two
+    `_MIN_BAND_ROWS` rows in horizontal bands, one per thread (harris.py
+    `_response_banded`). Each band reads the filters' reach of rows around it, so the
+    corners and responses must equal those of one band exactly: checked on textured frames
+    of 480 x 320 (tall enough for 2 bands at the default minimum) and, with the minimum
+    lowered to 40 rows so that 3 and 4 bands fit, of 240 x 320 and with rois whose crops
+    start and end inside the frame (the bands' edges then fall on no image edge). With the
+    reach one row short (harris.py's `reach` less 1, tried 2026-12-25) all three cases
+    fail."""
+    import affinetrack.harris as H
+
+    before = cv2.getNumThreads()
+    frames = [textured(seed, h=480) for seed in range(3)] + [textured(seed) for seed in (3, 4)]
+    rois = [None, (10, 37, 300, 229), (0, 0, 160, 240)]
+    try:
+        cv2.setNumThreads(1)
+        want = [[detect_corners(f, roi=r, return_response=True) for r in rois] for f in frames]
+        cv2.setNumThreads(threads)
+        if threads > 2:
+            monkeypatch.setattr(H, "_MIN_BAND_ROWS", 40)
+        calls = []
+        real = H._band_pool
+        monkeypatch.setattr(H, "_band_pool", lambda n: calls.append(n) or real(n))
+        for f, per in zip(frames, want, strict=True):
+            for r, (xy, resp) in zip(rois, per, strict=True):
+                got_xy, got_resp = detect_corners(f, roi=r, return_response=True)
+                np.testing.assert_array_equal(got_xy, xy)
+                np.testing.assert_array_equal(got_resp, resp)
+        assert calls, "no frame was split into bands"
+    finally:
+        cv2.setNumThreads(before)
+
+
+def test_one_opencv_thread_filters_in_one_band(monkeypatch):
+    """cv2.setNumThreads(1) (the batch runner's workers) keeps the response in the calling
+    thread: no band pool is asked for."""
+    import affinetrack.harris as H
+
+    before = cv2.getNumThreads()
+    calls = []
+    monkeypatch.setattr(H, "_band_pool", lambda n: calls.append(n))
+    try:
+        cv2.setNumThreads(1)
+        detect_corners(textured(0, h=480))
+    finally:
+        cv2.setNumThreads(before)
+    assert calls == []

@@ -7,7 +7,9 @@ non-maximum suppression, a relative threshold, the N strongest, sub-pixel quadra
 from __future__ import annotations
 
 import math
+import os
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from numbers import Integral, Real
 from typing import Any
@@ -73,6 +75,35 @@ class _Workspace(threading.local):
 
 
 _WORKSPACE = _Workspace()
+_BAND_WORKSPACE = _Workspace()  # each band's own scratch (the caller's holds the result)
+
+# The response is computed in horizontal bands on OpenCV's thread count
+# (`cv2.getNumThreads()`; the batch runner's workers set it to 1) when the crop has at
+# least this many rows per band: each band is filtered with the filters' reach of rows
+# around it, so its rows are bit for bit those of the whole crop (every output pixel reads
+# only pixels within that reach; the width, and so OpenCV's vector lanes, are the same).
+_MIN_BAND_ROWS = 200
+_POOL_LOCK = threading.Lock()
+_POOL: dict[str, Any] = {"workers": 0, "pool": None}  # made on first use, grown on demand
+
+
+def _band_pool(workers: int) -> ThreadPoolExecutor:
+    """The bands' thread pool, with at least `workers` threads."""
+    with _POOL_LOCK:
+        if _POOL["workers"] < workers:
+            if _POOL["pool"] is not None:
+                _POOL["pool"].shutdown(wait=False)
+            _POOL["pool"] = ThreadPoolExecutor(workers, thread_name_prefix="affinetrack-harris")
+            _POOL["workers"] = workers
+        return _POOL["pool"]
+
+
+def _forget_pool() -> None:
+    """In a forked child the pool's threads do not exist: make a new pool on first use."""
+    _POOL["workers"], _POOL["pool"] = 0, None
+
+
+os.register_at_fork(after_in_child=_forget_pool)
 
 
 # ----------------------------------------------------------------------- validation
@@ -172,6 +203,43 @@ def _response_into(
         bufs[2].reshape(h, w)[...] = resp
         return bufs[2].reshape(h, w)
     return resp
+
+
+def _response_banded(
+    img: np.ndarray,
+    sigma_d: float,
+    sigma_i: float,
+    kappa: float,
+    bufs: list[np.ndarray],
+) -> np.ndarray:
+    """`_response_into`, the same bits, in horizontal bands on OpenCV's threads.
+
+    With one thread (or a crop of fewer than 2 `_MIN_BAND_ROWS` rows) it is
+    `_response_into` itself. Otherwise each band of rows is filtered, with the filters'
+    reach of rows (ceil(3 sigma_d) + ceil(3 sigma_i)) above and below it, in its thread's
+    own scratch, and its rows are copied into bufs[2]; the first band runs in the calling
+    thread. Returns the response as a view of bufs[2], as `_response_into`.
+    """
+    h, w = img.shape
+    n = min(cv2.getNumThreads(), h // _MIN_BAND_ROWS)
+    if n < 2:
+        return _response_into(img, sigma_d, sigma_i, kappa, bufs)
+    reach = _radius(sigma_d) + _radius(sigma_i)
+    out = bufs[2].reshape(h, w)
+    edges = [h * k // n for k in range(n + 1)]
+
+    def band(y0: int, y1: int) -> None:
+        a, b = max(y0 - reach, 0), min(y1 + reach, h)
+        sub = img[a:b]
+        r = _response_into(sub, sigma_d, sigma_i, kappa, _BAND_WORKSPACE.arrays(4, sub.size))
+        out[y0:y1] = r[y0 - a : y1 - a]
+
+    pool = _band_pool(n - 1)
+    jobs = [pool.submit(band, edges[k], edges[k + 1]) for k in range(1, n)]
+    band(edges[0], edges[1])
+    for job in jobs:
+        job.result()
+    return out
 
 
 def _to_filter_input(crop: np.ndarray) -> np.ndarray:
@@ -353,7 +421,7 @@ def detect_corners(
     crop = _to_filter_input(img[cy0:cy1, cx0:cx1])
     ch, cw = crop.shape
     bufs = _WORKSPACE.arrays(4, ch * cw)
-    resp = _response_into(crop, sigma_d, sigma_i, kappa, bufs)
+    resp = _response_banded(crop, sigma_d, sigma_i, kappa, bufs)
 
     # Eligible window and its NMS support, in crop coordinates.
     wx0, wy0, wx1, wy1 = ex0 - cx0, ey0 - cy0, ex1 - cx0, ey1 - cy0
