@@ -11,7 +11,8 @@ Reads the rows of affinetrack affine (with the defaults and with the option) and
 fair KLT from the two generated files and writes, between the `<!-- BEGIN NAME:... -->`
 markers of the page, the real sequences scored by the local-motion metric (cmu_hotel and
 its perturbations), the track smoothness of those without reference tracks, the scene
-family (mean ± sd, worst seed) and, where the page has its markers, the built-in scene.
+family (mean ± sd, worst seed) and, where the page has their markers, the built-in scene
+and the Middlebury pairs (scored by their dense flow).
 Numbers are copied from those files, none computed here.
 benches/refine_table.py is this for `refine_window`; docs/new_track_search.md,
 docs/refine_blend.md, docs/search_running_mean.md, docs/coherence.md and
@@ -123,11 +124,27 @@ def tables(
     ):
         lines.append(f"| {label} | {' | '.join(cells[2:9])} |")
     builtin = "\n".join(lines)
-    return {"real": real, "smooth": smooth, "family": family, "builtin": builtin}
+    # the Middlebury pairs: scored by their dense flow (two frames each)
+    head = (
+        "| pair | tracker | correct/frame (flow) | false rate (flow) | median err px (flow) |\n"
+        "|---|---|---|---|---|"
+    )
+    lines = [source, head]
+    for (seq, trk), cells in real0.items():
+        if not seq.startswith("middlebury") or trk not in (AFFINE, KLT):
+            continue
+        if trk == AFFINE:
+            lines.append(f"| {seq} | affine, {labels[0]} | {' | '.join(cells[3:6])} |")
+            off = real1[seq, AFFINE]
+            lines.append(f"| {seq} | affine, {labels[1]} | {' | '.join(off[3:6])} |")
+        else:
+            lines.append(f"| {seq} | {KLT} | {' | '.join(cells[3:6])} |")
+    flow = "\n".join(lines)
+    return {"real": real, "smooth": smooth, "family": family, "builtin": builtin, "flow": flow}
 
 
 #: Blocks a page may leave out (no markers: not written).
-OPTIONAL = ("builtin",)
+OPTIONAL = ("builtin", "flow")
 
 
 def write(doc: Path, marker: str, blocks: dict[str, str]) -> None:

@@ -50,7 +50,8 @@ pub struct Config {
     /// [this, `search_correlation`] (`search.rs` `least_correlation`; equal = off).
     pub search_correlation_object: f64,
     /// Search for a new track too (born the frame before, no filter yet) that took no
-    /// corner, with no gate but the search radius (`search.rs`; off by default).
+    /// corner, with no gate but the search radius, inside the frame's detection region,
+    /// from where its neighbours moved (`search.rs` `new_track_centres`; off by default).
     pub search_new_tracks: bool,
     /// Search with the running mean of the track's aligned windows (the centre of its
     /// refinement template, `refine.rs`) instead of its last detection's patch

@@ -122,6 +122,75 @@ def test_a_new_track_the_detector_misses_in_its_second_frame_is_searched_for(bac
     assert off[1][:2] == ([], 0), off[1][:2]
 
 
+def _three(c, size=96):
+    """Three copies of the blob pattern, at c, c + (20, 0) and c + (0, 20)."""
+    img = _blobs(c, size).astype(np.int32) - 40
+    img += _blobs((c[0] + 20, c[1]), size).astype(np.int32) - 40
+    img += _blobs((c[0], c[1] + 20), size).astype(np.int32) - 40
+    return np.clip(img + 40, 0, 255).astype(np.uint8)
+
+
+def _third_run(backend, neighbours, region=None):
+    """Frame 0: the three patterns at (20, 20), (40, 20), (20, 40), each given as a corner
+    (three new tracks). Frame 1: all three moved by (4, 3) px (5 px: beyond search_radius 2
+    of the track's position); the corners of the two neighbours given when `neighbours`,
+    none for the third (at (24, 23)). Method kalman, search_new_tracks on, the core called
+    with `region` in frame 1. Returns (frame 1's output, the third track's row or None)."""
+    tr = Tracker(method="kalman", backend=backend, search_new_tracks=True)
+    core = tr._core
+    c0 = np.array([[20.0, 20.0], [40.0, 20.0], [20.0, 40.0]])
+    core.step(_three((20.0, 20.0)), c0)
+    pts = (c0[1:] + [4.0, 3.0]) if neighbours else np.empty((0, 2))
+    out = core.step(
+        _three((24.0, 23.0)), np.ascontiguousarray(pts), (0.0, 0.0), None, None, False, region
+    )
+    rows = [k for k, xy in enumerate(out["xy"]) if np.hypot(*(xy - [24.0, 23.0])) < 1.0]
+    return out, (rows[0] if rows else None)
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_a_new_track_is_searched_around_where_its_neighbours_moved(backend):
+    """A new track has no velocity: with search_new_tracks it is searched for around its
+    position moved by the median displacement of its nearest tracks that took a corner
+    this frame (at least two of them within 40 px: search.rs `new_track_centres`). Three
+    patterns move 5 px; two are detected, the third is not. Asserted: the third found by
+    the search (matched, within 0.5 px of its position, one searched corner); with no
+    neighbour detected it is searched around its own position, 5 px off, and not found (no
+    row: a new track that missed its second frame ends)."""
+    out, k = _third_run(backend, neighbours=True)
+    assert k is not None and out["n_searched"] == 1, (out["xy"], out["n_searched"])
+    assert out["state"][k] == 1, out["state"]
+    alone, k = _third_run(backend, neighbours=False)
+    assert k is None and alone["n_searched"] == 0, (alone["xy"], alone["n_searched"])
+
+
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_a_new_track_outside_the_detection_region_is_not_searched(backend):
+    """The detector looked only in `region` (the fovea plus its margin): a new track
+    outside it was not missed by the detector, and is not searched for (with an roi, such
+    tracks lived on by search alone at the fovea's edge and, on the scene family's panning
+    levels, some joined the object set: issue 11's closing note of 2026-12-25). Asserted,
+    the neighbour run above: found with a region holding the third track's position
+    (20, 20), not searched (no row, no searched corner) with one whose exclusive right
+    edge is x = 20 (the neighbours outside it too: a detection needs no region)."""
+    inside, k = _third_run(backend, neighbours=True, region=(0.0, 0.0, 96.0, 96.0))
+    assert k is not None and inside["n_searched"] == 1, (inside["xy"], inside["n_searched"])
+    out, k = _third_run(backend, neighbours=True, region=(0.0, 0.0, 20.0, 96.0))
+    assert k is None and out["n_searched"] == 0, (out["xy"], out["n_searched"])
+
+
+def test_a_bad_detection_region_is_a_clear_error():
+    """The core rejects a region that is not finite or has x1 < x0 (or y1 < y0), and the
+    frame changes nothing."""
+    tr = Tracker(method="kalman")
+    core = tr._core
+    img = _three((20.0, 20.0))
+    for bad in ((0.0, 0.0, float("nan"), 10.0), (10.0, 0.0, 5.0, 10.0), (0.0, 9.0, 5.0, 1.0)):
+        with pytest.raises(ValueError, match="region"):
+            core.step(img, np.empty((0, 2)), (0.0, 0.0), None, None, False, bad)
+    assert core.step(img, np.empty((0, 2)))["n_tracks"] == 0
+
+
 @pytest.mark.parametrize("backend", ["rust", "reference"])
 def test_a_searched_template_is_refreshed_when_its_appearance_has_changed(backend, monkeypatch):
     """A track found only by the search while its pattern turns 1 degree a frame: its

@@ -29,6 +29,7 @@ class CoreTracker:
         background: tuple[float, float] | None = None,
         field: tuple[float, float, float, float] | None = None,
         field_ego: bool = False,
+        region: tuple[float, float, float, float] | None = None,
     ) -> dict[str, Any]: ...
 
 class EgoMotion:

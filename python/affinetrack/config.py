@@ -152,11 +152,14 @@ class TrackerConfig:
             scene's seed-4 occluder crossing and, at 0.9, over the family (docs/benchmarks.md,
             sensitivity; docs/algorithm.md, "Direct search").
         search_new_tracks: search for a new track too (born the frame before, no filter
-            yet) that took no corner, with no gate but search_radius: without it a corner
-            the detector reports once and misses in the next frame starts a track that
-            ends at once (cmu_hotel under JPEG: most of the births). Off by default: on,
-            every real sequence and family level keeps more correct matches a frame, but
-            the gaze is less steady on the cluttered levels (docs/new_track_search.md).
+            yet) that took no corner, with no gate but search_radius, where the detector
+            looked this frame (the fovea plus its margin), from its position moved by its
+            matched neighbours' median displacement: without it a corner the detector
+            reports once and misses in the next frame starts a track that ends at once
+            (cmu_hotel under JPEG: most of the births). Off by default: on, every real
+            sequence and family level keeps more correct matches a frame, but the false
+            rate is higher at four family levels and the gaze less steady on the dense
+            levels' worst seeds (docs/new_track_search.md).
         search_running_mean: search with the running mean of the track's aligned windows
             (the central patch_size^2 of its refinement template, refine_blend) instead of
             its last detection's patch; a track without a refinement template (a new one)

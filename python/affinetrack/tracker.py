@@ -278,7 +278,7 @@ class Tracker:
             self._fovea = _clip_box(self.roi, shape)
         estimated = False
         try:
-            pts = self._corners(grey, corners)
+            pts, region = self._corners(grey, corners)
             conf = math.nan
             background = motion_field = None
             field_ego = False
@@ -304,7 +304,7 @@ class Tracker:
                     u = (0.0 - float(m[0]), 0.0 - float(m[1]))
                     field_ego = motion_field is not None
             pts64 = np.ascontiguousarray(pts, dtype=np.float64)
-            out = self._core.step(grey, pts64, u, background, motion_field, field_ego)
+            out = self._core.step(grey, pts64, u, background, motion_field, field_ego, region)
         except BaseException:
             self._fovea = fovea_before
             if estimated:
@@ -320,8 +320,12 @@ class Tracker:
         result.xy_sigma = out.get("xy_sigma")
         return result
 
-    def _corners(self, grey: np.ndarray, corners: Any) -> np.ndarray:
-        """The frame's corners: `corners` checked, or Harris in the fovea plus margin."""
+    def _corners(
+        self, grey: np.ndarray, corners: Any
+    ) -> tuple[np.ndarray, tuple[float, float, float, float] | None]:
+        """The frame's corners and where they were looked for: `corners` checked (the
+        whole frame: None), or Harris in the fovea plus margin (that box; None without a
+        fovea)."""
         shape = grey.shape
         det_roi = self._detection_roi(shape)
         if corners is None:
@@ -338,9 +342,11 @@ class Tracker:
                 min_distance=cfg.harris_min_distance,
                 roi=det_roi,
             )
+            region = None if det_roi is None else tuple(float(v) for v in det_roi)
         else:
             pts = _check_corners(corners, shape)
-        return pts
+            region = None
+        return pts, region
 
     def _result(self, out: dict, pts: np.ndarray, shape: tuple[int, int]) -> FrameResult:
         fovea = self._fovea if self._fovea is not None else (0, 0, shape[1], shape[0])

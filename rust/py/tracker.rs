@@ -79,7 +79,7 @@ impl CoreTracker {
         config_to_dict(py, self.inner.cfg())
     }
 
-    #[pyo3(signature = (frame, corners, ego_motion=(0.0, 0.0), background=None, field=None, field_ego=false))]
+    #[pyo3(signature = (frame, corners, ego_motion=(0.0, 0.0), background=None, field=None, field_ego=false, region=None))]
     #[allow(clippy::too_many_arguments)]
     fn step<'py>(
         &mut self,
@@ -90,6 +90,7 @@ impl CoreTracker {
         background: Option<(f64, f64)>,
         field: Option<(f64, f64, f64, f64)>,
         field_ego: bool,
+        region: Option<(f64, f64, f64, f64)>,
     ) -> PyResult<Bound<'py, PyDict>> {
         guard(|| {
             let frame = frame_from(frame)?;
@@ -110,7 +111,8 @@ impl CoreTracker {
                         panic!("deliberate panic inside CoreTracker.step (test hook)");
                     }
                     let b = background.map(|b| [b.0, b.1]);
-                    Ok(inner.step_with_field(&view, &pts, u, b, field))
+                    let r = region.map(|r| [r.0, r.1, r.2, r.3]);
+                    Ok(inner.step_with_field(&view, &pts, u, b, field, r))
                 })
             })??;
             pack(py, &self.inner, &summary)

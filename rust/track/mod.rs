@@ -197,7 +197,7 @@ impl Tracker {
         u: [f64; 2],
         background: Option<[f64; 2]>,
     ) -> Result<FrameSummary, TrackError> {
-        self.step_with_field(img, corners, u, background, None)
+        self.step_with_field(img, corners, u, background, None, None)
     }
 
     /// [`Tracker::step_with_background`] with the background's motion field measured this
@@ -205,6 +205,11 @@ impl Tracker {
     /// displacement is `background` plus the field's offset at the track's last position,
     /// and with `field.on_ego` its camera displacement is `u` minus that offset. Ignored
     /// for the background without `background`.
+    ///
+    /// `region` (x0, y0, x1, y1; px, x1 and y1 exclusive): where the detector looked for
+    /// `corners` (None: the whole frame). With `search_new_tracks` only a new track whose
+    /// last position lies in it is searched for: one outside it was not missed by the
+    /// detector, which did not look there.
     pub fn step_with_field(
         &mut self,
         img: &GreyView,
@@ -212,9 +217,19 @@ impl Tracker {
         u: [f64; 2],
         background: Option<[f64; 2]>,
         field: Option<MotionField>,
+        region: Option<[f64; 4]>,
     ) -> Result<FrameSummary, TrackError> {
         self.check_frame(img)?;
         self.check_points(img.dim(), corners, u)?;
+        if let Some(r) = region {
+            if !(r.iter().all(|v| v.is_finite()) && r[0] <= r[2] && r[1] <= r[3]) {
+                return Err(TrackError::InvalidInput(format!(
+                    "region must be finite (x0, y0, x1, y1) with x0 <= x1 and y0 <= y1; \
+                     got ({}, {}, {}, {})",
+                    r[0], r[1], r[2], r[3]
+                )));
+            }
+        }
         if let Some(b) = background {
             if !bounded(&b, MAX_EGO_MOTION) {
                 return Err(TrackError::InvalidInput(format!(
@@ -228,6 +243,7 @@ impl Tracker {
             f.check()?;
         }
         let (st, sc) = (&mut self.state, &mut self.scratch);
+        sc.region = region;
         st.frame_dim = Some(img.dim());
         st.frame_index += 1;
         let gaze0 = gaze::previous(st, img.dim(), corners);

@@ -91,6 +91,20 @@ pub struct CoherenceScratch {
     pub drop: Vec<usize>,
 }
 
+/// `search.rs` (`search_new_tracks`): the tracks matched this frame that were seen in the
+/// previous one (last position, displacement), a grid over those positions, one new
+/// track's neighbours (d², entry) and each track's search centre.
+#[derive(Debug, Default)]
+pub struct NeighbourScratch {
+    pub xs: Vec<f64>,
+    pub ys: Vec<f64>,
+    pub d: Vec<[f64; 2]>,
+    pub grid: Grid,
+    pub near: Vec<(f64, usize)>,
+    pub vals: Vec<f64>,
+    pub centre: Vec<[f64; 2]>,
+}
+
 /// Every stage's buffers.
 #[derive(Debug, Default)]
 pub struct Scratch {
@@ -122,6 +136,9 @@ pub struct Scratch {
     /// stages can borrow it beside `self`).
     pub n_real: usize,
     pub search_todo: Vec<usize>,
+    pub search_near: NeighbourScratch,
+    /// `mod.rs`: where the detector looked this frame (x0, y0, x1, y1; None: everywhere).
+    pub region: Option<[f64; 4]>,
     pub search_climbs: Vec<Option<crate::track::search::Climb>>,
     /// `search.rs`: each searched track's peak correlation (`update.rs` keeps it as the
     /// track's `ncc` when the searched corner is observed).

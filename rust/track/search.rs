@@ -1,6 +1,8 @@
 //! Tracks that outlive the detector: a filtered track that took no corner this frame (seen in
 //! the previous frame or predicted since; with `search_new_tracks` also a new track, born
-//! the frame before, whose only bound is the search radius) is searched for directly: its template's correlation
+//! the frame before, whose only bound is the search radius, when it lies in the frame's
+//! detection region, climbed from where its neighbours moved: `new_track_centres`) is
+//! searched for directly: its template's correlation
 //! with the frame is climbed from the prediction over integer offsets (each step to the best of
 //! the 3×3 neighbourhood, within `search_radius` px, centres on the frame only). The peak,
 //! inside the Kalman gate and refined to sub-pixel by a parabola through its neighbours on each
@@ -144,7 +146,11 @@ fn climb(
     };
     buf.patch.resize(side2, 0.0);
     buf.mean.resize(side2, 0.0);
-    let p = sc.pred[i];
+    let p = if s.has_filter[i] {
+        sc.pred[i]
+    } else {
+        sc.search_near.centre[i]
+    };
     let (cx, cy) = ((p[0] + 0.5).floor(), (p[1] + 0.5).floor());
     let mut tmpl = &s.tmpl[i * side2..(i + 1) * side2];
     if running
@@ -236,6 +242,93 @@ fn climb(
     })
 }
 
+/// Neighbours a new track's search centre is taken from (`new_track_centres`).
+pub const CENTRE_NEIGHBOURS: usize = 8;
+/// Only tracks within this distance (px, last positions) are a new track's neighbours.
+pub const CENTRE_RADIUS: f64 = 40.0;
+/// A new track needs at least this many neighbours for a centre of its own.
+pub const CENTRE_LEAST: usize = 2;
+
+/// Whether `p` lies in `region` (x0 ≤ x < x1, y0 ≤ y < y1; None: everywhere).
+fn in_region(region: Option<[f64; 4]>, p: [f64; 2]) -> bool {
+    region.is_none_or(|r| p[0] >= r[0] && p[0] < r[2] && p[1] >= r[1] && p[1] < r[3])
+}
+
+/// The median of `v` (the mean of the middle two for an even count); reorders.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    }
+}
+
+/// Each track's search centre into `sc.search_near.centre`: its prediction, but for a new
+/// track (no filter) its last position moved by the median displacement (per axis) of its
+/// `CENTRE_NEIGHBOURS` nearest tracks within `CENTRE_RADIUS` px (last positions; ties:
+/// lower index) that took a detection this frame and were seen in the previous one, when
+/// it has at least `CENTRE_LEAST` of them: a new track moves with what is around it, not
+/// with the ego-motion alone.
+fn new_track_centres(st: &TrackerState, sc: &mut Scratch, ext: &[[f64; 2]]) {
+    let s = &st.store;
+    let nb = &mut sc.search_near;
+    nb.centre.clear();
+    nb.centre.extend_from_slice(&sc.pred);
+    nb.xs.clear();
+    nb.ys.clear();
+    nb.d.clear();
+    for i in 0..s.len() {
+        let j = sc.assign.track[i];
+        if j < 0 || s.missed[i] != 0 {
+            continue;
+        }
+        let (p, z) = (s.pos[i], ext[j as usize]);
+        nb.xs.push(p[0]);
+        nb.ys.push(p[1]);
+        nb.d.push([z[0] - p[0], z[1] - p[1]]);
+    }
+    if nb.xs.len() < CENTRE_LEAST {
+        return;
+    }
+    nb.grid.rebuild(&nb.xs, &nb.ys, CENTRE_RADIUS);
+    let r2 = CENTRE_RADIUS * CENTRE_RADIUS;
+    for &i in &sc.search_todo {
+        if s.has_filter[i] {
+            continue;
+        }
+        let (x, y) = (s.pos[i][0], s.pos[i][1]);
+        nb.near.clear();
+        let (xs, ys, near) = (&nb.xs, &nb.ys, &mut nb.near);
+        nb.grid.for_each_in_box(
+            x - CENTRE_RADIUS,
+            y - CENTRE_RADIUS,
+            x + CENTRE_RADIUS,
+            y + CENTRE_RADIUS,
+            |b| {
+                let d2 = (xs[b] - x) * (xs[b] - x) + (ys[b] - y) * (ys[b] - y);
+                if d2 <= r2 {
+                    near.push((d2, b));
+                }
+            },
+        );
+        nb.near
+            .sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+        nb.near.truncate(CENTRE_NEIGHBOURS);
+        if nb.near.len() < CENTRE_LEAST {
+            continue;
+        }
+        let mut c = [0.0; 2];
+        for (a, ca) in c.iter_mut().enumerate() {
+            nb.vals.clear();
+            nb.vals.extend(nb.near.iter().map(|&(_, b)| nb.d[b][a]));
+            *ca = s.pos[i][a] + median(&mut nb.vals);
+        }
+        nb.centre[i] = c;
+    }
+}
+
 /// Append a searched corner to `ext` for every track found; `ext` holds the frame's
 /// corners on entry. Extends `sc.assign.owner` to match (the detections' patches, valid
 /// flags and grid stay those of the frame's corners). The climbs run in parallel
@@ -259,10 +352,13 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
     let half = cfg.patch_size / 2;
     let side2 = cfg.patch_size * cfg.patch_size;
     sc.search_todo.clear();
-    sc.search_todo.extend(
-        (0..s.len())
-            .filter(|&i| sc.assign.track[i] < 0 && (s.has_filter[i] || cfg.search_new_tracks)),
-    );
+    sc.search_todo.extend((0..s.len()).filter(|&i| {
+        sc.assign.track[i] < 0
+            && (s.has_filter[i] || (cfg.search_new_tracks && in_region(sc.region, s.pos[i])))
+    }));
+    if cfg.search_new_tracks {
+        new_track_centres(st, sc, ext);
+    }
     let mut climbs = std::mem::take(&mut sc.search_climbs);
     {
         let scr: &Scratch = sc;

@@ -63,6 +63,10 @@ MIN_SURROUND, MIN_OBJECT_BOX = 8, 4
 STILL_FRACTION = 0.5
 #: A searched corner closer than this (px) to a corner another track holds is dropped.
 DUPLICATE_PX = 1.0
+#: A new track's search centre (rust/track/search.rs `new_track_centres`): the median
+#: displacement of its nearest matched neighbours (at most this many, within this radius
+#: in px, at least CENTRE_LEAST of them).
+CENTRE_NEIGHBOURS, CENTRE_RADIUS, CENTRE_LEAST = 8, 40.0, 2
 #: The search's parabola refines a peak only when its second difference is below -this
 #: (rust/track/search.rs FLAT_CURVATURE): a flat peak stays on its integer offset.
 FLAT_CURVATURE = 1e-9
@@ -752,11 +756,14 @@ class ReferenceCore:
         background=None,
         field=None,
         field_ego: bool = False,
+        region=None,
     ) -> dict:
         cfg = self.cfg
         half = cfg["patch_size"] // 2
         side2 = (2 * half + 1) ** 2
         u = (float(ego_motion[0]), float(ego_motion[1]))
+        # where the detector looked for `corners` (x0, y0, x1, y1; None: everywhere)
+        self._region = None if region is None else tuple(float(v) for v in region)
         q = process_noise(cfg["process_noise"])
         self.frame_index += 1
         h_img, w_img = frame.shape
@@ -1240,8 +1247,9 @@ class ReferenceCore:
         tests = cfg["apply_structure"] and self.mode == AFFINE  # the structure tests a match
         self._best: dict[int, float] = {}
         found = []
+        centres = self._new_track_centres(preds, match, z_all)
         for i, t in enumerate(self.tracks):
-            if i in match or not (t.has_filter or cfg["search_new_tracks"]):
+            if i in match or not (t.has_filter or i in centres):
                 continue
             # a new track (born the frame before, no filter yet; search_new_tracks) has no
             # gate: its search radius is its only bound (search.rs)
@@ -1250,7 +1258,7 @@ class ReferenceCore:
                 s = t.p[:2, :2] + r * _EYE2
                 if np.linalg.det(s) == 0.0:
                     continue
-            p = preds[i]
+            p = preds[i] if t.has_filter else centres[i]
             cx, cy = math.floor(p[0] + 0.5), math.floor(p[1] + 0.5)
             tmpl = self._search_template(t)
             ncc: dict[tuple[int, int], float] = {}
@@ -1308,6 +1316,48 @@ class ReferenceCore:
             if best < floor:
                 self._weak.add(i)
         return found
+
+    def _new_track_centres(self, preds, match, z_all) -> dict[int, np.ndarray]:
+        """With search_new_tracks, the search centre of each new track (no filter, not
+        matched) whose last position lies in the frame's detection region: its position
+        moved by the median displacement (per axis; the mean of the middle two for an even
+        count) of its CENTRE_NEIGHBOURS nearest tracks within CENTRE_RADIUS px (last
+        positions; ties: lower index) that took a corner this frame and were seen in the
+        previous one, with at least CENTRE_LEAST of them; else its prediction
+        (rust/track/search.rs `new_track_centres`). {track index: centre}."""
+        if not self.cfg["search_new_tracks"]:
+            return {}
+        reg = self._region
+        todo = [
+            i
+            for i, t in enumerate(self.tracks)
+            if i not in match
+            and not t.has_filter
+            and (reg is None or (reg[0] <= t.pos[0] < reg[2] and reg[1] <= t.pos[1] < reg[3]))
+        ]
+        centres = {i: preds[i] for i in todo}
+        seen = [i for i in sorted(match) if self.tracks[i].missed == 0]
+        if len(seen) < CENTRE_LEAST:
+            return centres
+        pos = np.array([self.tracks[i].pos for i in seen])
+        disp = np.array([z_all[match[i]] - self.tracks[i].pos for i in seen])
+        order = np.arange(len(seen))
+        for i in todo:
+            x, y = self.tracks[i].pos
+            dx, dy = pos[:, 0] - x, pos[:, 1] - y
+            d2 = dx * dx + dy * dy
+            near = [b for b in np.lexsort((order, d2)) if d2[b] <= CENTRE_RADIUS**2]
+            near = near[:CENTRE_NEIGHBOURS]
+            if len(near) < CENTRE_LEAST:
+                continue
+            c = np.empty(2)
+            for a in range(2):
+                v = sorted(float(disp[b, a]) for b in near)
+                n = len(v)
+                med = v[n // 2] if n % 2 == 1 else (v[n // 2 - 1] + v[n // 2]) / 2.0
+                c[a] = self.tracks[i].pos[a] + med
+            centres[i] = c
+        return centres
 
     def _search_template(self, t: Track) -> np.ndarray:
         """The template a search correlates: with search_running_mean the normalised central
