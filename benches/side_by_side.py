@@ -64,6 +64,22 @@ def stamp(path: Path) -> str:
     return m.group(1) if m else str(path)
 
 
+def paired(real0, real1, prefix: str, labels: tuple[str, str], pick) -> list[str]:
+    """Table rows of the real sequences whose name starts with `prefix`: affine with the
+    defaults (`real0`), affine with the option (`real1`), then the fair KLT; `pick(cells)`
+    the columns shown."""
+    out = []
+    for (seq, trk), cells in real0.items():
+        if not seq.startswith(prefix) or trk not in (AFFINE, KLT):
+            continue
+        if trk == AFFINE:
+            out.append(f"| {seq} | affine, {labels[0]} | {' | '.join(pick(cells))} |")
+            out.append(f"| {seq} | affine, {labels[1]} | {' | '.join(pick(real1[seq, AFFINE]))} |")
+        else:
+            out.append(f"| {seq} | {KLT} | {' | '.join(pick(cells))} |")
+    return out
+
+
 def tables(
     base: Path,
     other: Path,
@@ -78,17 +94,9 @@ def tables(
         "| sequence | tracker | correct/frame (local motion) | false rate | median err px "
         "| false rate (reference tracks) |\n|---|---|---|---|---|---|"
     )
-    lines = [source, head]
-    for (seq, trk), cells in real0.items():
-        if not seq.startswith("cmu_hotel") or trk not in (AFFINE, KLT):
-            continue
-        if trk == AFFINE:
-            lines.append(f"| {seq} | affine, {labels[0]} | {' | '.join(cells[6:9])} | {cells[4]} |")
-            off = real1[seq, AFFINE]
-            lines.append(f"| {seq} | affine, {labels[1]} | {' | '.join(off[6:9])} | {off[4]} |")
-        else:
-            lines.append(f"| {seq} | {KLT} | {' | '.join(cells[6:9])} | {cells[4]} |")
-    real = "\n".join(lines)
+    real = "\n".join(
+        [source, head] + paired(real0, real1, "cmu_hotel", labels, lambda c: [*c[6:9], c[4]])
+    )
     lines = [source]
     lines += [f"| sequence | affine, {labels[0]} | affine, {labels[1]} | KLT |"]
     lines += ["|---|---|---|---|"]
@@ -129,17 +137,7 @@ def tables(
         "| pair | tracker | correct/frame (flow) | false rate (flow) | median err px (flow) |\n"
         "|---|---|---|---|---|"
     )
-    lines = [source, head]
-    for (seq, trk), cells in real0.items():
-        if not seq.startswith("middlebury") or trk not in (AFFINE, KLT):
-            continue
-        if trk == AFFINE:
-            lines.append(f"| {seq} | affine, {labels[0]} | {' | '.join(cells[3:6])} |")
-            off = real1[seq, AFFINE]
-            lines.append(f"| {seq} | affine, {labels[1]} | {' | '.join(off[3:6])} |")
-        else:
-            lines.append(f"| {seq} | {KLT} | {' | '.join(cells[3:6])} |")
-    flow = "\n".join(lines)
+    flow = "\n".join([source, head] + paired(real0, real1, "middlebury", labels, lambda c: c[3:6]))
     return {"real": real, "smooth": smooth, "family": family, "builtin": builtin, "flow": flow}
 
 

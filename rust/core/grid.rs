@@ -197,6 +197,33 @@ impl Grid {
             }
         }
     }
+
+    /// The `k` nearest of the grid's points (`xs`, `ys`: the coordinates it was built
+    /// from) within `r` px of (x, y), but `skip`, into `out` as (d², index), nearest
+    /// first, ties: lower index. d² = (xs − x)² + (ys − y)² (each square as a product).
+    #[allow(clippy::too_many_arguments)]
+    pub fn nearest_within(
+        &self,
+        xs: &[f64],
+        ys: &[f64],
+        x: f64,
+        y: f64,
+        r: f64,
+        skip: Option<usize>,
+        k: usize,
+        out: &mut Vec<(f64, usize)>,
+    ) {
+        out.clear();
+        let r2 = r * r;
+        self.for_each_in_box(x - r, y - r, x + r, y + r, |b| {
+            let d2 = (xs[b] - x) * (xs[b] - x) + (ys[b] - y) * (ys[b] - y);
+            if Some(b) != skip && d2 <= r2 {
+                out.push((d2, b));
+            }
+        });
+        out.sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
+        out.truncate(k);
+    }
 }
 
 #[cfg(test)]

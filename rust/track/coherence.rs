@@ -58,26 +58,22 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, corners: &[[f64; 2]]) -> usize {
     }
     c.grid.rebuild(&c.xs, &c.ys, COHERENCE_RADIUS);
     c.drop.clear();
-    let r2 = COHERENCE_RADIUS * COHERENCE_RADIUS;
     for a in 0..c.idx.len() {
         if s.s_known[c.idx[a]] {
             continue; // the structure tests it (method affine; method kalman alike)
         }
         let (x, y) = (c.xs[a], c.ys[a]);
-        c.near.clear();
-        let (xs, ys, near) = (&c.xs, &c.ys, &mut c.near);
-        let (x0, y0) = (x - COHERENCE_RADIUS, y - COHERENCE_RADIUS);
-        let (x1, y1) = (x + COHERENCE_RADIUS, y + COHERENCE_RADIUS);
-        c.grid.for_each_in_box(x0, y0, x1, y1, |b| {
-            let d2 = (xs[b] - x) * (xs[b] - x) + (ys[b] - y) * (ys[b] - y);
-            if b != a && d2 <= r2 {
-                near.push((d2, b));
-            }
-        });
-        // the nearest first, ties: lower track index (= lower id)
-        c.near
-            .sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
-        c.near.truncate(COHERENCE_NEIGHBOURS);
+        let (xs, ys) = (&c.xs, &c.ys);
+        c.grid.nearest_within(
+            xs,
+            ys,
+            x,
+            y,
+            COHERENCE_RADIUS,
+            Some(a),
+            COHERENCE_NEIGHBOURS,
+            &mut c.near,
+        );
         if c.near.len() < COHERENCE_AGREE {
             continue;
         }

@@ -293,29 +293,22 @@ fn new_track_centres(st: &TrackerState, sc: &mut Scratch, ext: &[[f64; 2]]) {
         return;
     }
     nb.grid.rebuild(&nb.xs, &nb.ys, CENTRE_RADIUS);
-    let r2 = CENTRE_RADIUS * CENTRE_RADIUS;
     for &i in &sc.search_todo {
         if s.has_filter[i] {
             continue;
         }
         let (x, y) = (s.pos[i][0], s.pos[i][1]);
-        nb.near.clear();
-        let (xs, ys, near) = (&nb.xs, &nb.ys, &mut nb.near);
-        nb.grid.for_each_in_box(
-            x - CENTRE_RADIUS,
-            y - CENTRE_RADIUS,
-            x + CENTRE_RADIUS,
-            y + CENTRE_RADIUS,
-            |b| {
-                let d2 = (xs[b] - x) * (xs[b] - x) + (ys[b] - y) * (ys[b] - y);
-                if d2 <= r2 {
-                    near.push((d2, b));
-                }
-            },
+        let (xs, ys) = (&nb.xs, &nb.ys);
+        nb.grid.nearest_within(
+            xs,
+            ys,
+            x,
+            y,
+            CENTRE_RADIUS,
+            None,
+            CENTRE_NEIGHBOURS,
+            &mut nb.near,
         );
-        nb.near
-            .sort_unstable_by(|p, q| p.0.total_cmp(&q.0).then(p.1.cmp(&q.1)));
-        nb.near.truncate(CENTRE_NEIGHBOURS);
         if nb.near.len() < CENTRE_LEAST {
             continue;
         }
