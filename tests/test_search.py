@@ -179,10 +179,11 @@ def test_a_new_track_outside_the_detection_region_is_not_searched(backend):
     assert k is None and out["n_searched"] == 0, (out["xy"], out["n_searched"])
 
 
-def test_a_bad_detection_region_is_a_clear_error():
-    """The core rejects a region that is not finite or has x1 < x0 (or y1 < y0), and the
-    frame changes nothing."""
-    tr = Tracker(method="kalman")
+@pytest.mark.parametrize("backend", ["rust", "reference"])
+def test_a_bad_detection_region_is_a_clear_error(backend):
+    """The core (and its twin) rejects a region that is not finite or has x1 < x0 (or
+    y1 < y0), and the frame changes nothing."""
+    tr = Tracker(method="kalman", backend=backend)
     core = tr._core
     img = _three((20.0, 20.0))
     for bad in ((0.0, 0.0, float("nan"), 10.0), (10.0, 0.0, 5.0, 10.0), (0.0, 9.0, 5.0, 1.0)):

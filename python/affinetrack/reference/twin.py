@@ -763,7 +763,15 @@ class ReferenceCore:
         side2 = (2 * half + 1) ** 2
         u = (float(ego_motion[0]), float(ego_motion[1]))
         # where the detector looked for `corners` (x0, y0, x1, y1; None: everywhere)
-        self._region = None if region is None else tuple(float(v) for v in region)
+        if region is not None:
+            r = tuple(float(v) for v in region)
+            if not (len(r) == 4 and all(map(math.isfinite, r)) and r[0] <= r[2] and r[1] <= r[3]):
+                raise ValueError(
+                    "region must be finite (x0, y0, x1, y1) with x0 <= x1 and y0 <= y1; "
+                    f"got {region!r}"
+                )
+            region = r
+        self._region = region
         q = process_noise(cfg["process_noise"])
         self.frame_index += 1
         h_img, w_img = frame.shape
