@@ -75,7 +75,7 @@ pub fn accumulate(st: &mut TrackerState, sc: &Scratch) {
 }
 
 /// The median of coordinate `a` (the mean of the middle two for an even count); reorders.
-fn median(v: &mut [[f64; 2]], a: usize) -> f64 {
+pub fn median(v: &mut [[f64; 2]], a: usize) -> f64 {
     v.sort_by(|p, q| p[a].total_cmp(&q[a]));
     let n = v.len();
     if n % 2 == 1 {

@@ -93,7 +93,7 @@ pub struct CoherenceScratch {
 
 /// `search.rs` (`search_new_tracks`): the tracks matched this frame that were seen in the
 /// previous one (last position, displacement), a grid over those positions, one new
-/// track's neighbours (d², entry) and each track's search centre.
+/// track's neighbours (d², entry) and their displacements, and each track's search centre.
 #[derive(Debug, Default)]
 pub struct NeighbourScratch {
     pub xs: Vec<f64>,
@@ -101,7 +101,7 @@ pub struct NeighbourScratch {
     pub d: Vec<[f64; 2]>,
     pub grid: Grid,
     pub near: Vec<(f64, usize)>,
-    pub vals: Vec<f64>,
+    pub disp: Vec<[f64; 2]>,
     pub centre: Vec<[f64; 2]>,
 }
 
@@ -153,8 +153,9 @@ pub struct Scratch {
     pub search_refresh: Vec<bool>,
     pub search_tmpl: Vec<f64>,
     pub ext: Vec<[f64; 2]>,
-    /// `refine.rs`: the alignment's work arrays; `refined` each corner's refined position
-    /// (NaN = none; empty without refinement), reported at the end of the frame.
+    /// `refine.rs`: `capture`'s window (each alignment has its thread's own work arrays);
+    /// `refined` each corner's refined position (NaN = none; empty without refinement),
+    /// reported at the end of the frame.
     pub refine_buf: Vec<f64>,
     /// `refine.rs`: each matched track's alignment (track, result), track order.
     pub refine_out: Vec<(usize, Result<[f64; 2], crate::track::refine::Refusal>)>,

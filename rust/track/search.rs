@@ -28,6 +28,7 @@ use nalgebra::Vector2;
 
 use crate::config::Config;
 use crate::core::patch::{self, GreyView};
+use crate::track::background::median;
 use crate::track::gate::Gate;
 use crate::track::refine;
 use crate::track::scratch::Scratch;
@@ -254,17 +255,6 @@ fn in_region(region: Option<[f64; 4]>, p: [f64; 2]) -> bool {
     region.is_none_or(|r| p[0] >= r[0] && p[0] < r[2] && p[1] >= r[1] && p[1] < r[3])
 }
 
-/// The median of `v` (the mean of the middle two for an even count); reorders.
-fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
-}
-
 /// Each track's search centre into `sc.search_near.centre`: its prediction, but for a new
 /// track (no filter) its last position moved by the median displacement (per axis) of its
 /// `CENTRE_NEIGHBOURS` nearest tracks within `CENTRE_RADIUS` px (last positions; ties:
@@ -312,13 +302,11 @@ fn new_track_centres(st: &TrackerState, sc: &mut Scratch, ext: &[[f64; 2]]) {
         if nb.near.len() < CENTRE_LEAST {
             continue;
         }
-        let mut c = [0.0; 2];
-        for (a, ca) in c.iter_mut().enumerate() {
-            nb.vals.clear();
-            nb.vals.extend(nb.near.iter().map(|&(_, b)| nb.d[b][a]));
-            *ca = s.pos[i][a] + median(&mut nb.vals);
-        }
-        nb.centre[i] = c;
+        nb.disp.clear();
+        nb.disp.extend(nb.near.iter().map(|&(_, b)| nb.d[b]));
+        // the median per axis, as the surround's background displacement
+        let (mx, my) = (median(&mut nb.disp, 0), median(&mut nb.disp, 1));
+        nb.centre[i] = [s.pos[i][0] + mx, s.pos[i][1] + my];
     }
 }
 

@@ -1358,13 +1358,8 @@ class ReferenceCore:
             near = near[:CENTRE_NEIGHBOURS]
             if len(near) < CENTRE_LEAST:
                 continue
-            c = np.empty(2)
-            for a in range(2):
-                v = sorted(float(disp[b, a]) for b in near)
-                n = len(v)
-                med = v[n // 2] if n % 2 == 1 else (v[n // 2 - 1] + v[n // 2]) / 2.0
-                c[a] = self.tracks[i].pos[a] + med
-            centres[i] = c
+            # the median per axis, as the surround's background displacement
+            centres[i] = self.tracks[i].pos + np.median(disp[near], axis=0)
         return centres
 
     def _search_template(self, t: Track) -> np.ndarray:
