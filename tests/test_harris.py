@@ -561,7 +561,9 @@ def test_the_response_in_bands_is_bit_for_bit_the_one_band_response(threads, mon
             monkeypatch.setattr(H, "_MIN_BAND_ROWS", 40)
         calls = []
         real = H._band_pool
-        monkeypatch.setattr(H, "_band_pool", lambda n: calls.append(n) or real(n))
+        monkeypatch.setattr(
+            H, "_band_pool", lambda n, fn, spans: calls.append(n) or real(n, fn, spans)
+        )
         for f, per in zip(frames, want, strict=True):
             for r, (xy, resp) in zip(rois, per, strict=True):
                 got_xy, got_resp = detect_corners(f, roi=r, return_response=True)
@@ -579,7 +581,7 @@ def test_one_opencv_thread_filters_in_one_band(monkeypatch):
 
     before = cv2.getNumThreads()
     calls = []
-    monkeypatch.setattr(H, "_band_pool", lambda n: calls.append(n))
+    monkeypatch.setattr(H, "_band_pool", lambda n, fn, spans: calls.append(n))
     try:
         cv2.setNumThreads(1)
         detect_corners(textured(0, h=480))

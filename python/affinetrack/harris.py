@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from functools import lru_cache
 from numbers import Integral, Real
 from typing import Any
@@ -87,15 +87,17 @@ _POOL_LOCK = threading.Lock()
 _POOL: dict[str, Any] = {"workers": 0, "pool": None}  # made on first use, grown on demand
 
 
-def _band_pool(workers: int) -> ThreadPoolExecutor:
-    """The bands' thread pool, with at least `workers` threads."""
+def _band_pool(workers: int, fn: Any, spans: list[tuple[int, int]]) -> list[Future]:
+    """`fn(y0, y1)` for each span on the bands' thread pool, grown to at least `workers`
+    threads first. Submitted under the lock: a pool another thread replaces (and shuts
+    down) still runs what was submitted to it, but would refuse anything later."""
     with _POOL_LOCK:
         if _POOL["workers"] < workers:
             if _POOL["pool"] is not None:
                 _POOL["pool"].shutdown(wait=False)
             _POOL["pool"] = ThreadPoolExecutor(workers, thread_name_prefix="affinetrack-harris")
             _POOL["workers"] = workers
-        return _POOL["pool"]
+        return [_POOL["pool"].submit(fn, y0, y1) for y0, y1 in spans]
 
 
 def _forget_pool() -> None:
@@ -234,8 +236,7 @@ def _response_banded(
         r = _response_into(sub, sigma_d, sigma_i, kappa, _BAND_WORKSPACE.arrays(4, sub.size))
         out[y0:y1] = r[y0 - a : y1 - a]
 
-    pool = _band_pool(n - 1)
-    jobs = [pool.submit(band, edges[k], edges[k + 1]) for k in range(1, n)]
+    jobs = _band_pool(n - 1, band, [(edges[k], edges[k + 1]) for k in range(1, n)])
     band(edges[0], edges[1])
     for job in jobs:
         job.result()
