@@ -87,6 +87,7 @@ docs-tables: docs-main ## docs/benchmarks.md: the sensitivity table, the rank re
 	$(PY) benches/sweep.py --param harris_sigma_i --values 1.0,1.5,2.0 --docs
 	$(PY) benches/sweep.py --param admit_frames --values 2,3,4,5 --docs
 	$(PY) benches/sweep.py --param admit_chi2 --values 0.5,1,2 --docs
+	$(PY) benches/sweep.py --param refine_drop_window --values 0,13,15,17,19 --docs
 
 # One option beside the defaults: the whole comparison with it, then the page's tables
 # from that run and docs/compare.md (benches/side_by_side.py; refine_table.py for refine.md).

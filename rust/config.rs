@@ -51,7 +51,7 @@ pub struct Config {
     pub search_correlation_object: f64,
     /// Search for a new track too (born the frame before, no filter yet) that took no
     /// corner, with no gate but the search radius, inside the frame's detection region,
-    /// from where its neighbours moved (`search.rs` `new_track_centres`; off by default).
+    /// from where its neighbours moved (`search.rs` `new_track_centres`; on by default).
     pub search_new_tracks: bool,
     /// Search with the running mean of the track's aligned windows (the centre of its
     /// refinement template, `refine.rs`) instead of its last detection's patch
@@ -75,6 +75,12 @@ pub struct Config {
     /// template is refused for its correlation or its distance is not taken: the track is
     /// predicted this frame (`refine.rs`; on by default, needs `refine_window` > 0).
     pub refine_drop: bool,
+    /// With `refine_drop`, the side of the refinement window of a track outside the object
+    /// set (the tracks whose refused alignment drops the match; odd, px; the larger of this
+    /// and `refine_window` is used, so 0 = `refine_window`): a wider window refuses more of
+    /// the matches that slid off their corner. The object set keeps `refine_window`
+    /// (`refine.rs`).
+    pub refine_drop_window: usize,
 }
 
 impl Default for Config {
@@ -111,7 +117,7 @@ impl Default for Config {
             search_radius: 2,
             search_correlation: 0.95,
             search_correlation_object: 0.95,
-            search_new_tracks: false,
+            search_new_tracks: true,
             search_running_mean: false,
             match_distance_weight: 0.1,
             max_tracks: 300,
@@ -120,11 +126,28 @@ impl Default for Config {
             refine_weight: 0.9,
             refine_blend: 0.5,
             refine_drop: true,
+            refine_drop_window: 15,
         }
     }
 }
 
 impl Config {
+    /// The refinement window of a track outside the object set (`refine_drop_window`, with
+    /// `refine_drop`) and of one in it (`refine_window`); 0 = no refinement.
+    pub fn refine_windows(&self) -> (usize, usize) {
+        let w = self.refine_window;
+        if w == 0 || !self.refine_drop {
+            (w, w)
+        } else {
+            (w.max(self.refine_drop_window), w)
+        }
+    }
+
+    /// The side of the stored refinement template (the larger window; 0 = none).
+    pub fn template_window(&self) -> usize {
+        self.refine_windows().0
+    }
+
     /// Reject values the algorithm cannot run with (the Python front checks ranges too).
     pub fn validate(&self) -> Result<(), TrackError> {
         let bad = |name: &str, why: &str| Err(TrackError::InvalidConfig(format!("{name} {why}")));
@@ -188,6 +211,14 @@ impl Config {
             && (self.refine_window < 3 || self.refine_window % 2 == 0 || self.refine_window > 31)
         {
             return bad("refine_window", "must be 0 (off) or odd and in [3, 31]");
+        }
+        if self.refine_drop_window != 0
+            && (self.refine_drop_window % 2 == 0 || self.refine_drop_window > 31)
+        {
+            return bad(
+                "refine_drop_window",
+                "must be 0 (= refine_window) or odd and at most 31",
+            );
         }
         if !(self.refine_weight >= 0.0 && self.refine_weight <= 1.0) {
             return bad("refine_weight", "must be in [0, 1]");

@@ -311,7 +311,10 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     (2026-12-25, later): 0.62 / 2.01 px, off 2.39 / 11.07 px. Asserted: fixity <= 0.9 px and
     distance <= 2.3 px (set at measured + ~0.4 and + ~0.75; now + 0.28 and + 0.29; the
     variance in the gate fails both), and off at least twice as far (the test can fail
-    both ways)."""
+    both ways). Since the new tracks' search and the wider refinement window outside the
+    object set are on by default (2026-12-25) the default gives 0.61 / 1.87 px and off
+    0.80 / 2.69 px: the robust fit's own effect is compared with both of them off (0.62 /
+    2.01 px against 2.39 / 11.07), the limits hold at the defaults too."""
     scene = Scene(seed=4, motion_seed=4)
     truth = SceneTruth(scene)
 
@@ -323,11 +326,14 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
         p = np.array([scene.project(k, x[None])[0][0] for k in range(46)])
         return fix, float(np.nanmax(np.hypot(*(g - p).T)[36:]))
 
-    on, off = run(), run(robust_fit_residual=0.0)
-    print(f"\nfixity, largest distance: default {on[0]:.2f} / {on[1]:.2f} px,", end=" ")
-    print(f"off {off[0]:.2f} / {off[1]:.2f} px")
-    assert on[0] <= 0.9, on
-    assert on[1] <= 2.3, on
+    before = {"search_new_tracks": False, "refine_drop_window": 0}
+    on, off = run(**before), run(robust_fit_residual=0.0, **before)
+    now = run()
+    print(f"\nfixity, largest distance: default {now[0]:.2f} / {now[1]:.2f} px;", end=" ")
+    print(f"without the two: {on[0]:.2f} / {on[1]:.2f} px, off {off[0]:.2f} / {off[1]:.2f}")
+    for got in (on, now):
+        assert got[0] <= 0.9, got
+        assert got[1] <= 2.3, got
     assert off[1] >= 2.0 * on[1], (on, off)
 
 

@@ -222,14 +222,15 @@ def test_parity_with_a_running_mean_refinement_template():
     _scene_and_jpeg_hotel(40, 20, refine_blend=0.3)
 
 
-def test_parity_with_the_search_of_new_tracks():
-    # search_new_tracks (rust/track/search.rs and its twin: a track without a filter
-    # searched with no gate): cmu_hotel at JPEG q30, 20 frames, where most births are
-    # missed by the detector in their second frame (the searched counts of both backends
-    # compared frame by frame), and the built-in scene's first 40 frames; the option
-    # changes both runs (Rust, 2026-12-24: 948 -> 1183 searched matches on the hotel,
-    # 1733 -> 2107 on the scene)
-    _scene_and_jpeg_hotel(40, 20, search_new_tracks=True)
+def test_parity_without_the_search_of_new_tracks():
+    # search_new_tracks off (on by default since 2026-12-25; rust/track/search.rs and its
+    # twin: without it a track without a filter is never searched), and one refinement
+    # window for every track (refine_drop_window 0): the branches the defaults no longer
+    # take. cmu_hotel at JPEG q30, 20 frames, where most births are missed by the detector
+    # in their second frame (the searched counts of both backends compared frame by frame),
+    # and the built-in scene's first 40 frames; the search changes both runs (Rust,
+    # 2026-12-24: 948 -> 1183 searched matches on the hotel, 1733 -> 2107 on the scene)
+    _scene_and_jpeg_hotel(40, 20, search_new_tracks=False, refine_drop_window=0)
 
 
 def test_parity_with_the_running_mean_search_template():

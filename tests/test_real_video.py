@@ -203,10 +203,13 @@ def test_the_object_sets_corners_outlive_the_detector_under_compression():
     # the full threshold: the lowered one is for a track seen the frame before):
     # local-motion correct/frame 282.6 at 0.85, 280.2 at the default 0.95 (off); false
     # 0.15 % both (2026-12-22, seen tracks only: 270.8 against 264.4). Asserted: >= 279.3
-    # (margin 3.3), >= 1 more than off (measured 2.4), false <= 0.5 %.
+    # (margin 3.3), >= 1 more than off (measured 2.4), false <= 0.5 %. Both runs without
+    # the new tracks' search (search_new_tracks, on by default since 2026-12-25): it finds
+    # most of the same corners (with it, 285.3 against 285.3 a frame: the option adds
+    # nothing there), so the lowered threshold's own effect is measured without it.
     frames = jpeg(_grey("cmu_hotel"), quality=30)
-    low = _hotel_local_motion(frames, search_correlation_object=0.85)
-    off = _hotel_local_motion(frames)
+    low = _hotel_local_motion(frames, search_correlation_object=0.85, search_new_tracks=False)
+    off = _hotel_local_motion(frames, search_new_tracks=False)
     assert low["correct_per_frame"] >= 279.3, low["correct_per_frame"]
     assert low["correct_per_frame"] - off["correct_per_frame"] >= 1.0
     assert low["false_rate"] <= 0.005, low["false_rate"]

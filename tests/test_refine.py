@@ -182,11 +182,14 @@ def test_a_refused_alignment_drops_only_matches_outside_the_object_set(where):
     differ they are identical, and there every row that differs is a track matched
     without the drop and predicted with it, none of them in the object set; a freed corner
     may start a new track there; some frame differs (the built-in scene's first 40 frames
-    with its roi; cmu_hotel's first 20 at JPEG quality 30, whole frame)."""
+    with its roi; cmu_hotel's first 20 at JPEG quality 30, whole frame). One window for
+    every track (refine_drop_window 0: the wider window outside the object set moves
+    positions too; the next test)."""
     from affinetrack.codes import MATCHED, MEMBER_OBJECT, PREDICTED
 
     frames, roi = _scene_or_hotel(where)
-    on, off = Tracker(roi=roi), Tracker(roi=roi, refine_drop=False)
+    on = Tracker(roi=roi, refine_drop_window=0)
+    off = Tracker(roi=roi, refine_drop=False)
     before = np.zeros(0, dtype=np.int64)  # the tracks alive before the frame
     for k, f in enumerate(frames):
         a, b = on.step(f), off.step(f)
@@ -206,6 +209,34 @@ def test_a_refused_alignment_drops_only_matches_outside_the_object_set(where):
         assert a.n_matched == b.n_matched and a.mode == b.mode, k
         before = a.ids
     pytest.fail("refine_drop changed nothing in these frames")
+
+
+@pytest.mark.parametrize("where", ["scene", "cmu_hotel_jpeg"])
+def test_the_wider_window_changes_only_tracks_outside_the_object_set(where):
+    """refine_drop_window (the default 15) against 0 (refine_window for every track), the
+    same frames: identical through every KALMAN frame (before the structure exists every
+    track is aligned in refine_window); up to the first frame where the runs differ they
+    are identical, and there every row that differs (its state or its position) is a
+    track outside the object set; some frame differs."""
+    from affinetrack.codes import MEMBER_OBJECT
+
+    frames, roi = _scene_or_hotel(where)
+    wide, one = Tracker(roi=roi), Tracker(roi=roi, refine_drop_window=0)
+    assert TrackerConfig().refine_drop_window > W
+    before = np.zeros(0, dtype=np.int64)
+    for k, f in enumerate(frames):
+        a, b = wide.step(f), one.step(f)
+        ra, rb = np.isin(a.ids, before), np.isin(b.ids, before)
+        np.testing.assert_array_equal(a.ids[ra], b.ids[rb], err_msg=f"frame {k}")
+        differ = (a.state[ra] != b.state[rb]) | (a.xy[ra] != b.xy[rb]).any(axis=1)
+        if differ.any():
+            assert a.mode == "affine", k
+            assert (b.member[rb][differ] != MEMBER_OBJECT).all(), k
+            return
+        np.testing.assert_array_equal(a.ids, b.ids, err_msg=f"frame {k}")
+        np.testing.assert_array_equal(a.xy, b.xy, err_msg=f"frame {k}")
+        before = a.ids
+    pytest.fail("refine_drop_window changed nothing in these frames")
 
 
 def test_refined_rows_stay_within_the_gate_and_off_turns_it_off():

@@ -110,15 +110,15 @@ def test_a_new_track_the_detector_misses_in_its_second_frame_is_searched_for(bac
     """A track born in frame 0 has no filter yet; the detector gives no corner in frames
     1-3 while the pattern moves on 1 px a frame (1.4 px, within search_radius 2 per axis).
     With search_new_tracks the new track is searched for around its position (no gate: it
-    has none) and continues, matched, and from then on with its filter. Without it (the
-    default) a new track is never searched: it ends in frame 1 (a track without a filter
+    has none) and continues, matched, and from then on with its filter (the default).
+    Without it a new track is never searched: it ends in frame 1 (a track without a filter
     that missed a frame), no row reported. Asserted: with the option matched and searched
     in each of frames 1-3; without it no row and no search in frame 1."""
     run = _moving_run(backend, 4, detected=1, search_new_tracks=True)
     assert run[0][:2] == (["new"], 0), run[0][:2]
     for k in (1, 2, 3):
         assert run[k][:2] == (["matched"], 1), (k, run[k][:2])
-    off = _moving_run(backend, 2, detected=1)
+    off = _moving_run(backend, 2, detected=1, search_new_tracks=False)
     assert off[1][:2] == ([], 0), off[1][:2]
 
 

@@ -31,8 +31,8 @@ MEMBER_CODES = {name: code for code, name in enumerate(MEMBER_NAMES)}
 
 #: Per-track columns: name -> (kind, cell shape). Kinds: "float64", "int64", "bool",
 #: "uint8" (a state code) and "count" (int64 in [0, 2^32)). In a cell shape, "patch" is
-#: patch_size², "history" is history_frames and "refine" (refine_window + 2)² (0 when the
-#: refinement is off). Order = the Rust table's order.
+#: patch_size², "history" is history_frames and "refine" (w + 2)² with w the template's side,
+#: `template_window(cfg)` (0 when the refinement is off). Order = the Rust table's order.
 TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "id": ("int64", ()),  # unique, ascending
     "x": ("float64", (4,)),  # Kalman state (x, y, vx, vy)
@@ -63,13 +63,31 @@ TRACK_COLUMNS: dict[str, tuple[str, tuple[Any, ...]]] = {
     "out": ("float64", (2,)),  # this frame's output position
 }
 
+
+def refine_windows(cfg: dict[str, Any]) -> tuple[int, int]:
+    """(the refinement window of a track outside the object set, that of one in it) of a
+    core config dict: refine_drop_window (the larger of it and refine_window) with
+    refine_drop, else refine_window for both; 0 = no refinement (a key missing: a config
+    from before it, 0 and one window; rust/config.rs `refine_windows`)."""
+    w = int(cfg.get("refine_window", 0))
+    if w == 0 or not cfg.get("refine_drop", False):
+        return w, w
+    return max(w, int(cfg.get("refine_drop_window", 0))), w
+
+
+def template_window(cfg: dict[str, Any]) -> int:
+    """The side of a track's stored refinement template (the larger window; 0 = none)."""
+    return refine_windows(cfg)[0]
+
+
 _DTYPES = {"float64": np.float64, "int64": np.int64, "bool": np.bool_, "uint8": np.uint8}
 
 
 def column_shape(
     name: str, patch_size: int, history_frames: int, refine_window: int = 0
 ) -> tuple[int, ...]:
-    """The shape of one track's cell of column `name`."""
+    """The shape of one track's cell of column `name` (refine_window: the template's side,
+    `template_window`)."""
     refine = (refine_window + 2) ** 2 if refine_window else 0
     sizes = {"patch": patch_size * patch_size, "history": history_frames, "refine": refine}
     return tuple(sizes.get(d, d) for d in TRACK_COLUMNS[name][1])

@@ -156,10 +156,10 @@ class TrackerConfig:
             looked this frame (the fovea plus its margin), from its position moved by its
             matched neighbours' median displacement: without it a corner the detector
             reports once and misses in the next frame starts a track that ends at once
-            (cmu_hotel under JPEG: most of the births). Off by default: on, every real
-            sequence and family level keeps more correct matches a frame, but the false
-            rate is higher at four family levels and the gaze less steady on the dense
-            levels' worst seeds (docs/new_track_search.md).
+            (cmu_hotel under JPEG: most of the births). On by default (since 2026-12-25,
+            with refine_drop_window): every real sequence and family level keeps more
+            correct matches a frame than without it (docs/new_track_search.md, against
+            False).
         search_running_mean: search with the running mean of the track's aligned windows
             (the central patch_size^2 of its refinement template, refine_blend) instead of
             its last detection's patch; a track without a refinement template (a new one)
@@ -201,6 +201,13 @@ class TrackerConfig:
             match: it is `predicted` this frame and the corner is free. True by default;
             no effect with refine_window 0. docs/algorithm.md, "2c. Sub-pixel
             positions"; measured against False in docs/refine_drop.md.
+        refine_drop_window: with refine_drop, the side of the refinement window of a
+            track outside the object set (the tracks refine_drop tests; its reported
+            position is aligned in it too): the larger of this and refine_window (0 =
+            refine_window). A wider window refuses more of the matches that slid off
+            their corner (the scene family's false rate is lower at every level), while
+            the object set keeps refine_window's precision. Odd, at most 31; the default
+            15 and its sensitivity: docs/benchmarks.md.
         harris_sigma_d, harris_sigma_i, harris_kappa, harris_rel_threshold,
         harris_min_distance: Harris detector (SPEC step 1).
     """
@@ -240,13 +247,14 @@ class TrackerConfig:
     search_radius: int = 2
     search_correlation: float = 0.95
     search_correlation_object: float = 0.95
-    search_new_tracks: bool = False
+    search_new_tracks: bool = True
     search_running_mean: bool = False
     match_distance_weight: float = 0.1
     refine_window: int = 11
     refine_weight: float = 0.9
     refine_blend: float = 0.5
     refine_drop: bool = True
+    refine_drop_window: int = 15
     harris_sigma_d: float = 1.0
     harris_sigma_i: float = 1.5
     harris_kappa: float = 0.04
@@ -324,6 +332,12 @@ class TrackerConfig:
             raise ConfigError(
                 f"refine_window must be 0 (off) or odd and >= 3; got {self.refine_window}"
             )
+        _check_int("refine_drop_window", self.refine_drop_window, 0, 31)
+        if self.refine_drop_window % 2 == 0 and self.refine_drop_window != 0:
+            raise ConfigError(
+                "refine_drop_window must be 0 (= refine_window) or odd; "
+                f"got {self.refine_drop_window}"
+            )
         _check_float("refine_weight", self.refine_weight, 0.0, 1.0)
         _check_float("refine_blend", self.refine_blend, 0.0, 1.0, open_lo=True)
         if self.search_running_mean and self.refine_window < self.patch_size:
@@ -362,7 +376,7 @@ class TrackerConfig:
             "gaze_sigma", "gaze_hull_px", "search_radius", "search_correlation",
             "search_correlation_object", "search_new_tracks", "search_running_mean",
             "match_distance_weight", "refine_window", "refine_weight", "refine_blend",
-            "refine_drop",
+            "refine_drop", "refine_drop_window",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
         d["max_tracks"] = self.max_corners  # the corner budget caps the live tracks too

@@ -30,6 +30,7 @@ from affinetrack.codes import (
     column_dtype,
     column_shape,
     column_value,
+    template_window,
 )
 from affinetrack.config import TrackerConfig
 from affinetrack.reference import ReferenceCore, Track
@@ -113,6 +114,12 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
             # the running-mean search template / the refused alignment's drop: it continues
             # with the default (a tracker at the defaults can load it; as the Rust loader)
             cfg = {**cfg, key: getattr(TrackerConfig, key)}
+    if "refine_drop_window" not in cfg:  # saved before the wider window outside the
+        # object set: it continues with one window (its templates have that side; as Rust);
+        # without refinement the window is unused, so the default's (a tracker at the
+        # defaults but refine_window 0 takes it)
+        rdw = 0 if cfg["refine_window"] else TrackerConfig.refine_drop_window
+        cfg = {**cfg, "refine_drop_window": rdw}
     if config is not None and dict(cfg) != dict(config):
         diff = sorted(k for k in set(cfg) | set(config) if cfg.get(k) != config.get(k))
         raise _bad(f"saved with a different config (differs in {diff})")
@@ -128,7 +135,7 @@ def check_state(state: Any, config: dict[str, Any] | None = None) -> dict[str, A
     if ids.ndim != 1:
         raise _bad(f"id must have shape [n]; got {list(ids.shape)}")
     n = ids.shape[0]
-    refine = cfg["refine_window"]
+    refine = template_window(cfg)
     for key, (kind, _) in TRACK_COLUMNS.items():
         cell = column_shape(key, side, frames, refine)
         if key in ADDED_LATER and key not in state:  # saved before the column existed
@@ -193,7 +200,7 @@ def reference_get_state(core: ReferenceCore) -> dict[str, Any]:
     n = len(tracks)
 
     def col(name):
-        cell = column_shape(name, cfg["patch_size"], cfg["history_frames"], cfg["refine_window"])
+        cell = column_shape(name, cfg["patch_size"], cfg["history_frames"], template_window(cfg))
         arr = np.zeros((n, *cell), dtype=column_dtype(name))
         for k, t in enumerate(tracks):
             arr[k] = getattr(t, name)
@@ -227,7 +234,7 @@ def reference_set_state(core: ReferenceCore, state: Any) -> None:
     cfg = core.cfg
     tracks = []
     for k in range(s["id"].shape[0]):
-        t = Track(cfg["patch_size"], cfg["history_frames"], cfg["refine_window"])
+        t = Track(cfg["patch_size"], cfg["history_frames"], template_window(cfg))
         for name in TRACK_COLUMNS:
             setattr(t, name, column_value(name, s[name][k]))
         tracks.append(t)

@@ -311,6 +311,7 @@ config_fields!(
     refine_weight,
     refine_blend,
     refine_drop,
+    refine_drop_window,
 );
 
 // ─── typed columns (the state dict) ──────────────────────────────────────────

@@ -138,7 +138,7 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
             cfg_dict.set_item(key, v)?;
         }
     }
-    // saved before the search of new tracks: it continues with the default (off)
+    // saved before the search of new tracks: it continues with the default
     if !cfg_dict.contains("search_new_tracks")? {
         cfg_dict.set_item("search_new_tracks", d0.search_new_tracks)?;
     }
@@ -149,6 +149,18 @@ pub fn from_dict(d: &Bound<'_, PyDict>) -> PyResult<TrackerState> {
     // saved before a refused alignment dropped a match: it continues with the default (on)
     if !cfg_dict.contains("refine_drop")? {
         cfg_dict.set_item("refine_drop", d0.refine_drop)?;
+    }
+    // saved before the wider window outside the object set: it continues with one window
+    // (0 = refine_window; the refinement templates it saved have that side); without
+    // refinement the window is unused: the default's (as the Python loader)
+    if !cfg_dict.contains("refine_drop_window")? {
+        let w: usize = cfg_dict
+            .get_item("refine_window")?
+            .map(|v| v.extract::<usize>())
+            .transpose()?
+            .unwrap_or(0);
+        let rdw = if w == 0 { d0.refine_drop_window } else { 0 };
+        cfg_dict.set_item("refine_drop_window", rdw)?;
     }
     let cfg = config_from_dict(cfg_dict).map_err(|e| bad(format!("config: {e}")))?;
     // shapes follow from the config, so check it before reading the arrays

@@ -28,7 +28,12 @@
 //! last iteration, or the alignment lands farther than `REFINE_GATE_PX` from the match —
 //! loses its match, as the motion coherence drops one: it is `predicted` this frame and
 //! its corner is free. A refusal that says nothing about the match (no template yet, a
-//! flat or edge-like template, a window leaving the frame) drops nothing.
+//! flat or edge-like template, a window leaving the frame) drops nothing. Such a track
+//! (outside the object set) is aligned in the wider `refine_drop_window` (its position
+//! too), the central part of the same template: a match that slid off its corner misfits
+//! more of a wider window; the object set keeps `refine_window`. The template is stored
+//! at the wider side (`Config::template_window`), so a track admitted to the object set
+//! goes on with its own running mean.
 
 use crate::core::patch::{sample_window, GreyView};
 use crate::track::scratch::Scratch;
@@ -52,6 +57,22 @@ pub const REFINE_MIN_NCC: f64 = 0.9;
 /// window left the frame) has zeros.
 pub fn has_template(ring: &[f64]) -> bool {
     ring.iter().any(|&v| v != 0.0)
+}
+
+/// Whether a (big+2)² template holds the wider window: any sample outside its central
+/// (w+2)² (a track whose wider window left the frame keeps the narrow one alone, zeros
+/// around it; `capture`).
+pub fn has_wide(ring: &[f64], big: usize, w: usize) -> bool {
+    if big == w {
+        return true;
+    }
+    let (m, o) = (big + 2, (big - w) / 2);
+    (0..m).any(|r| {
+        (0..m).any(|c| {
+            let inside = r >= o && r < o + w + 2 && c >= o && c < o + w + 2;
+            !inside && ring[r * m + c] != 0.0
+        })
+    })
 }
 
 /// Why an alignment was refused.
@@ -84,7 +105,19 @@ pub fn align(
     z: [f64; 2],
     buf: &mut Vec<f64>,
 ) -> Result<[f64; 2], Refusal> {
-    let (m, n) = (w + 2, w * w);
+    align_centre(img, ring, w, w, z, buf)
+}
+
+/// [`align`] with the central (w+2)² of `ring`, a (big+2)² template (w ≤ big, both odd).
+pub fn align_centre(
+    img: &GreyView,
+    ring: &[f64],
+    big: usize,
+    w: usize,
+    z: [f64; 2],
+    buf: &mut Vec<f64>,
+) -> Result<[f64; 2], Refusal> {
+    let (m, n, o) = (big + 2, w * w, (big - w) / 2);
     buf.resize(4 * n, 0.0);
     let (t, rest) = buf.split_at_mut(n);
     let (gx, rest) = rest.split_at_mut(n);
@@ -93,7 +126,7 @@ pub fn align(
     for r in 0..w {
         for c in 0..w {
             let k = r * w + c;
-            let (rr, cc) = (r + 1, c + 1);
+            let (rr, cc) = (r + 1 + o, c + 1 + o);
             t[k] = ring[rr * m + cc];
             gx[k] = 0.5 * (ring[rr * m + cc + 1] - ring[rr * m + cc - 1]);
             gy[k] = 0.5 * (ring[(rr + 1) * m + cc] - ring[(rr - 1) * m + cc]);
@@ -181,7 +214,8 @@ pub fn run(
     ext: &[[f64; 2]],
 ) -> (usize, usize) {
     sc.refined.clear();
-    let w = st.cfg.refine_window;
+    // the object set's window, and the wider one of a track outside it (the stored side)
+    let (big, w) = st.cfg.refine_windows();
     if w == 0 {
         return (0, 0);
     }
@@ -190,6 +224,7 @@ pub fn run(
     let m2 = st.dims().refine;
     let s = &st.store;
     let drop = st.cfg.refine_drop;
+    let affine = st.mode == crate::track::state::Mode::Affine;
     let (mut n, mut searched) = (0, 0);
     // the alignments in parallel (each reads the frame and its own track), taken in
     // track order
@@ -204,7 +239,10 @@ pub fn run(
                 .filter(|&i| track[i] >= 0)
                 .map_init(Vec::new, |buf, i| {
                     let z = ext[track[i] as usize];
-                    (i, align(img, &s.lk[i * m2..(i + 1) * m2], w, z, buf))
+                    let ring = &s.lk[i * m2..(i + 1) * m2];
+                    let wide = !s.admitted[i] && affine && has_wide(ring, big, w);
+                    let wi = if wide { big } else { w };
+                    (i, align_centre(img, ring, big, wi, z, buf))
                 }),
         );
     }
@@ -245,19 +283,26 @@ pub fn report(st: &mut TrackerState, sc: &Scratch) {
 }
 
 /// Take the refinement template of every track observed this frame (matched, forced or
-/// new) at its position; zeros where the window leaves the frame. With `refine_blend`
-/// b < 1 a matched track that has a template keeps a running mean instead: template ←
-/// (1 − b) · template + b · window (the window is aligned to the template, so JPEG's
-/// blocks and the sensor noise, which differ from frame to frame, average out of it); a
-/// new or forced track, or one without a template, takes the window. `buf`: work space.
+/// new) at its position; zeros where the window leaves the frame. The template has the
+/// wider side (`Config::template_window`); where that window leaves the frame but the
+/// object set's (`refine_window`) does not, the narrow window alone is kept, zeros around
+/// it. With `refine_blend` b < 1 a matched track that has a template keeps a running mean
+/// instead: template ← (1 − b) · template + b · window (the window is aligned to the
+/// template, so JPEG's blocks and the sensor noise, which differ from frame to frame,
+/// average out of it), the band around the narrow window the new window's unless both are
+/// wide (so the narrow window's running mean is that of one window alone); a new or forced
+/// track, or one without a template, takes the window. `buf`: work space.
 pub fn capture(st: &mut TrackerState, img: &GreyView, buf: &mut Vec<f64>) {
-    let w = st.cfg.refine_window;
+    let (big, w) = st.cfg.refine_windows();
     if w == 0 {
         return;
     }
     let m2 = st.dims().refine;
+    let (m, mn, o) = (big + 2, w + 2, (big - w) / 2);
     let b = st.cfg.refine_blend;
     let s = &mut st.store;
+    buf.resize(m2 + mn * mn, 0.0);
+    let (win, narrow) = buf.split_at_mut(m2);
     for i in 0..s.len() {
         if !matches!(
             s.state[i],
@@ -267,17 +312,36 @@ pub fn capture(st: &mut TrackerState, img: &GreyView, buf: &mut Vec<f64>) {
         }
         let p = s.out[i];
         let ring = &mut s.lk[i * m2..(i + 1) * m2];
-        if b < 1.0 && s.state[i] == TrackState::Matched && has_template(ring) {
-            buf.resize(m2, 0.0);
-            if sample_window(img, p[0], p[1], w / 2 + 1, buf) {
-                for (r, &v) in ring.iter_mut().zip(buf.iter()) {
-                    *r = (1.0 - b) * *r + b * v;
-                }
-            } else {
+        let wide = sample_window(img, p[0], p[1], big / 2 + 1, win);
+        if !wide {
+            if big == w || !sample_window(img, p[0], p[1], w / 2 + 1, narrow) {
                 ring.fill(0.0);
+                continue;
             }
-        } else if !sample_window(img, p[0], p[1], w / 2 + 1, ring) {
-            ring.fill(0.0);
+            win.fill(0.0);
+            for r in 0..mn {
+                win[(r + o) * m + o..(r + o) * m + o + mn]
+                    .copy_from_slice(&narrow[r * mn..(r + 1) * mn]);
+            }
+        }
+        let old_wide = has_wide(ring, big, w);
+        if b < 1.0 && s.state[i] == TrackState::Matched && has_template(ring) {
+            for (r, &v) in ring.iter_mut().zip(win.iter()) {
+                *r = (1.0 - b) * *r + b * v;
+            }
+            if !(wide && old_wide) {
+                // the band around the narrow window: the new one's (zeros if narrow)
+                for r in 0..m {
+                    for c in 0..m {
+                        let inside = r >= o && r < o + mn && c >= o && c < o + mn;
+                        if !inside {
+                            ring[r * m + c] = win[r * m + c];
+                        }
+                    }
+                }
+            }
+        } else {
+            ring.copy_from_slice(win);
         }
     }
 }
@@ -319,6 +383,29 @@ mod tests {
         assert!(why == Refusal::Window && !why.against_match());
         // a window off the frame is no sample
         assert!(!sample_window(&va, 2.0, 20.0, w / 2 + 1, &mut ring));
+    }
+
+    #[test]
+    fn the_centre_of_a_wider_template_aligns_as_the_narrow_template() {
+        // the object set's window inside the wider template of a track outside it: the
+        // same bits as a template of the narrow side taken at the same point, and the
+        // wider window itself recovers the shift too
+        let (a, b) = (image([0.0, 0.0]), image([0.37, -0.21]));
+        let (va, vb) = (GreyView::F32(a.view()), GreyView::F32(b.view()));
+        let (w, big) = (9, 15);
+        let mut narrow = vec![0.0; (w + 2) * (w + 2)];
+        let mut wide = vec![0.0; (big + 2) * (big + 2)];
+        assert!(sample_window(&va, 20.0, 20.0, w / 2 + 1, &mut narrow));
+        assert!(sample_window(&va, 20.0, 20.0, big / 2 + 1, &mut wide));
+        let mut buf = Vec::new();
+        let p = align(&vb, &narrow, w, [20.2, 19.9], &mut buf).expect("converges");
+        let q = align_centre(&vb, &wide, big, w, [20.2, 19.9], &mut buf).expect("converges");
+        assert_eq!(p, q);
+        let r = align_centre(&vb, &wide, big, big, [20.2, 19.9], &mut buf).expect("converges");
+        assert!(
+            (r[0] - 20.37).abs() < 0.02 && (r[1] - 19.79).abs() < 0.02,
+            "{r:?}"
+        );
     }
 
     #[test]

@@ -134,8 +134,9 @@ fn climb(
     let (rows, cols) = img.dim();
     let (rows_max, cols_max) = (rows as f64 - 1.0, cols as f64 - 1.0);
     let structure_tests = cfg.apply_structure && st.mode == Mode::Affine;
-    // `search_running_mean`: the centre of the refinement template (side refine_window + 2)
-    let (m, m2) = (cfg.refine_window + 2, st.dims().refine);
+    // `search_running_mean`: the centre of the refinement template (side
+    // template_window + 2)
+    let (m, m2) = (cfg.template_window() + 2, st.dims().refine);
     let running = cfg.search_running_mean && m2 > 0 && cfg.refine_window >= cfg.patch_size;
     // a new track (born the frame before, no filter yet; `search_new_tracks`) has no
     // gate: its search radius is its only bound, as a birth's matching has

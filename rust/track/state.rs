@@ -192,7 +192,7 @@ impl TrackerState {
         Dims {
             patch: self.cfg.patch_size * self.cfg.patch_size,
             history: self.cfg.history_frames,
-            refine: match self.cfg.refine_window {
+            refine: match self.cfg.template_window() {
                 0 => 0,
                 w => (w + 2) * (w + 2),
             },

@@ -30,6 +30,8 @@ from affinetrack.codes import (
     REJECTED,
     TRACK_COLUMNS,
     column_zero,
+    refine_windows,
+    template_window,
 )
 
 #: Initialisation: the affine origin goes under the mean structure of this many corners
@@ -182,11 +184,27 @@ CONDITION, WINDOW, GATE, CORRELATION = "condition", "window", "gate", "correlati
 AGAINST_MATCH = (GATE, CORRELATION)
 
 
-def align(img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray) -> tuple:
+def has_wide(lk: np.ndarray, big: int, w: int) -> bool:
+    """Whether a (big+2)^2 refinement template holds the wider window: any sample outside
+    its central (w+2)^2 (rust/track/refine.rs has_wide)."""
+    if big == w:
+        return True
+    r = lk.reshape(big + 2, big + 2).copy()
+    o = (big - w) // 2
+    r[o : o + w + 2, o : o + w + 2] = 0.0
+    return bool(np.any(r != 0.0))
+
+
+def align(
+    img: np.ndarray, ring: np.ndarray, w: int, z: np.ndarray, big: int | None = None
+) -> tuple:
     """Translation Lucas-Kanade (inverse compositional, gain and offset removed) of the
     (w+2)^2 ring template from z: (the aligned position, None) or (None, why refused)
-    (rust/track/refine.rs align)."""
-    r = ring.reshape(w + 2, w + 2)
+    (rust/track/refine.rs align); with `big`, of the central (w+2)^2 of a (big+2)^2
+    template (refine.rs align_centre)."""
+    big = w if big is None else big
+    o = (big - w) // 2
+    r = ring.reshape(big + 2, big + 2)[o : o + w + 2, o : o + w + 2]
     t = r[1:-1, 1:-1].copy()
     gx = 0.5 * (r[1:-1, 2:] - r[1:-1, :-2])
     gy = 0.5 * (r[2:, 1:-1] - r[:-2, 1:-1])
@@ -848,12 +866,16 @@ class ReferenceCore:
         # every match to sub-pixel against its track's template (rust/track/refine.rs), by
         # corner; reported at the end of the frame only (every stage below uses z_all); with
         # refine_drop a track outside the object set loses a match its template refuses
-        w_ref = cfg.get("refine_window", 0)  # absent in a config from before the refinement
+        # the template's side (the window of a track outside the object set) and the object
+        # set's window (refine_windows: a key absent in a config from before it, one window)
+        w_ref, w_obj = refine_windows(cfg)
         refined: dict[int, np.ndarray] = {}
         if w_ref:
             lam = cfg["refine_weight"]
             for i, j in sorted(match.items()):
-                p_al, why = align(frame, self.tracks[i].lk, w_ref, z_all[j])
+                ti = self.tracks[i]
+                wide = not ti.admitted and self.mode == AFFINE and has_wide(ti.lk, w_ref, w_obj)
+                p_al, why = align(frame, ti.lk, w_ref if wide else w_obj, z_all[j], big=w_ref)
                 if p_al is not None:
                     refined[j] = z_all[j] + lam * (p_al - z_all[j])
                 elif cfg["refine_drop"] and why in AGAINST_MATCH and not self.tracks[i].admitted:
@@ -1042,15 +1064,33 @@ class ReferenceCore:
             for i, j in match.items():
                 if self.tracks[i].state == MATCHED and j in refined:
                     self.tracks[i].out = refined[j].copy()
-            # with refine_blend b < 1 a matched track's template is a running mean
+            # with refine_blend b < 1 a matched track's template is a running mean (where
+            # the wider window leaves the frame the object set's alone is kept, zeros
+            # around it; the band around it blended only between wide windows; refine.rs
+            # capture)
             b = cfg["refine_blend"]
+            o = (w_ref - w_obj) // 2
             for t in self.tracks:
                 if t.state in (MATCHED, FORCED, NEW):
-                    win = sample_window(frame, float(t.out[0]), float(t.out[1]), w_ref // 2 + 1)
+                    x, y = float(t.out[0]), float(t.out[1])
+                    win = sample_window(frame, x, y, w_ref // 2 + 1)
+                    wide = win is not None
+                    if not wide and w_ref > w_obj:
+                        narrow = sample_window(frame, x, y, w_obj // 2 + 1)
+                        if narrow is not None:
+                            win = np.zeros((w_ref + 2, w_ref + 2))
+                            win[o : o + w_obj + 2, o : o + w_obj + 2] = narrow
                     if win is None:
                         t.lk = np.zeros((w_ref + 2) ** 2)
-                    elif b < 1.0 and t.state == MATCHED and has_template(t.lk):
-                        t.lk = (1.0 - b) * t.lk + b * win.ravel()
+                        continue
+                    old_wide = has_wide(t.lk, w_ref, w_obj)
+                    if b < 1.0 and t.state == MATCHED and has_template(t.lk):
+                        lk = ((1.0 - b) * t.lk + b * win.ravel()).reshape(win.shape)
+                        if not (wide and old_wide):  # the band: the new window's
+                            inner = lk[o : o + w_obj + 2, o : o + w_obj + 2].copy()
+                            lk = win.copy()
+                            lk[o : o + w_obj + 2, o : o + w_obj + 2] = inner
+                        t.lk = lk.ravel()
                     else:
                         t.lk = win.ravel()
 
@@ -1371,7 +1411,8 @@ class ReferenceCore:
         ps, w = cfg["patch_size"], cfg["refine_window"]
         if not cfg["search_running_mean"] or w < ps or not has_template(t.lk):
             return t.tmpl
-        m, o = w + 2, (w + 2 - ps) // 2
+        m = template_window(cfg) + 2
+        o = (m - ps) // 2
         c = normalised(t.lk.reshape(m, m)[o : o + ps, o : o + ps])
         return t.tmpl if c is None else c
 
