@@ -102,7 +102,7 @@ docs-options: docs-main ## the option pages: docs/refine.md, new_track_search.md
 	$(OPTION) refine_window=0 --out compare-out/refine0
 	cp compare-out/refine0/compare.md docs/refine_compare.md
 	$(PY) benches/refine_table.py
-	$(call option_page,search_new_tracks=true,newsearch,new_track_search,search_new_tracks)
+	$(call option_page,search_new_tracks=false,newsearch,new_track_search,search_new_tracks False)
 	$(call option_page,refine_blend=1,blend,refine_blend,refine_blend 1)
 	$(call option_page,search_running_mean=true,runningmean,search_running_mean,search_running_mean)
 	$(call option_page,coherence_px=0,coherence,coherence,coherence_px 0)
