@@ -522,6 +522,8 @@ impl Variant {
             refine_blend: envf("AFFINETRACK_REFINE_BLEND", d0.refine_blend),
             search_running_mean: env("AFFINETRACK_SEARCH_RUNNING_MEAN", 0) == 1,
             refine_drop: env("AFFINETRACK_REFINE_DROP", 1) == 1,
+            refine_drop_window: env("AFFINETRACK_REFINE_DROP_WINDOW", d0.refine_drop_window),
+            search_new_tracks: env("AFFINETRACK_SEARCH_NEW_TRACKS", 1) == 1,
             ..Config::default()
         };
         match self {

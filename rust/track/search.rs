@@ -37,6 +37,14 @@ use crate::track::state::{Mode, TrackerState};
 /// A searched corner closer than this (px) to a corner another track holds is dropped.
 pub const DUPLICATE_PX: f64 = 1.0;
 
+/// Whether `a` lies within `DUPLICATE_PX` of `b`: the per-axis test first (necessary, and
+/// far cheaper than `hypot` over a frame's searched corners), then the distance.
+#[inline]
+pub fn near(a: [f64; 2], b: [f64; 2]) -> bool {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    dx.abs() < DUPLICATE_PX && dy.abs() < DUPLICATE_PX && dx.hypot(dy) < DUPLICATE_PX
+}
+
 /// The parabola refines a peak only when its curvature (the second difference of the
 /// correlation) is below −this: a flatter peak (equal neighbours, whose difference is
 /// rounding) stays on its integer offset.
@@ -375,9 +383,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
                 let e = ext[j];
                 taken |= sc.assign.owner[j] >= 0 && (e[0] - z[0]).hypot(e[1] - z[1]) < DUPLICATE_PX;
             });
-        taken |= ext[n_real..]
-            .iter()
-            .any(|e| (e[0] - z[0]).hypot(e[1] - z[1]) < DUPLICATE_PX);
+        taken |= ext[n_real..].iter().any(|e| near(*e, z));
         if taken {
             continue;
         }

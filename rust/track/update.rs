@@ -5,7 +5,7 @@
 use crate::core::{kalman, patch};
 use crate::error::TrackError;
 use crate::track::scratch::Scratch;
-use crate::track::search::DUPLICATE_PX;
+use crate::track::search::near;
 use crate::track::state::{TrackState, TrackerState};
 
 /// Mark rejected tracks, update matched and forced ones, count misses.
@@ -152,17 +152,17 @@ pub fn spawn(st: &mut TrackerState, sc: &Scratch, corners: &[[f64; 2]]) -> usize
     n_new
 }
 
-/// Whether corner z lies within `DUPLICATE_PX` of a searched corner a track was observed at
-/// this frame (a track found there already: a new track would be its duplicate, the two
-/// then taking the corner in turns).
+/// Whether corner z lies within `DUPLICATE_PX` (`search::near`) of a searched corner a
+/// track was observed at this frame (a track found there already: a new track would be its
+/// duplicate, the two then taking the corner in turns).
 fn at_searched(st: &TrackerState, sc: &Scratch, corners: &[[f64; 2]], z: [f64; 2]) -> bool {
     corners[sc.n_real..].iter().enumerate().any(|(k, c)| {
         let j = sc.n_real + k;
         let i = sc.assign.owner[j];
-        i >= 0
+        near(*c, z)
+            && i >= 0
             && sc.assign.track[i as usize] == j as i64
             && st.store.state[i as usize] == TrackState::Matched
-            && (c[0] - z[0]).hypot(c[1] - z[1]) < DUPLICATE_PX
     })
 }
 
