@@ -324,12 +324,13 @@ pub fn capture(st: &mut TrackerState, img: &GreyView, buf: &mut Vec<f64>) {
                     .copy_from_slice(&narrow[r * mn..(r + 1) * mn]);
             }
         }
-        let old_wide = has_wide(ring, big, w);
         if b < 1.0 && s.state[i] == TrackState::Matched && has_template(ring) {
+            // both windows wide: the band is blended too (read before the blend)
+            let both_wide = wide && has_wide(ring, big, w);
             for (r, &v) in ring.iter_mut().zip(win.iter()) {
                 *r = (1.0 - b) * *r + b * v;
             }
-            if !(wide && old_wide) {
+            if !both_wide {
                 // the band around the narrow window: the new one's (zeros if narrow)
                 for r in 0..m {
                     for c in 0..m {

@@ -380,8 +380,7 @@ pub fn run(st: &TrackerState, sc: &mut Scratch, img: &GreyView, ext: &mut Vec<[f
         sc.det
             .grid
             .for_each_in_box(z[0] - 1.0, z[1] - 1.0, z[0] + 1.0, z[1] + 1.0, |j| {
-                let e = ext[j];
-                taken |= sc.assign.owner[j] >= 0 && (e[0] - z[0]).hypot(e[1] - z[1]) < DUPLICATE_PX;
+                taken |= sc.assign.owner[j] >= 0 && near(ext[j], z);
             });
         taken |= ext[n_real..].iter().any(|e| near(*e, z));
         if taken {

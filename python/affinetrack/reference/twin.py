@@ -1083,10 +1083,10 @@ class ReferenceCore:
                     if win is None:
                         t.lk = np.zeros((w_ref + 2) ** 2)
                         continue
-                    old_wide = has_wide(t.lk, w_ref, w_obj)
                     if b < 1.0 and t.state == MATCHED and has_template(t.lk):
+                        both_wide = wide and has_wide(t.lk, w_ref, w_obj)
                         lk = ((1.0 - b) * t.lk + b * win.ravel()).reshape(win.shape)
-                        if not (wide and old_wide):  # the band: the new window's
+                        if not both_wide:  # the band: the new window's
                             inner = lk[o : o + w_obj + 2, o : o + w_obj + 2].copy()
                             lk = win.copy()
                             lk[o : o + w_obj + 2, o : o + w_obj + 2] = inner
