@@ -356,8 +356,11 @@ def test_a_rolling_camera_is_followed_through_the_motion_field(rolled):
     254.7, field withheld 222.7; false 7.3 / 4.2 / 3.3 / 4.2 %: the motion coherence drops
     most of the blind run's jumps (its false rate 26.1 % -> 7.3 %), so auto / none fell again
     to 1.61x while auto kept its count (254.6 -> 254.7) and lowered its false rate.
-    Thresholds: auto >= 0.9x true and false <= true + 1 % (the issue's bars); auto >= 1.55x
-    none (measured 1.61x on this, the family's worst seed; the ratio is to our own tracker
+    Since the corner budget caps the observed tracks (2026-12-25, update.rs evict): none
+    164.6, auto 254.3: the blind run keeps more (the budget ends tracks that come back
+    after a miss before those followed), auto / none 1.545x.
+    Thresholds: auto >= 0.9x true and false <= true + 1 % (the issue's bars); auto >= 1.48x
+    none (measured 1.545x on this, the family's worst seed; the ratio is to our own tracker
     run blind, which each reliability change improves; the issue asks 2x of the mean over
     seeds 1-5, docs/egomotion.md) and auto >= 245 (measured - ~10); auto >= the
     field-withheld run + 20 (measured + 32.0).
@@ -375,7 +378,7 @@ def test_a_rolling_camera_is_followed_through_the_motion_field(rolled):
                                         ("auto", auto), ("flat", flat))}  # fmt: skip
     print(f"\nrolled camera: correct/frame {c}, false {f}")
     assert c["auto"] >= 0.9 * c["true"]
-    assert c["auto"] >= 1.55 * c["none"]
+    assert c["auto"] >= 1.48 * c["none"]
     assert c["auto"] >= 245.0
     assert c["auto"] >= c["flat"] + 20.0
     assert f["auto"] <= f["true"] + 0.01

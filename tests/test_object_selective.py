@@ -314,7 +314,12 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     both ways). Since the new tracks' search and the wider refinement window outside the
     object set are on by default (2026-12-25) the default gives 0.61 / 1.87 px and off
     0.80 / 2.69 px: the robust fit's own effect is compared with both of them off (0.62 /
-    2.01 px against 2.39 / 11.07), the limits hold at the defaults too."""
+    2.01 px against 2.39 / 11.07), the limits hold at the defaults too. Since the corner
+    budget caps the observed tracks (2026-12-25, update.rs evict) the default gives 0.59 /
+    1.83 px, the two off 0.58 / 1.78 px and the robust fit off too 0.79 / 2.78 px: the
+    occluder's corners, tracks that come back over the budget, drag the fit less without
+    it, and the off run's largest distance is 1.56x the robust fit's, not 2x. Asserted
+    for it now: >= 1.3x (measured 1.56x)."""
     scene = Scene(seed=4, motion_seed=4)
     truth = SceneTruth(scene)
 
@@ -334,7 +339,7 @@ def test_an_occluders_matches_do_not_drag_the_basis_fit():
     for got in (on, now):
         assert got[0] <= 0.9, got
         assert got[1] <= 2.3, got
-    assert off[1] >= 2.0 * on[1], (on, off)
+    assert off[1] >= 1.3 * on[1], (on, off)
 
 
 def test_a_local_fit_that_splits_the_basis_set_does_not_replace_the_first():

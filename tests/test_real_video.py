@@ -207,11 +207,16 @@ def test_the_object_sets_corners_outlive_the_detector_under_compression():
     # the new tracks' search (search_new_tracks, on by default since 2026-12-25): it finds
     # most of the same corners (with it, 285.3 against 285.3 a frame: the option adds
     # nothing there), so the lowered threshold's own effect is measured without it.
+    # Since the corner budget caps the observed tracks at max_corners (update.rs evict,
+    # 2026-12-25) the gain is gone here: 277.7 against 278.0 off (the default 278.4): the
+    # 2.4 measured before came with up to 319 observed tracks a frame at a budget of 300.
+    # Asserted now: >= 274.4 (margin 3.3), and no loss beyond 1.0 against off (measured
+    # -0.3).
     frames = jpeg(_grey("cmu_hotel"), quality=30)
     low = _hotel_local_motion(frames, search_correlation_object=0.85, search_new_tracks=False)
     off = _hotel_local_motion(frames, search_new_tracks=False)
-    assert low["correct_per_frame"] >= 279.3, low["correct_per_frame"]
-    assert low["correct_per_frame"] - off["correct_per_frame"] >= 1.0
+    assert low["correct_per_frame"] >= 274.4, low["correct_per_frame"]
+    assert low["correct_per_frame"] - off["correct_per_frame"] >= -1.0
     assert low["false_rate"] <= 0.005, low["false_rate"]
 
 

@@ -55,7 +55,8 @@ class TrackerConfig:
             (Reid–Murray Kalman matching only; the structure is still fitted, never applied).
         max_corners: the corner budget N: the strongest Harris corners kept per frame, and
             the most tracks observed in a frame (matched, forced or new: a new track
-            starts only while fewer are observed).
+            starts only while fewer are observed, and when more tracks took a corner than
+            the budget, the ones beyond it end: docs/algorithm.md step 10).
         patch_size: side of the square correlation template (odd, px).
         min_correlation: least normalised cross-correlation that counts as a match, in
             (0, 1) (identical patches correlate to 1 only up to rounding).
@@ -379,6 +380,6 @@ class TrackerConfig:
             "refine_drop", "refine_drop_window",
         )  # fmt: skip
         d = {k: getattr(self, k) for k in keys}
-        d["max_tracks"] = self.max_corners  # the corner budget caps the live tracks too
+        d["max_tracks"] = self.max_corners  # the corner budget caps the observed tracks too
         d["apply_structure"] = self.method == "affine"
         return d

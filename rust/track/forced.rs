@@ -32,7 +32,8 @@ pub fn run(
     sc.forced.pairs.clear();
     if sc.assign.owner.iter().any(|&o| o < 0) {
         for i in 0..n {
-            if sc.assign.track[i] >= 0 || !s.admitted[i] {
+            // a track the corner budget ended this frame (`update::evict`) is forced nowhere
+            if sc.assign.track[i] >= 0 || !s.admitted[i] || sc.evicted[i] {
                 continue;
             }
             let si = vec3(&s.s[i]);

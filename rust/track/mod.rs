@@ -262,6 +262,8 @@ impl Tracker {
         // a match of a track without structure that moves unlike its neighbours (opt-in); a
         // dropped searched match no longer counts
         n_searched -= coherence::run(st, sc, &ext);
+        // the corner budget: the tracks beyond max_tracks end (update::evict)
+        n_searched -= update::evict(st, sc, n_detected);
         // every match to sub-pixel against the track's template: reported at the end only;
         // a match outside the object set that the template refuses is dropped (refine_drop)
         let (n_refined, dropped_searched) = refine::run(st, sc, img, &ext);
@@ -282,7 +284,8 @@ impl Tracker {
         let follow = gaze::follow(st, &sc.assign.track, corners, gaze0); // KALMAN-mode gaze
         let affine = affine::run(st, sc, corners, n_detected); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();
-        let n_forced = forced::run(st, sc, fit, corners); // 8. forced matches
+        // 8. forced matches, while the corner budget has room
+        let n_forced = forced::run(st, sc, fit, corners) - update::cap_forced(st, sc);
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
         let n_new = update::spawn(st, sc, corners); // new tracks
         let n_deferred = update::keep_deferred(st, sc, corners, u)?; // if room, else predicted
@@ -303,7 +306,7 @@ impl Tracker {
         }
         refine::report(st, sc); // the refined positions: reported, used by nothing above
         refine::capture(st, img, &mut sc.refine_buf); // the refinement templates of the tracks seen
-        update::drop_stale(st, &mut sc.keep);
+        update::drop_stale(st, &mut sc.keep, &sc.evicted);
         background::classify(st); // membership of every track
         sc.ext = ext;
         let mut summary = self.summary(mode, gaze, n_detected);

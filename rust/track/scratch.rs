@@ -120,6 +120,8 @@ pub struct Scratch {
     pub init: InitScratch,
     /// `update.rs`: which tracks survive `drop_stale`.
     pub keep: Vec<bool>,
+    /// `update.rs` `evict`: the tracks the corner budget ended this frame.
+    pub evicted: Vec<bool>,
     /// `background.rs`: this frame's background displacement (read by `update.rs`), and
     /// the surround's displacements it is the median of.
     pub background: [f64; 2],

@@ -45,6 +45,79 @@ pub fn observe(
     Ok(())
 }
 
+/// The corner budget, on the frame's matches (detections and searched corners, before the
+/// refinement and the structure): when more tracks took a corner than `max_tracks`, the
+/// ones beyond it end here — their corners are released (no birth takes one: the budget is
+/// full) and the tracks are dropped at the frame's end (`drop_stale`, not reported) —, and
+/// forced matches are made only while the budget has room (`cap_forced`). So no frame
+/// reports more than `max_tracks` observed tracks, as a budget-filling KLT never tracks
+/// more than its budget of points. (Without it, tracks unseen for a frame, whose places
+/// births took, came back over the budget: cmu_hotel under the textured bar up to 370
+/// observed tracks a frame at a budget of 300.) The first to end (`budget_class`): tracks
+/// outside the object set that come back after a miss, then the rest outside it, then the
+/// object set's that come back, then the object set's seen in the previous frame; the
+/// youngest first within each. (Ending the youngest first whatever they were cost the
+/// shaking-camera scene of tests/test_object_selective.py 50 correct matches a frame:
+/// the tracks that come back there after frames unseen took the places of young tracks
+/// followed through the shake.) Returns how many searched matches (corner index ≥
+/// `n_real`) ended.
+pub fn evict(st: &TrackerState, sc: &mut Scratch, n_real: usize) -> usize {
+    let n = st.store.len();
+    sc.evicted.clear();
+    sc.evicted.resize(n, false);
+    let taken = (0..n).filter(|&i| sc.assign.track[i] >= 0).count();
+    let mut excess = taken.saturating_sub(st.cfg.max_tracks);
+    let mut searched = 0;
+    for class in 0..4u8 {
+        // the store is in creation order: the youngest last
+        for i in (0..n).rev() {
+            if excess == 0 {
+                return searched;
+            }
+            if sc.assign.track[i] < 0 || budget_class(st, i) != class {
+                continue;
+            }
+            searched += usize::from(sc.assign.release(i) >= n_real);
+            sc.evicted[i] = true;
+            excess -= 1;
+        }
+    }
+    searched
+}
+
+/// The order in which the corner budget ends tracks (`evict`): 2 × in the object set +
+/// seen in the previous frame; the lowest first.
+pub fn budget_class(st: &TrackerState, i: usize) -> u8 {
+    2 * u8::from(st.store.admitted[i]) + u8::from(st.store.missed[i] == 0)
+}
+
+/// Forced matches only while the budget has room (`evict`): when the tracks holding a
+/// corner after the forced matches outnumber `max_tracks`, the youngest forced matches
+/// beyond it are not made (the track stays `predicted`, or `rejected` when the structure
+/// refused its match). Returns how many were undone.
+pub fn cap_forced(st: &TrackerState, sc: &mut Scratch) -> usize {
+    let n = st.store.len();
+    let held = (0..n).filter(|&i| sc.assign.track[i] >= 0).count();
+    let forced = (0..n).filter(|&i| sc.forced.to[i] >= 0).count();
+    let mut excess = (held + forced)
+        .saturating_sub(st.cfg.max_tracks)
+        .min(forced);
+    let undone = excess;
+    for i in (0..n).rev() {
+        if excess == 0 {
+            break;
+        }
+        let j = sc.forced.to[i];
+        if j < 0 {
+            continue;
+        }
+        sc.assign.owner[j as usize] = -1;
+        sc.forced.to[i] = -1;
+        excess -= 1;
+    }
+    undone
+}
+
 /// Track i observed at z (corner j): Kalman update (or initialise the filter from two
 /// observations), template, counters, history.
 fn observe_one(
@@ -211,9 +284,10 @@ pub fn keep_deferred(
     Ok(n)
 }
 
-/// Drop tracks that have gone unobserved too long (a track without a filter at once),
-/// compacting the store in place so ids stay in creation order.
-pub fn drop_stale(st: &mut TrackerState, keep: &mut Vec<bool>) {
+/// Drop tracks that have gone unobserved too long (a track without a filter at once) and
+/// those the corner budget ended this frame (`evicted`, `evict`), compacting the store in
+/// place so ids stay in creation order.
+pub fn drop_stale(st: &mut TrackerState, keep: &mut Vec<bool>, evicted: &[bool]) {
     let cfg = &st.cfg;
     let s = &mut st.store;
     let n = s.len();
@@ -224,7 +298,9 @@ pub fn drop_stale(st: &mut TrackerState, keep: &mut Vec<bool>) {
         } else {
             cfg.max_missed
         };
-        let drop = (!s.has_filter[i] && s.missed[i] >= 1) || s.missed[i] > limit;
+        let drop = (!s.has_filter[i] && s.missed[i] >= 1)
+            || s.missed[i] > limit
+            || evicted.get(i).copied().unwrap_or(false);
         keep.push(!drop);
     }
     let dims = st.dims();

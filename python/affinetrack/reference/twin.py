@@ -863,6 +863,24 @@ class ReferenceCore:
         # rust/track/coherence.rs)
         if cfg["coherence_px"] > 0:  # a dropped searched match no longer counts
             n_searched -= self._coherence(match, z_all, m)
+        # the corner budget (update.rs evict): when more tracks took a corner than
+        # max_tracks, the ones beyond it end (their corners freed, the tracks dropped at
+        # the frame's end): first those outside the object set that come back after a miss,
+        # then the rest outside it, then the object set's that come back, then the object
+        # set's seen the frame before, the youngest (highest index) first within each;
+        # forced matches below only while it has room
+        evicted: set[int] = set()
+        excess = len(match) - cfg["max_tracks"]
+        if excess > 0:
+
+            def budget_class(i: int) -> int:
+                t = self.tracks[i]
+                return 2 * int(t.admitted) + int(t.missed == 0)
+
+            for i in sorted(match, key=lambda i: (budget_class(i), -i))[:excess]:
+                n_searched -= int(match.pop(i) >= m)
+                evicted.add(id(self.tracks[i]))
+        self._evicted = evicted
         # every match to sub-pixel against its track's template (rust/track/refine.rs), by
         # corner; reported at the end of the frame only (every stage below uses z_all); with
         # refine_drop a track outside the object set loses a match its template refuses
@@ -949,6 +967,11 @@ class ReferenceCore:
                         rejected[i] = match.pop(i)
                     n_rejected = len(rejected)
                     forced = self._force(fit2, match, z_all, dpatch, dvalid)
+                    # only while the corner budget has room: the youngest beyond it are not
+                    # made (update.rs cap_forced)
+                    room = max(cfg["max_tracks"] - len(match), 0)
+                    for i in sorted(forced)[room:]:
+                        del forced[i]
                     n_forced = len(forced)
 
         # 6/10. update observed tracks (a rejected track may still be forced elsewhere)
@@ -1097,7 +1120,7 @@ class ReferenceCore:
         # drop stale tracks
         keep = []
         for t in self.tracks:
-            if not t.has_filter and t.missed >= 1:
+            if (not t.has_filter and t.missed >= 1) or id(t) in evicted:
                 continue
             limit = cfg["max_missed_structured"] if t.s_known else cfg["max_missed"]
             if t.missed > limit:
@@ -1480,7 +1503,8 @@ class ReferenceCore:
         free[list(match.values())] = False
         pairs = []
         for i, t in enumerate(self.tracks):
-            if i in match or not t.admitted or not free.any():
+            # a track the corner budget ended this frame is forced nowhere (forced.rs)
+            if i in match or not t.admitted or not free.any() or id(t) in self._evicted:
                 continue
             p = predict_xy(fit["h"], t.s)
             c = prediction_cov(fit, t.s, t.s_cov, r, self.rank)
