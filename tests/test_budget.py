@@ -2,10 +2,11 @@
 
 Births stop at the budget, but tracks unseen for a frame (whose places births took) used to
 come back over it: the scene family's dense/static seed 1 at `max_corners` 60 reported up to
-93 observed tracks a frame (first over at frame 3), at 300 up to 328, and cmu_hotel under
-the textured bar up to 370 at 300 (measured 2026-12-25 before rust/track/update.rs
-`evict`; /tmp scratch script counting matched + forced + new per frame). A budget-filling
-KLT never tracks more than its budget, so the comparison at the same budget needs this.
+93 observed tracks a frame (first over at frame 3; a scratch count of matched + forced +
+new per frame), at 300 up to 328, and cmu_hotel under the textured bar up to 370 at 300
+(`python benches/budget_check.py` at 693109f, before rust/track/update.rs `evict`). A
+budget-filling KLT never tracks more than its budget, so the comparison at the same budget
+needs this.
 """
 
 from __future__ import annotations
