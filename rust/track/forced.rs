@@ -33,7 +33,8 @@ pub fn run(
     if sc.assign.owner.iter().any(|&o| o < 0) {
         for i in 0..n {
             // a track the corner budget ended this frame (`update::evict`) is forced nowhere
-            if sc.assign.track[i] >= 0 || !s.admitted[i] || sc.evicted[i] {
+            let evicted = sc.evicted.get(i).copied().unwrap_or(false);
+            if sc.assign.track[i] >= 0 || !s.admitted[i] || evicted {
                 continue;
             }
             let si = vec3(&s.s[i]);
