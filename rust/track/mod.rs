@@ -285,7 +285,8 @@ impl Tracker {
         let affine = affine::run(st, sc, corners, n_detected); // 5–6. basis, outliers, re-fit
         let fit = affine.fit.as_ref();
         // 8. forced matches, while the corner budget has room
-        let n_forced = forced::run(st, sc, fit, corners) - update::cap_forced(st, sc);
+        let n_forced = forced::run(st, sc, fit, corners);
+        let n_forced = n_forced - update::cap_forced(st, sc, n_forced);
         update::observe(st, sc, corners, u)?; // 10. update the observed filters
         let n_new = update::spawn(st, sc, corners); // new tracks
         let n_deferred = update::keep_deferred(st, sc, corners, u)?; // if room, else predicted

@@ -67,12 +67,13 @@ pub fn has_wide(ring: &[f64], big: usize, w: usize) -> bool {
         return true;
     }
     let (m, o) = (big + 2, (big - w) / 2);
-    (0..m).any(|r| {
-        (0..m).any(|c| {
-            let inside = r >= o && r < o + w + 2 && c >= o && c < o + w + 2;
-            !inside && ring[r * m + c] != 0.0
-        })
-    })
+    (0..m).any(|r| (0..m).any(|c| !in_centre(r, c, o, w + 2) && ring[r * m + c] != 0.0))
+}
+
+/// Whether sample (r, c) of a wide template lies in its central `side`² (offset `o`).
+#[inline]
+fn in_centre(r: usize, c: usize, o: usize, side: usize) -> bool {
+    r >= o && r < o + side && c >= o && c < o + side
 }
 
 /// Why an alignment was refused.
@@ -334,8 +335,7 @@ pub fn capture(st: &mut TrackerState, img: &GreyView, buf: &mut Vec<f64>) {
                 // the band around the narrow window: the new one's (zeros if narrow)
                 for r in 0..m {
                     for c in 0..m {
-                        let inside = r >= o && r < o + mn && c >= o && c < o + mn;
-                        if !inside {
+                        if !in_centre(r, c, o, mn) {
                             ring[r * m + c] = win[r * m + c];
                         }
                     }

@@ -94,11 +94,10 @@ pub fn budget_class(st: &TrackerState, i: usize) -> u8 {
 /// Forced matches only while the budget has room (`evict`): when the tracks holding a
 /// corner after the forced matches outnumber `max_tracks`, the youngest forced matches
 /// beyond it are not made (the track stays `predicted`, or `rejected` when the structure
-/// refused its match). Returns how many were undone.
-pub fn cap_forced(st: &TrackerState, sc: &mut Scratch) -> usize {
+/// refused its match). `forced`: how many `forced::run` made. Returns how many were undone.
+pub fn cap_forced(st: &TrackerState, sc: &mut Scratch, forced: usize) -> usize {
     let n = st.store.len();
     let held = (0..n).filter(|&i| sc.assign.track[i] >= 0).count();
-    let forced = (0..n).filter(|&i| sc.forced.to[i] >= 0).count();
     let mut excess = (held + forced)
         .saturating_sub(st.cfg.max_tracks)
         .min(forced);
